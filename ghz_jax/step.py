@@ -1,0 +1,232 @@
+"""One synchronous step of the GHZ automaton, exact in distribution (MODEL.md §3).
+
+The step is split, CAX-style, into *perceive* (Moore neighbour counts of the states that force
+a transition) and *update* (the competing-hazards rule). :func:`slot_hazards` is the single
+statement of the rule's hazards; :func:`sample_exact` draws from it here and the relaxed
+sampler of the inference layer reuses it.
+
+Per cell, the channels leaving its current state ``i`` are laid out in *slots* (see
+:class:`Layout`): slot ``s`` of state ``i`` is one element ``P_ijk`` with ``k`` in 0..4. Its
+per-step hazard is ``h = hz`` (intrinsic, k = 0) or ``h = n_{k−1} · hz`` (forced, with
+``n_{k−1}`` the number of Moore neighbours in state ``k − 1``), since
+``−ln(1 − (1 − (1 − p)^n)) = n · (−ln(1 − p))``. ``hz`` is the per-cell hazard drawn from
+``τ ± δτ`` when the cell entered ``i`` (spread ``"entry"``), or one value per run / the mean.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .galaxy import INERT, Galaxy
+from .resets import Resets, make_hit_fn
+from .tensor import N_STATES, TransitionTensor, draw_tau, hazard_from_tau, parse_element
+
+#: Rows of the slot tables: states 0..3 and the inert value.
+_ROWS = N_STATES + 1
+_OFFSETS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)]
+
+
+class Layout(NamedTuple):
+    """Static channel layout derived from a tensor's elements (numpy, not traced).
+
+    ``element[i, s]``: index into ``tensor.elements`` of slot ``s`` of state ``i`` (−1: none);
+    ``target[i, s]``: the state it leads to; ``source[i, s]``: 0 for intrinsic, ``1 + c`` for
+    forcing by neighbours in state ``counted[c]``; ``counted``: the neighbour states counted."""
+
+    element: np.ndarray
+    target: np.ndarray
+    source: np.ndarray
+    counted: tuple[int, ...]
+
+    @property
+    def n_slots(self) -> int:
+        return self.element.shape[1]
+
+
+def layout(tensor: TransitionTensor) -> Layout:
+    ijk = [parse_element(n) for n in tensor.elements]
+    counted = tuple(sorted({k - 1 for _, _, k in ijk if k > 0}))
+    per_state = [[a for a, (i, _, _) in enumerate(ijk) if i == s] for s in range(N_STATES)]
+    n_slots = max([len(p) for p in per_state] + [1])
+    element = -np.ones((_ROWS, n_slots), np.int32)
+    target = np.tile(np.arange(_ROWS, dtype=np.int32)[:, None], (1, n_slots))
+    source = np.zeros((_ROWS, n_slots), np.int32)
+    for s, elems in enumerate(per_state):
+        for slot, a in enumerate(elems):
+            _, j, k = ijk[a]
+            element[s, slot], target[s, slot] = a, j
+            source[s, slot] = 0 if k == 0 else 1 + counted.index(k - 1)
+    return Layout(element, target, source, counted)
+
+
+# ----------------------------------------------------------------------------- perceive
+def perceive(lattice: jax.Array, counted: tuple[int, ...]) -> jax.Array:
+    """``(len(counted), n, n)`` uint8 Moore-neighbour counts of each state in ``counted``.
+
+    The box is padded with inert cells, and inert cells never equal a live state, so cells
+    outside the annulus never count as neighbours (MODEL.md §1)."""
+    n_y, n_x = lattice.shape
+    padded = jnp.pad(lattice, 1, constant_values=INERT)
+    out = []
+    for state in counted:
+        eq = (padded == state).astype(jnp.uint8)
+        out.append(sum(eq[1 + dy:1 + dy + n_y, 1 + dx:1 + dx + n_x] for dy, dx in _OFFSETS))
+    return jnp.stack(out) if out else jnp.zeros((0, n_y, n_x), jnp.uint8)
+
+
+# ----------------------------------------------------------------------------- update rule
+def slot_hazards(lattice, hz, counts, lay: Layout, habitable) -> jax.Array:
+    """``(S, n, n)`` per-step hazards of each cell's channels (MODEL.md §3 steps 2–4).
+
+    ``hz``: ``(S, n, n)`` per-unit hazards of the current state's slots; ``counts`` from
+    :func:`perceive`; ``habitable``: ``(n, n)`` bool, False before a cell's onset (§4)."""
+    state = lattice.astype(jnp.int32)
+    mult = jnp.concatenate([jnp.ones((1,) + lattice.shape, hz.dtype), counts.astype(hz.dtype)])
+    source = jnp.asarray(lay.source)[state]  # (n, n, S)
+    per_unit = jnp.take_along_axis(mult, jnp.moveaxis(source, -1, 0), axis=0)
+    return hz * per_unit * habitable.astype(hz.dtype)
+
+
+def sample_exact(u, h):
+    """Competing hazards with one uniform per cell (MODEL.md §3 step 3).
+
+    The cell leaves with probability ``1 − e^{−H}``, ``H = Σ h``, to slot ``s`` with
+    probability ``h_s / H``: ``u < 1 − e^{−H}`` decides, and ``u`` rescaled to ``[0, H)``
+    picks the slot. Returns ``(moved, slot)``, both ``(n, n)``."""
+    cum = jnp.cumsum(h, axis=0)
+    H = cum[-1]
+    q = -jnp.expm1(-H)
+    moved = u < q
+    # Clamp below H so rounding never lands on a trailing zero-hazard slot.
+    w = jnp.minimum(u / jnp.where(q > 0, q, 1.0) * H, jnp.nextafter(H, 0.0))
+    slot = jnp.sum(cum[:-1] <= w, axis=0)
+    return moved, slot
+
+
+def categorical_from_rows(u, rows, index):
+    """Draw ``j ~ rows[index]`` with uniforms ``u`` (inverse CDF, last column absorbs rounding)."""
+    cum = jnp.cumsum(rows, axis=-1)[index]  # (n, n, m)
+    return jnp.sum(cum[..., :-1] <= u[..., None], axis=-1)
+
+
+# ----------------------------------------------------------------------------- spreads
+def entry_hazards(tensor: TransitionTensor, lay: Layout, lattice, u) -> jax.Array:
+    """``(S, n, n)`` per-unit hazards freshly drawn for cells entering their current state
+    (spread ``"entry"``, MODEL.md §2), from uniforms ``u`` of shape ``(S, n, n)``."""
+    elem = jnp.moveaxis(jnp.asarray(lay.element)[lattice.astype(jnp.int32)], -1, 0)
+    safe = jnp.maximum(elem, 0)
+    tau = draw_tau(tensor.tau_myr[safe], tensor.dtau_myr[safe], u)
+    return jnp.where(elem >= 0, hazard_from_tau(tau, tensor.conversion), 0.0)
+
+
+def table_hazards(tensor: TransitionTensor, lay: Layout, u_elements) -> jax.Array:
+    """``(5, S)`` per-unit hazard of each state's slots, one value per run (spread ``"run"``,
+    from ``u_elements`` of shape ``(n_elements,)``) or the means (``"none"``)."""
+    if tensor.spread == "run":
+        tau = draw_tau(tensor.tau_myr, tensor.dtau_myr, u_elements)
+    else:
+        tau = tensor.tau_myr
+    h = hazard_from_tau(tau, tensor.conversion)
+    elem = jnp.asarray(lay.element)
+    return jnp.where(elem >= 0, h[jnp.maximum(elem, 0)], 0.0)
+
+
+# ----------------------------------------------------------------------------- the model
+class CellState(NamedTuple):
+    """Per-run automaton state (a pytree; MODEL.md §1–4).
+
+    ``lattice``: ``(n, n)`` uint8, σ in 0..3, ``INERT`` outside the annulus.
+    ``hz``: spread ``"entry"``: ``(S, n, n)`` float32 per-cell per-unit hazards; otherwise the
+    ``(5, S)`` per-run table. ``entered``: ``(n, n)`` int32 step at which the cell last
+    entered its state (TC age = t − entered). ``t_hab``: ``(n, n)`` int32 onset step."""
+
+    lattice: jax.Array
+    hz: jax.Array
+    entered: jax.Array
+    t_hab: jax.Array
+
+
+class Model(NamedTuple):
+    """Pure functions of one run (jax-md style).
+
+    ``init_fn(run_key, tensor) → CellState``;
+    ``step_fn(state, t, run_key, tensor) → CellState`` advances from step t to t + 1."""
+
+    init_fn: Callable
+    step_fn: Callable
+    layout: Layout
+
+
+def unit_hazards(state: CellState, spread: str) -> jax.Array:
+    """``(S, n, n)`` per-unit hazards of every cell's current slots."""
+    if spread == "entry":
+        return state.hz
+    return jnp.moveaxis(state.hz[state.lattice.astype(jnp.int32)], -1, 0)
+
+
+def make_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -> Model:
+    """Factory for the exact step (MODEL.md §3). ``tensor`` fixes the static layout only; the
+    tensor actually used is an argument of ``init_fn``/``step_fn`` so it can be traced,
+    batched and differentiated.
+
+    Keys: ``run_key = fold_in(fold_in(PRNGKey(seed), run))``; the init draws use
+    ``fold_in(run_key, 0)``, step ``t`` uses ``fold_in(fold_in(run_key, 1), t)``, so a run is
+    reproducible, chunkable and independent of batching."""
+    lay = layout(tensor)
+    geo = galaxy.geometry
+    active = jnp.asarray(geo.active)
+    onset = galaxy.onset_sampler()
+    hit_fn = make_hit_fn(resets, galaxy)
+    spread = tensor.spread
+    S = lay.n_slots
+
+    def init_fn(run_key, tensor: TransitionTensor) -> CellState:
+        k = jax.random.fold_in(run_key, 0)
+        lattice = jnp.where(active, 0, INERT).astype(jnp.uint8)
+        if spread == "entry":
+            u = jax.random.uniform(jax.random.fold_in(k, 1), (S,) + geo.shape)
+            hz = entry_hazards(tensor, lay, lattice, u)
+        else:
+            u = jax.random.uniform(jax.random.fold_in(k, 2), (len(tensor.elements),))
+            hz = table_hazards(tensor, lay, u)
+        t_hab = onset(jax.random.fold_in(k, 3))
+        return CellState(lattice, hz, jnp.zeros(geo.shape, jnp.int32), t_hab)
+
+    def step_fn(state: CellState, t, run_key, tensor: TransitionTensor) -> CellState:
+        key = jax.random.fold_in(jax.random.fold_in(run_key, 1), t)
+        lattice = state.lattice
+        counts = perceive(lattice, lay.counted)
+        h = slot_hazards(lattice, unit_hazards(state, spread), counts, lay, t >= state.t_hab)
+        u = jax.random.uniform(jax.random.fold_in(key, 1), geo.shape)
+        moved, slot = sample_exact(u, h)
+        idx = lattice.astype(jnp.int32)
+        target = jnp.take_along_axis(jnp.asarray(lay.target)[idx], slot[..., None], -1)[..., 0]
+        new = jnp.where(moved, target, idx)
+        # A hit applies P[i, :, 5] and nothing else (§3 step 1); u is free to reuse there.
+        rows = jnp.zeros((_ROWS, _ROWS)).at[:N_STATES, :N_STATES].set(tensor.reset_matrix())
+        rows = rows.at[INERT, INERT].set(1.0)
+        hit = hit_fn(jax.random.fold_in(key, 0), t)
+        new = jnp.where(hit, categorical_from_rows(u, rows, idx), new).astype(jnp.uint8)
+        changed = new != lattice
+        entered = jnp.where(changed, t + 1, state.entered)
+        hz = state.hz
+        if spread == "entry":
+            u_s = jax.random.uniform(jax.random.fold_in(key, 2), (S,) + geo.shape)
+            hz = jnp.where(changed[None], entry_hazards(tensor, lay, new, u_s), hz)
+        return CellState(new, hz, entered, state.t_hab)
+
+    return Model(init_fn, step_fn, lay)
+
+
+def census(lattice) -> jax.Array:
+    """``(4,)`` int32 counts ``M_σ`` of active cells in each state (MODEL.md §6)."""
+    return jnp.stack([jnp.sum(lattice == s, dtype=jnp.int32) for s in range(N_STATES)])
+
+
+def tc_age(state: CellState, t) -> jax.Array:
+    """``(n, n)`` int32 TC age at step ``t`` (steps since entering σ = 3), −1 elsewhere."""
+    return jnp.where(state.lattice == 3, t - state.entered, -1)
