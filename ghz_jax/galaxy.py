@@ -19,6 +19,7 @@ import numpy as np
 from .tensor import DT_MYR
 
 RADIAL_MODES = ("uniform", "exponential")
+ONSET_MODES = ("pfr", "immediate")
 #: Lattice value of an inert cell (outside the annulus): never changes, never a neighbour.
 INERT = 4
 
@@ -172,13 +173,18 @@ class Habitability:
 
     ``f_hab``: fraction of cells that ever become habitable (default 1). ``radial``:
     ``"uniform"`` or ``"exponential"``; with the latter a cell's chance is
-    ``f_hab · exp(−(r − r_inner)/scale_length_kpc)`` (exponential disk, [assumed])."""
+    ``f_hab · exp(−(r − r_inner)/scale_length_kpc)`` (exponential disk, [assumed]).
+    ``onset``: ``"pfr"`` (default: onset steps drawn from the planet formation rate) or
+    ``"immediate"`` (every habitable cell from t = 0, as in the exact laws of MODEL.md §9)."""
 
     f_hab: float = 1.0
     radial: str = "uniform"
     scale_length_kpc: float = 2.6
+    onset: str = "pfr"
 
     def __post_init__(self):
+        if self.onset not in ONSET_MODES:
+            raise ValueError(f"onset = {self.onset!r}: allowed {ONSET_MODES}")
         if not (0.0 <= self.f_hab <= 1.0):
             raise ValueError(f"f_hab = {self.f_hab}: must lie in [0, 1]")
         if self.radial not in RADIAL_MODES:
@@ -239,15 +245,20 @@ class Galaxy:
 
     def onset_sampler(self):
         """A pure function ``key → t_hab`` (``(n, n)`` int32) drawing each cell's onset step from
-        the PFR by inverse CDF; cells that never become habitable get ``t_now + 1``."""
+        the PFR by inverse CDF (or 0 with ``onset = "immediate"``); cells that never become
+        habitable get ``t_now + 1``."""
         cdf = jnp.asarray(np.cumsum(self.pfr()), jnp.float32)
         p_ever = jnp.asarray(self.p_ever_habitable(), jnp.float32)
         never = self.t_now + 1
         shape = self.geometry.shape
 
+        immediate = self.habitability.onset == "immediate"
+
         def sample(key):
             u_time, u_ever = jax.random.uniform(key, (2,) + shape)
             t_hab = jnp.minimum(jnp.searchsorted(cdf, u_time * cdf[-1], side="right"), self.t_now)
+            if immediate:
+                t_hab = jnp.zeros_like(t_hab)
             return jnp.where(u_ever < p_ever, t_hab, never).astype(jnp.int32)
 
         return sample

@@ -57,29 +57,24 @@ def _capacity(mean_max: float) -> int:
     return int(np.ceil(mean_max + 10.0 * np.sqrt(mean_max) + 10.0))
 
 
-def make_hit_fn(resets: Resets, galaxy: Galaxy):
-    """Factory: a pure ``hit_fn(key, t) → (n, n)`` bool mask of cells hit in step ``t``.
-
-    ``t`` may be traced. Inactive cells are never hit."""
+def make_hit_indices(resets: Resets, galaxy: Galaxy):
+    """Factory: a pure ``hit_indices(key, t) → (capacity,)`` int32 flat box indices of the
+    cells hit in step ``t`` (correlated events only). Unused entries and footprint cells off
+    the annulus hold the sentinel ``n·n``; a cell may appear more than once (hit twice)."""
+    if not resets.correlated:
+        raise ValueError("make_hit_indices: resets.correlated is False (hits are per-cell coin flips)")
     geo = galaxy.geometry
     n, V0 = geo.n, geo.V0
-    active = jnp.asarray(geo.active)
+    active_flat = jnp.asarray(np.append(geo.active.ravel(), False))
     ratio = jnp.asarray(galaxy.sfr_ratio(), jnp.float32)
     disc = disc_offsets(resets.grb_radius_kpc * geo.cells_per_kpc)
-    m = disc.shape[0] // 2
+    dy, dx = (jnp.asarray(a - disc.shape[0] // 2) for a in np.nonzero(disc))
     lam_sn = resets.sn_rate * V0  # expected SN per step today
     lam_grb = resets.grb_rate * V0 / disc.sum()
     top = float(galaxy.sfr_ratio().max())
-    cap_sn, cap_grb = _capacity(lam_sn * top), _capacity(lam_grb * top)
+    cap_sn = _capacity(lam_sn * top) if lam_sn > 0 else 0
+    cap_grb = _capacity(lam_grb * top) if lam_grb > 0 else 0
     active_index = jnp.asarray(geo.active_index)
-    disc_j = jnp.asarray(disc)
-
-    if not resets.correlated:
-        def independent_hits(key, t):
-            p = -jnp.expm1(-(resets.sn_rate + resets.grb_rate) * ratio[t])
-            return (jax.random.uniform(key, (n, n)) < p) & active
-
-        return independent_hits
 
     def centres(key, lam, cap):
         k_n, k_c = jax.random.split(key)
@@ -87,24 +82,45 @@ def make_hit_fn(resets: Resets, galaxy: Galaxy):
         idx = active_index[jax.random.randint(k_c, (cap,), 0, V0)]
         return idx, jnp.arange(cap) < count
 
-    def hit_fn(key, t):
+    def hit_indices(key, t):
         k_sn, k_grb = jax.random.split(key)
-        hit = jnp.zeros(n * n, bool)
-        if lam_sn > 0:
+        out = []
+        if cap_sn:
             idx, valid = centres(k_sn, lam_sn * ratio[t], cap_sn)
-            hit = hit.at[jnp.where(valid, idx, n * n)].set(True, mode="drop")
-        hit = hit.reshape(n, n)
-        if lam_grb > 0:
+            out.append(jnp.where(valid, idx, n * n))
+        if cap_grb:
             idx, valid = centres(k_grb, lam_grb * ratio[t], cap_grb)
-            padded = jnp.pad(hit, m)
+            y = idx[:, None] // n + dy[None, :]
+            x = idx[:, None] % n + dx[None, :]
+            inside = valid[:, None] & (y >= 0) & (y < n) & (x >= 0) & (x < n)
+            flat = jnp.where(inside, y * n + x, n * n)
+            out.append(jnp.where(active_flat[flat], flat, n * n).ravel())
+        return jnp.concatenate(out) if out else jnp.full((0,), n * n, jnp.int32)
 
-            def paint(e, canvas):
-                y, x = idx[e] // n, idx[e] % n
-                patch = jax.lax.dynamic_slice(canvas, (y, x), disc.shape)
-                return jax.lax.dynamic_update_slice(canvas, patch | (disc_j & valid[e]), (y, x))
+    hit_indices.capacity = cap_sn + cap_grb * int(disc.sum())
+    return hit_indices
 
-            hit = jax.lax.fori_loop(0, cap_grb, paint, padded)[m:m + n, m:m + n]
-        return hit & active
 
-    hit_fn.capacity = (cap_sn, cap_grb)
+def make_hit_fn(resets: Resets, galaxy: Galaxy):
+    """Factory: a pure ``hit_fn(key, t) → (n, n)`` bool mask of cells hit in step ``t``.
+
+    ``t`` may be traced. Inactive cells are never hit."""
+    geo = galaxy.geometry
+    n = geo.n
+    active = jnp.asarray(geo.active)
+    ratio = jnp.asarray(galaxy.sfr_ratio(), jnp.float32)
+
+    if not resets.correlated:
+
+        def independent_hits(key, t):
+            p = -jnp.expm1(-(resets.sn_rate + resets.grb_rate) * ratio[t])
+            return (jax.random.uniform(key, (n, n)) < p) & active
+
+        return independent_hits
+
+    hit_indices = make_hit_indices(resets, galaxy)
+
+    def hit_fn(key, t):
+        return jnp.zeros(n * n, bool).at[hit_indices(key, t)].set(True, mode="drop").reshape(n, n)
+
     return hit_fn

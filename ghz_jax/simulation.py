@@ -22,10 +22,12 @@ from tqdm.auto import tqdm
 from . import tensor as tensor_mod
 from .galaxy import Galaxy
 from .resets import Resets
+from .clock import ClockState, make_clock_model
 from .step import CellState, census, make_model, tc_age
 from .tensor import TransitionTensor
 
 DEFAULT_EPOCHS = tuple(range(9000, 10001, 100))
+KERNELS = {"clock": make_clock_model, "exact": make_model}
 
 
 @dataclass(frozen=True)
@@ -37,6 +39,9 @@ class RunSpec:
     split one ensemble over hosts). ``chunk_steps``: steps per compiled ``scan`` chunk (progress,
     checkpoints and snapshots happen between chunks; the result does not depend on it).
     ``snapshot_epochs``: steps at which the full lattice and TC ages are kept.
+    ``kernel``: ``"clock"`` (default, the fast hazard-clock kernel of :mod:`ghz_jax.clock`)
+    or ``"exact"`` (the reference step of :mod:`ghz_jax.step`); both are exact in
+    distribution but draw different random numbers.
     """
 
     runs: int = 10
@@ -44,8 +49,11 @@ class RunSpec:
     first_run: int = 0
     chunk_steps: int = 500
     snapshot_epochs: tuple[int, ...] = DEFAULT_EPOCHS
+    kernel: str = "clock"
 
     def __post_init__(self):
+        if self.kernel not in KERNELS:
+            raise ValueError(f"run.kernel = {self.kernel!r}: allowed {tuple(KERNELS)}")
         checks = [
             ("runs", self.runs, 1, 100_000),
             ("seed", self.seed, 0, 2**31 - 1),
@@ -169,12 +177,12 @@ def run_keys(spec: RunSpec) -> jax.Array:
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(ids)
 
 
-def make_ensemble_fns(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor):
+def make_ensemble_fns(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor, kernel: str = "clock"):
     """``(init, advance)``: jitted, vmapped over (points, runs).
 
     ``init(keys, tensors) → states``; ``advance(states, keys, tensors, t0, length) →
     (states, census (P, R, length, 4))``; ``length`` is static."""
-    model = make_model(galaxy, resets, tensor)
+    model = KERNELS[kernel](galaxy, resets, tensor)
 
     def init_one(key, tens):
         return model.init_fn(key, tens)
@@ -182,7 +190,7 @@ def make_ensemble_fns(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor):
     def advance_one(state, key, tens, t0, length):
         def body(s, t):
             s = model.step_fn(s, t, key, tens)
-            return s, census(s.lattice)
+            return s, model.census_fn(s)
 
         return jax.lax.scan(body, state, t0 + jnp.arange(length))
 
@@ -239,7 +247,7 @@ def simulate(
     fingerprint = _fingerprint(galaxy, batch, resets, spec, config)
     age_dtype = np.int16 if galaxy.t_now < 2**15 else np.int32
 
-    init, advance = make_ensemble_fns(galaxy, resets, batch)
+    init, advance = make_ensemble_fns(galaxy, resets, batch, spec.kernel)
     keys = run_keys(spec)
     P = n_points(batch)
     T = galaxy.t_now
@@ -260,6 +268,7 @@ def simulate(
         for a, b in chunk_bounds(T, spec.chunk_steps, spec.snapshot_epochs):
             if b <= t_done:
                 continue
+            a = max(a, t_done)  # a checkpoint may sit inside a chunk of another size
             states, c = advance(states, keys, batch, a, b - a)
             cen[:, :, a + 1:b + 1] = np.asarray(c)
             if b in spec.snapshot_epochs:
@@ -296,7 +305,7 @@ def _fingerprint(galaxy, tensor, resets, spec, config) -> str:
             "sfr": galaxy.sfr.value.tolist(), "amr": galaxy.amr.value.tolist(),
             "habitability": repr(galaxy.habitability), "resets": repr(resets),
             "tensor": [t.elements, t.tau_myr, t.dtau_myr, t.reset, t.spread, t.conversion],
-            "runs": spec.runs, "seed": spec.seed, "first_run": spec.first_run,
+            "runs": spec.runs, "seed": spec.seed, "first_run": spec.first_run, "kernel": spec.kernel,
             "epochs": spec.snapshot_epochs, "config": config,
         },
         sort_keys=True,
@@ -327,7 +336,8 @@ def _load_checkpoint(path, fingerprint):
                 "run with the configuration that wrote it"
             )
         t_done = int(f.attrs["t_done"])
-        states = CellState(**{k: jnp.asarray(f[f"state/{k}"][...]) for k in CellState._fields})
+        cls = ClockState if "state/census" in f else CellState
+        states = cls(**{k: jnp.asarray(f[f"state/{k}"][...]) for k in cls._fields})
         part = f["census"][...]
         snaps = {
             int(e): {k: g[k][...] for k in g} for e, g in f.get("snapshots", {}).items()

@@ -27,7 +27,6 @@ from .tensor import N_STATES, TransitionTensor, draw_tau, hazard_from_tau, parse
 
 #: Rows of the slot tables: states 0..3 and the inert value.
 _ROWS = N_STATES + 1
-_OFFSETS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)]
 
 
 class Layout(NamedTuple):
@@ -67,28 +66,45 @@ def layout(tensor: TransitionTensor) -> Layout:
 def perceive(lattice: jax.Array, counted: tuple[int, ...]) -> jax.Array:
     """``(len(counted), n, n)`` uint8 Moore-neighbour counts of each state in ``counted``.
 
-    The box is padded with inert cells, and inert cells never equal a live state, so cells
-    outside the annulus never count as neighbours (MODEL.md §1)."""
-    n_y, n_x = lattice.shape
-    padded = jnp.pad(lattice, 1, constant_values=INERT)
-    out = []
-    for state in counted:
-        eq = (padded == state).astype(jnp.uint8)
-        out.append(sum(eq[1 + dy:1 + dy + n_y, 1 + dx:1 + dx + n_x] for dy, dx in _OFFSETS))
-    return jnp.stack(out) if out else jnp.zeros((0, n_y, n_x), jnp.uint8)
+    Inert cells never equal a live state and the box edge contributes zeros, so cells outside
+    the annulus never count as neighbours (MODEL.md §1). The 3 × 3 box sum is taken
+    separably (rows, then columns) minus the centre, with zero-filled shifts rather than a
+    padded copy (about twice as fast on CPU)."""
+    out = [_box_sum((lattice == state).astype(jnp.uint8)) for state in counted]
+    return jnp.stack(out) if out else jnp.zeros((0,) + lattice.shape, jnp.uint8)
+
+
+def _box_sum(eq):
+    z_col = jnp.zeros((eq.shape[0], 1), eq.dtype)
+    rows = eq + jnp.concatenate([eq[:, 1:], z_col], 1) + jnp.concatenate([z_col, eq[:, :-1]], 1)
+    z_row = jnp.zeros((1, eq.shape[1]), eq.dtype)
+    box = rows + jnp.concatenate([rows[1:], z_row], 0) + jnp.concatenate([z_row, rows[:-1]], 0)
+    return box - eq
 
 
 # ----------------------------------------------------------------------------- update rule
+def slot_multipliers(lattice, counts, source, base: float = 1.0) -> jax.Array:
+    """``(S, n, n)`` float32 multiplier of each slot's per-unit hazard: ``base`` (1) for
+    intrinsic slots, the neighbour count ``n_{k−1}`` for forced ones. ``source``: a static
+    ``(5, S)`` table (0: intrinsic, ``1 + c``: count ``c`` of ``counts``). Built from static
+    selects on the state rather than per-cell gathers, which are slow on CPU."""
+    out = []
+    for col in np.asarray(source).T:
+        m = jnp.full(lattice.shape, base, jnp.float32)
+        for state, c in enumerate(col[:N_STATES]):
+            if c > 0:
+                m = jnp.where(lattice == state, counts[c - 1].astype(jnp.float32), m)
+        out.append(m)
+    return jnp.stack(out)
+
+
 def slot_hazards(lattice, hz, counts, lay: Layout, habitable) -> jax.Array:
     """``(S, n, n)`` per-step hazards of each cell's channels (MODEL.md §3 steps 2–4).
 
     ``hz``: ``(S, n, n)`` per-unit hazards of the current state's slots; ``counts`` from
     :func:`perceive`; ``habitable``: ``(n, n)`` bool, False before a cell's onset (§4)."""
-    state = lattice.astype(jnp.int32)
-    mult = jnp.concatenate([jnp.ones((1,) + lattice.shape, hz.dtype), counts.astype(hz.dtype)])
-    source = jnp.asarray(lay.source)[state]  # (n, n, S)
-    per_unit = jnp.take_along_axis(mult, jnp.moveaxis(source, -1, 0), axis=0)
-    return hz * per_unit * habitable.astype(hz.dtype)
+    mult = slot_multipliers(lattice, counts, lay.source)
+    return hz * mult * habitable.astype(hz.dtype)
 
 
 def sample_exact(u, h):
@@ -111,6 +127,12 @@ def categorical_from_rows(u, rows, index):
     """Draw ``j ~ rows[index]`` with uniforms ``u`` (inverse CDF, last column absorbs rounding)."""
     cum = jnp.cumsum(rows, axis=-1)[index]  # (n, n, m)
     return jnp.sum(cum[..., :-1] <= u[..., None], axis=-1)
+
+
+def reset_rows(tensor: TransitionTensor) -> jax.Array:
+    """``(5, 5)`` response to a hit, ``P[i, :, 5]`` with "stay" filled in; inert stays inert."""
+    rows = jnp.zeros((_ROWS, _ROWS)).at[:N_STATES, :N_STATES].set(tensor.reset_matrix())
+    return rows.at[INERT, INERT].set(1.0)
 
 
 # ----------------------------------------------------------------------------- spreads
@@ -151,13 +173,15 @@ class CellState(NamedTuple):
 
 
 class Model(NamedTuple):
-    """Pure functions of one run (jax-md style).
+    """Pure functions of one run (jax-md style), shared by every kernel.
 
-    ``init_fn(run_key, tensor) → CellState``;
-    ``step_fn(state, t, run_key, tensor) → CellState`` advances from step t to t + 1."""
+    ``init_fn(run_key, tensor) → state``; ``step_fn(state, t, run_key, tensor) → state``
+    advances from step t to t + 1; ``census_fn(state) → (4,)`` int32 ``M_σ``. Every state has
+    ``lattice`` and ``entered`` fields (so :func:`tc_age` applies to all)."""
 
     init_fn: Callable
     step_fn: Callable
+    census_fn: Callable
     layout: Layout
 
 
@@ -207,8 +231,7 @@ def make_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -> Mode
         target = jnp.take_along_axis(jnp.asarray(lay.target)[idx], slot[..., None], -1)[..., 0]
         new = jnp.where(moved, target, idx)
         # A hit applies P[i, :, 5] and nothing else (§3 step 1); u is free to reuse there.
-        rows = jnp.zeros((_ROWS, _ROWS)).at[:N_STATES, :N_STATES].set(tensor.reset_matrix())
-        rows = rows.at[INERT, INERT].set(1.0)
+        rows = reset_rows(tensor)
         hit = hit_fn(jax.random.fold_in(key, 0), t)
         new = jnp.where(hit, categorical_from_rows(u, rows, idx), new).astype(jnp.uint8)
         changed = new != lattice
@@ -219,7 +242,7 @@ def make_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -> Mode
             hz = jnp.where(changed[None], entry_hazards(tensor, lay, new, u_s), hz)
         return CellState(new, hz, entered, state.t_hab)
 
-    return Model(init_fn, step_fn, lay)
+    return Model(init_fn, step_fn, lambda state: census(state.lattice), lay)
 
 
 def census(lattice) -> jax.Array:
@@ -227,6 +250,6 @@ def census(lattice) -> jax.Array:
     return jnp.stack([jnp.sum(lattice == s, dtype=jnp.int32) for s in range(N_STATES)])
 
 
-def tc_age(state: CellState, t) -> jax.Array:
+def tc_age(state, t) -> jax.Array:
     """``(n, n)`` int32 TC age at step ``t`` (steps since entering σ = 3), −1 elsewhere."""
     return jnp.where(state.lattice == 3, t - state.entered, -1)

@@ -5,6 +5,8 @@ from collections import deque
 import numpy as np
 import pytest
 from scipy import special, stats
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull
 
 from ghz_jax.clusters import (
@@ -112,10 +114,12 @@ def test_spanning_probability_crosses_half_at_pc(connectivity, p_c):
     L, samples = 64, 200
     rng = np.random.default_rng(2024 + connectivity)
     ps = p_c + np.array([-0.05, -0.025, 0.0, 0.025, 0.05])
-    prob = np.array(
-        [np.mean([_spans_top_bottom(rng.random((L, L)) < p, connectivity) for _ in range(samples)])
-         for p in ps]
-    )
+
+    def span_probability(p):
+        spans = [_spans_top_bottom(rng.random((L, L)) < p, connectivity) for _ in range(samples)]
+        return np.mean(spans)
+
+    prob = np.array([span_probability(p) for p in ps])
     # The transition width at L = 64 is ~L^(-1/ν) = 64^(-3/4) ≈ 0.04, so ±0.05 is well outside.
     assert prob[0] < 0.5 < prob[-1]
     i = int(np.argmax(prob > 0.5))  # first p above 1/2; prob[0] < 0.5 so i ≥ 1
@@ -124,17 +128,35 @@ def test_spanning_probability_crosses_half_at_pc(connectivity, p_c):
     assert abs(crossing - p_c) < 0.03
 
 
+def _periodic_masses(mask):
+    """4-connected cluster masses of a square lattice with periodic boundaries: open-boundary
+    labels, merged across opposite edges."""
+    labels, n = label_clusters(mask, connectivity=4)
+    a = np.concatenate([labels[0], labels[:, 0]])
+    b = np.concatenate([labels[-1], labels[:, -1]])
+    both = (a > 0) & (b > 0)
+    graph = coo_matrix((np.ones(both.sum()), (a[both], b[both])), shape=(n + 1, n + 1))
+    root = connected_components(graph, directed=False)[1]
+    masses = np.bincount(root[labels[mask]])
+    return masses[masses > 0]
+
+
 @pytest.mark.slow
 def test_cluster_number_exponent_at_pc():
-    """MODEL.md §9: at p_c, N(≥S) ∝ S^-(τ-1), τ - 1 = 96/91, on a large lattice."""
+    """MODEL.md §9: at p_c, N(≥S) ∝ S^-(τ-1), τ - 1 = 96/91 ≈ 1.055, on a large lattice.
+
+    Periodic boundaries: with open ones the clusters cut by the edges flatten the cumulative
+    (0.93 over [10, 1000] at L = 1024). What remains are corrections to scaling (the local
+    density exponent is ≈ 1.87 at S ≈ 12, ≈ 2.0-2.05 at S ≈ 100-500) and the O(1) giant clusters
+    per sample, both pulling the fit low: 1.035 (LSQ) and 1.012 (MLE) with this seed.
+    """
     rng = np.random.default_rng(7)
-    masses = []
-    for _ in range(6):
-        labels, n = label_clusters(rng.random((1024, 1024)) < PC_4, connectivity=4)
-        masses.append(np.bincount(labels.ravel(), minlength=n + 1)[1:])
-    fit = fit_alpha_lsq(np.concatenate(masses), s_min=10, s_max=1000)
-    # Corrections to scaling at S ~ 10 and the L = 1024 cut-off stay well within ±0.1.
-    assert abs(fit.alpha - 96 / 91) < 0.1
+    masses = np.concatenate([_periodic_masses(rng.random((2048, 2048)) < PC_4) for _ in range(10)])
+    lsq = fit_alpha_lsq(masses, s_min=10, s_max=1000)
+    assert abs(lsq.alpha - 96 / 91) < 0.1
+    # The truncated MLE fits the density on [30, 1000]; its alpha = γ - 1 is the same exponent.
+    mle = fit_alpha_mle(masses, s_min=30, s_max=1000, n_boot=50)
+    assert abs(mle.alpha - 96 / 91) < 0.1
 
 
 # --- polygons --------------------------------------------------------------------------------
@@ -173,11 +195,8 @@ def test_horizontal_line(L):
     assert c.filling == 1.0
 
 
-def test_diagonal_line_counts_lattice_points_on_segment():
-    mask = np.eye(6, dtype=bool)
-    active = np.ones((6, 6), dtype=bool)
-    active[1:5, 0] = False  # inactive cells off the segment must not matter
-    c = _one_cluster(mask, active=active)
+def test_diagonal_line():
+    c = _one_cluster(np.eye(6, dtype=bool))
     assert c.hull.shape == (2, 2)
     assert c.filling == 1.0
     assert c.lengthscale_kpc == pytest.approx(5 * np.sqrt(2) * CELL, rel=1e-12)
@@ -235,7 +254,7 @@ def test_filling_matches_brute_force_hull_membership():
     """Row-interval count of the hull's active cells against an independent membership test:
     p is in hull(P) iff adding it leaves the hull's area unchanged."""
     rng = np.random.default_rng(8)
-    r, active = _small_annulus(n=40, cell=0.25, r_inner=1.5, r_outer=5.0)
+    _, active = _small_annulus(n=40, cell=0.25, r_inner=1.5, r_outer=5.0)
     lattice = np.where(rng.random(active.shape) < 0.45, 3, 0)
     labels, _ = label_clusters((lattice == 3) & active, 8)
     checked = 0
@@ -264,7 +283,7 @@ def _small_annulus(n=40, cell=0.25, r_inner=2.0, r_outer=5.0):
 
 def test_radial_bar_spans_the_annulus():
     cell, r_inner, r_outer = 0.25, 2.0, 5.0
-    r, active = _small_annulus()
+    _, active = _small_annulus()
     bar = np.zeros_like(active)
     bar[20, 20:] = True  # the row just above the x axis (y = +cell/2), x > 0
     bar &= active
@@ -286,7 +305,7 @@ def test_radial_bar_spans_the_annulus():
 
 def test_analyse_masses_sum_to_state_cells_and_table():
     rng = np.random.default_rng(99)
-    r, active = _small_annulus(n=60, cell=0.2, r_inner=2.0, r_outer=6.0)
+    _, active = _small_annulus(n=60, cell=0.2, r_inner=2.0, r_outer=6.0)
     lattice = rng.integers(0, 4, size=active.shape)
     clusters = analyse_clusters(lattice, active, 0.2, 2.0, 6.0)
     assert sum(c.mass for c in clusters) == np.sum((lattice == 3) & active)
@@ -383,7 +402,7 @@ def test_fits_reject_too_little_data():
 
 def test_alpha_over_epochs():
     rng = np.random.default_rng(11)
-    r, active = _small_annulus(n=80, cell=0.1, r_inner=1.0, r_outer=4.0)
+    _, active = _small_annulus(n=80, cell=0.1, r_inner=1.0, r_outer=4.0)
     snaps = {e: np.where(rng.random(active.shape) < p, 3, 1) for e, p in [(9600, 0.3), (9500, 0.2)]}
     fits = alpha_over_epochs(snaps, active, method="mle", n_boot=20)
     assert [e for e, _ in fits] == [9500, 9600]

@@ -1,0 +1,142 @@
+"""The ``ghz-jax`` command line (the model: MODEL.md; the configuration: :mod:`ghz_jax.config`).
+
+* ``ghz-jax config`` prints the complete resolved configuration as documented TOML;
+* ``ghz-jax run`` simulates an ensemble and writes one results file (:mod:`ghz_jax.results`);
+* ``ghz-jax plot RESULTS --out DIR`` draws the census and V/V0 figures (MODEL.md §6).
+
+A configuration is layered: the preset (default ``quick``), then ``--config FILE.toml``, then
+each ``--set section.key=value``. Any configuration, input or output problem ends the command
+with exit status 2 and one line on stderr, before anything is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import config as cfgmod
+from . import results
+from .simulation import n_points, simulate
+
+EXIT_ERROR = 2
+EXIT_INTERRUPTED = 130
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ghz-jax",
+        description="Galactic Habitable Zone probabilistic cellular automaton "
+        "(Vukotic & Cirkovic 2012) in JAX.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    layers = argparse.ArgumentParser(add_help=False)
+    layers.add_argument("--preset", choices=list(cfgmod.PRESETS), default=cfgmod.DEFAULT_PRESET,
+                        help="base configuration (default: %(default)s; 'paper' is MODEL.md at "
+                        "the paper's resolution and run count)")
+    layers.add_argument("--config", metavar="FILE.toml",
+                        help="TOML configuration layered over the preset (see `ghz-jax config`)")
+    layers.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override one key, value in TOML syntax (repeatable), e.g. "
+                        "--set run.runs=20 --set run.snapshot_epochs=[9500]")
+
+    p = sub.add_parser("config", parents=[layers], help="print the resolved configuration as TOML",
+                       description="Print the complete resolved configuration as TOML, a comment "
+                       "above every key; save it, edit it and run it with --config.")
+    p.set_defaults(func=_config)
+
+    p = sub.add_parser("run", parents=[layers], help="simulate an ensemble, write a results file",
+                       description="Simulate an ensemble of histories and write one HDF5 results "
+                       "file (census, V/V0, snapshots, configuration, seed, versions).")
+    p.add_argument("--out", metavar="PATH", help="results file (output.path; default ghz_results.h5)")
+    p.add_argument("--checkpoint", metavar="PATH",
+                   help="save the state after every chunk; rerun the same command to resume")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run)
+
+    p = sub.add_parser("plot", help="draw the census and V/V0 figures of a results file",
+                       description="Draw the census and V/V0 figures (PNG and PDF).")
+    p.add_argument("results", metavar="RESULTS", help="results file written by `ghz-jax run`")
+    p.add_argument("--out", required=True, metavar="DIR", help="directory for the figures")
+    p.set_defaults(func=_plot)
+    return parser
+
+
+def _layered(args) -> dict:
+    cfg = cfgmod.preset_config(args.preset)
+    if args.config:
+        cfg = cfgmod.merge(cfg, cfgmod.load_toml(args.config))
+    return cfgmod.apply_overrides(cfg, args.set)
+
+
+def _config(args) -> int:
+    resolved = cfgmod.resolve(_layered(args))
+    source = f"preset {args.preset!r}" + (f", {args.config}" if args.config else "")
+    source += "".join(f", --set {s}" for s in args.set)
+    print(cfgmod.to_toml(resolved.config, header=f"Resolved from: {source}."), end="")
+    return 0
+
+
+def _run(args) -> int:
+    flags = {"path": args.out, "checkpoint": args.checkpoint, "progress": False if args.no_progress else None}
+    cfg = cfgmod.merge(_layered(args), {"output": {k: v for k, v in flags.items() if v is not None}})
+    resolved = cfgmod.resolve(cfg)
+    out, geo = resolved.output, resolved.galaxy.geometry
+    points = n_points(resolved.tensor) or 1
+    print(f"ghz-jax: {points} tensor point(s) x {resolved.spec.runs} runs, {resolved.galaxy.t_now} "
+          f"steps, {geo.n} x {geo.n} lattice (V0 = {geo.V0} cells) -> {out['path']}", file=sys.stderr)
+    checkpoint = Path(out["checkpoint"]) if out["checkpoint"] else None
+    if checkpoint is not None and checkpoint.exists():
+        print(f"ghz-jax: resuming from the checkpoint {checkpoint}", file=sys.stderr)
+    try:
+        ensemble = simulate(
+            resolved.galaxy, resolved.tensor, resolved.resets, resolved.spec,
+            checkpoint=out["checkpoint"], progress=out["progress"],
+            memory_limit_bytes=resolved.memory_limit_bytes, config=resolved.result_config,
+        )
+    except KeyboardInterrupt:
+        if checkpoint is None:
+            hint = "nothing was written; use --checkpoint PATH to make a long run resumable"
+        elif checkpoint.exists():
+            hint = f"the checkpoint {checkpoint} keeps the completed chunks: rerun the same command to resume"
+        else:
+            hint = f"no chunk had completed, so there is no checkpoint {checkpoint} yet"
+        print(f"ghz-jax: interrupted; {hint}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    ensemble.config = resolved.config  # the record keeps the [output] section too
+    results.save(ensemble, out["path"], cfgmod.to_toml(resolved.config))
+    print(f"wrote {out['path']}")
+    for label, v in zip(cfgmod.point_labels(resolved.config, points), ensemble.v_over_v0[:, :, -1]):
+        print(f"final V/V0 (t = {resolved.galaxy.t_now}, {label}): {v.mean():.4g} ± {v.std():.2g} "
+              f"(mean ± std over {v.size} runs)")
+    return 0
+
+
+def _plot(args) -> int:
+    from .plotting import write_figures  # matplotlib is loaded only by the command that draws
+
+    for path in write_figures(results.load(args.results), args.out):
+        print(path)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the ``ghz-jax`` command line; returns the exit status (2: bad input, 130: interrupted)."""
+    parser = _parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, or a usage error argparse has already reported
+        return int(e.code or 0)
+    try:
+        return args.func(args)
+    except (ValueError, MemoryError, OSError) as e:
+        message = "; ".join(ln.strip() for ln in str(e).splitlines() if ln.strip())
+        print(f"ghz-jax: error: {message or type(e).__name__}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print("ghz-jax: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,286 @@
+"""The fast exact kernel: per-cell hazard clocks with random numbers drawn only at events.
+
+Same distribution as the reference step of :mod:`ghz_jax.step` (MODEL.md §3), by the
+standard construction of competing hazards in continuous time with hazards constant within
+each 1-Myr step:
+
+* **Intrinsic clock.** During a sojourn in state ``i`` the intrinsic hazard ``H_i`` of a cell is
+  constant (its timescales are drawn on entry, §2). On entry at time ``t₀`` the kernel draws
+  ``E ~ Exp(1)`` and schedules the event at continuous time
+  ``t_int = max(t₀, t_hab) + E / H_i``, with its target ``j`` chosen ∝ ``h_ij``. The cell
+  leaves in step ``floor(t_int)``; the per-step leaving probability is ``1 − e^{−H_i}`` as in
+  the reference step, and no random number is needed in between.
+* **Forced clock.** The forced hazard ``F(t) = Σ n_{k−1}(t) · h_ijk`` changes with the
+  neighbours, so it is accumulated: ``r ← r − F(t)`` from ``r = Exp(1)``; the clock fires in the
+  step where ``r`` crosses 0, to a forced channel ∝ its hazard in that step.
+* **Both in one step.** The earlier crossing wins (intrinsic at ``t_int − t``, forced at
+  ``r / F``), which is the competing-hazards split ``h_c / H`` of §3.
+* **Resets.** A hit applies ``P[i, :, 5]`` and nothing else (§3 step 1). If the state stays,
+  the step is excluded from the cell's clock time: ``r`` is not decremented and ``t_int``
+  moves one step later (for a habitable cell), which is exact by memorylessness.
+
+Per step the dense work is the Moore count, the forced-hazard update and two comparisons;
+event cells (typically < 1 % of the lattice) are compacted into a fixed-size buffer, processed
+in rounds if there are more, and draw their uniforms from ``fold_in(step_key, cell index)`` so
+that results do not depend on the buffer size or on the order of processing.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from .galaxy import INERT, Galaxy
+from .resets import Resets, make_hit_fn, make_hit_indices
+from .step import Model, categorical_from_rows, layout, perceive, reset_rows, slot_multipliers
+from .tensor import TransitionTensor, draw_tau, hazard_from_tau
+
+N_STATES = 4
+
+
+class ClockState(NamedTuple):
+    """Per-run state of the clock kernel (a pytree).
+
+    ``lattice`` (n, n) uint8; ``t_int`` (n, n) float32 continuous time of the scheduled
+    intrinsic event (inf: none); ``j_int`` (n, n) uint8 its target; ``r_f`` (n, n) float32
+    remaining forced threshold; ``hz_f`` (F, n, n) float32 per-unit hazards of the current
+    state's forced slots (shape (0, n, n) when every state has at most one forced slot: then
+    ``r_f`` is kept in neighbour-steps, ``E / h``, and the hazard is not needed per step);
+    ``entered`` (n, n) int32 step of the last entry; ``t_hab`` (n, n) int32 onset step;
+    ``census`` (4,) int32; ``u_run`` (n_elements,) the per-run spread uniforms (``"run"``)."""
+
+    lattice: jax.Array
+    t_int: jax.Array
+    j_int: jax.Array
+    r_f: jax.Array
+    hz_f: jax.Array
+    entered: jax.Array
+    t_hab: jax.Array
+    census: jax.Array
+    u_run: jax.Array
+
+
+def pack(flags: jax.Array):
+    """Bit-pack flat flags into 32-bit words; returns ``(words, popcounts, cumulative)``."""
+    n = flags.size
+    W = -(-n // 32)
+    bits = jnp.pad(flags.ravel(), (0, W * 32 - n)).reshape(W, 32).astype(jnp.uint32)
+    words = jnp.sum(bits << jnp.arange(32, dtype=jnp.uint32), axis=1, dtype=jnp.uint32)
+    pc = lax.population_count(words).astype(jnp.int32)
+    return words, pc, jnp.cumsum(pc)
+
+
+def select(packed, first, size: int, n: int):
+    """Flat indices of the set flags of rank ``first .. first + size − 1`` (0-based, index
+    order) from :func:`pack`, padded with ``n`` (the number of flags).
+
+    A binary search over the cumulative popcount, then over the bits of one word: far cheaper
+    on CPU than ``jnp.nonzero`` over the whole lattice."""
+    words, pc, cum = packed
+    q = first + jnp.arange(1, size + 1, dtype=jnp.int32)  # 1-based ranks wanted
+    w = jnp.minimum(jnp.searchsorted(cum, q, side="left"), words.size - 1)
+    rank = q - (cum[w] - pc[w])
+    word, pos = words[w], jnp.zeros_like(q)
+    for width in (16, 8, 4, 2, 1):
+        low = lax.population_count(word & jnp.uint32((1 << width) - 1)).astype(jnp.int32)
+        up = rank > low
+        rank = jnp.where(up, rank - low, rank)
+        word = jnp.where(up, word >> width, word)
+        pos = jnp.where(up, pos + width, pos)
+    return jnp.where(q <= cum[-1], w * 32 + pos, n)
+
+
+def event_capacity(V0: int) -> int:
+    """Event-buffer size per round: a deterministic function of the lattice (≈ 0.8 % of the
+    active cells, a power of two ≥ 1024); more events than this take extra rounds."""
+    return int(max(1024, 2 ** int(np.ceil(np.log2(max(V0, 1) / 128)))))
+
+
+def pack_indices(idx: jax.Array, n: int) -> jax.Array:
+    """Bit-packed words (as :func:`pack`) of a list of flat indices (sentinel ``n``: none;
+    duplicates allowed)."""
+    W = -(-n // 32)
+    idx = jnp.sort(idx)
+    first = jnp.concatenate([jnp.ones(1, bool), idx[1:] != idx[:-1]]) & (idx < n)
+    bit = jnp.where(first, jnp.uint32(1) << (idx % 32).astype(jnp.uint32), jnp.uint32(0))
+    return jnp.zeros(W, jnp.uint32).at[idx // 32].add(bit, mode="drop")
+
+
+def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -> Model:
+    """Factory for the hazard-clock kernel; same interface and keys as
+    :func:`ghz_jax.step.make_model` (``init_fn``, ``step_fn``, ``census_fn``)."""
+    lay = layout(tensor)
+    geo = galaxy.geometry
+    n = geo.n
+    N = n * n
+    shape = geo.shape
+    active = jnp.asarray(geo.active)
+    onset = galaxy.onset_sampler()
+    S = lay.n_slots
+    spread = tensor.spread
+    K = event_capacity(geo.V0)
+
+    intrinsic = (lay.source == 0) & (lay.element >= 0)  # (5, S)
+    forced_slots = [np.flatnonzero((lay.source[i] > 0) & (lay.element[i] >= 0)) for i in range(5)]
+    Fn = max([len(f) for f in forced_slots] + [1])
+    # With at most one forced slot per state the threshold is kept in neighbour-steps.
+    scaled = Fn == 1
+    f_slot = np.zeros((5, Fn), np.int32)  # main-layout slot of each forced slot
+    f_ok = np.zeros((5, Fn), bool)
+    for i, fs in enumerate(forced_slots):
+        f_slot[i, : len(fs)], f_ok[i, : len(fs)] = fs, True
+    f_source = np.where(f_ok, np.take_along_axis(lay.source, f_slot, 1), 0)  # as Layout.source
+    gate_onset = bool(f_ok[0].any())  # only σ = 0 cells can be before their onset
+    tables = {
+        "element": jnp.asarray(lay.element), "target": jnp.asarray(lay.target),
+        "intrinsic": jnp.asarray(intrinsic), "f_slot": jnp.asarray(f_slot),
+        "f_ok": jnp.asarray(f_ok), "f_source": jnp.asarray(np.maximum(f_source - 1, 0)),
+    }
+    if resets.correlated:
+        hit_indices, hit_mask = make_hit_indices(resets, galaxy), None
+    else:
+        hit_indices, hit_mask = None, make_hit_fn(resets, galaxy)
+
+    def unit_hazards(tensor, elem, u_cell, u_run):
+        """Per-unit hazards of elements ``elem`` (−1: none → 0) for a new sojourn."""
+        e = jnp.maximum(elem, 0)
+        tau = tensor.tau_myr[e]
+        if spread == "entry":
+            tau = draw_tau(tau, tensor.dtau_myr[e], u_cell)
+        elif spread == "run":
+            tau = draw_tau(tau, tensor.dtau_myr[e], u_run[e])
+        return jnp.where(elem >= 0, hazard_from_tau(tau, tensor.conversion), 0.0)
+
+    def enter(tensor, state, t_start, t_hab, u, u_run):
+        """Clocks of cells entering ``state`` at time ``t_start`` (vectorised over cells).
+
+        ``u``: (..., 3 + S) uniforms: E_int, intrinsic slot, E_f, then one per slot.
+        Returns ``t_int, j_int, r_f, hz_f`` (hz_f: (..., F))."""
+        elem = tables["element"][state]  # (..., S)
+        h = unit_hazards(tensor, elem, u[..., 3:], u_run)
+        h_int = jnp.where(tables["intrinsic"][state], h, 0.0)
+        cum = jnp.cumsum(h_int, axis=-1)
+        H = cum[..., -1]
+        e_int = -jnp.log1p(-u[..., 0])
+        start = jnp.maximum(t_start, t_hab).astype(jnp.float32)
+        t_int = jnp.where(H > 0, start + e_int / jnp.where(H > 0, H, 1.0), jnp.inf)
+        w = jnp.minimum(u[..., 1] * H, jnp.nextafter(H, 0.0))
+        slot = jnp.sum(cum[..., :-1] <= w[..., None], axis=-1)
+        j_int = jnp.take_along_axis(tables["target"][state], slot[..., None], -1)[..., 0]
+        hz_f = jnp.where(
+            tables["f_ok"][state], jnp.take_along_axis(h, tables["f_slot"][state], -1), 0.0
+        )
+        # Strictly positive, so that "r ≤ 0" alone says a clock crossed.
+        r_f = jnp.maximum(-jnp.log1p(-u[..., 2]), jnp.finfo(jnp.float32).tiny)
+        if scaled:
+            r_f = jnp.where(hz_f[..., 0] > 0, r_f / jnp.where(hz_f[..., 0] > 0, hz_f[..., 0], 1.0), jnp.inf)
+        return t_int, j_int.astype(jnp.uint8), r_f, hz_f
+
+    def init_fn(run_key, tensor: TransitionTensor) -> ClockState:
+        k = jax.random.fold_in(run_key, 0)
+        lattice = jnp.where(active, 0, INERT).astype(jnp.uint8)
+        t_hab = onset(jax.random.fold_in(k, 3))
+        u_run = jax.random.uniform(jax.random.fold_in(k, 2), (len(tensor.elements),))
+        u = jax.random.uniform(jax.random.fold_in(k, 1), shape + (3 + S,))
+        t_int, j_int, r_f, hz_f = enter(tensor, lattice.astype(jnp.int32), 0, t_hab, u, u_run)
+        hz_f = jnp.zeros((0,) + shape, jnp.float32) if scaled else jnp.moveaxis(hz_f, -1, 0)
+        counts = jnp.stack([jnp.sum(lattice == s, dtype=jnp.int32) for s in range(N_STATES)])
+        return ClockState(
+            lattice, t_int, j_int, r_f, hz_f, jnp.zeros(shape, jnp.int32), t_hab, counts, u_run
+        )
+
+    def step_fn(st: ClockState, t, run_key, tensor: TransitionTensor) -> ClockState:
+        key = jax.random.fold_in(jax.random.fold_in(run_key, 1), t)
+        counts = perceive(st.lattice, lay.counted)
+        # Dense pass: the forced clocks advance, and cells whose clocks cross are flagged.
+        n_f = slot_multipliers(st.lattice, counts, f_source, base=0.0)  # (F, n, n)
+        F = n_f[0] if scaled else jnp.sum(st.hz_f * n_f, axis=0)
+        if gate_onset:
+            F = jnp.where((st.lattice == 0) & (t < st.t_hab), 0.0, F)
+        r_f = st.r_f - F
+        # Thresholds stay > 0 between events, so r ≤ 0 implies F > 0: one output per fusion
+        # (a second output would recompute the neighbour sums).
+        words = pack((st.t_int < t + 1) | (r_f <= 0))
+        k_hit = jax.random.fold_in(key, 0)
+        if hit_indices is not None:
+            hit_words = pack_indices(hit_indices(k_hit, t), N)
+        else:
+            hit_words = pack(hit_mask(k_hit, t))[0]
+        words = words[0] | hit_words
+        pc = lax.population_count(words).astype(jnp.int32)
+        packed = (words, pc, jnp.cumsum(pc))
+        total = packed[2][-1]
+        k_cells = jax.random.fold_in(key, 1)
+        rows = reset_rows(tensor)
+        counts_flat, t_hab = counts.reshape(len(lay.counted), N), st.t_hab.ravel()
+
+        def process(carry):
+            # Each cell is processed in exactly one round and only its own entries change, so
+            # reading the carried arrays gives start-of-step values (synchronous update);
+            # neighbour counts were taken before any round.
+            rnd, (lat, t_int, j_int, rf, hzf, entered, cen) = carry
+            idx = select(packed, rnd * K, K, N)
+            ok = idx < N
+            i = jnp.minimum(idx, N - 1)
+            s0 = lat[i].astype(jnp.int32)
+            u = jax.vmap(lambda c: jax.random.uniform(jax.random.fold_in(k_cells, c), (4 + S,)))(i)
+            hit = ((hit_words[i // 32] >> (i % 32).astype(jnp.uint32)) & 1) > 0
+            # This step's forced terms of the event cells, from the start-of-step counts.
+            src = tables["f_source"][s0]  # (K, F)
+            n_k = jnp.where(
+                tables["f_ok"][s0], jnp.take_along_axis(counts_flat[:, i].T, src, -1), 0
+            ).astype(jnp.float32)
+            t_hab_c = t_hab[i]
+            if gate_onset:
+                n_k = jnp.where(((s0 == 0) & (t < t_hab_c))[:, None], 0.0, n_k)
+            terms = n_k if scaled else hzf[:, i].T * n_k
+            Fc = terms.sum(-1)
+            t_int_c, r_now = t_int[i], rf[i]
+            r_before = r_now + Fc
+            fire_i = t_int_c < t + 1
+            fire_f = r_now <= 0
+            # The earlier crossing wins: the competing-hazards split h_c / H (§3).
+            phi_i = jnp.where(fire_i, t_int_c - t, jnp.inf)
+            phi_f = jnp.where(fire_f, r_before / jnp.where(Fc > 0, Fc, 1.0), jnp.inf)
+            cum = jnp.cumsum(terms, -1)
+            w = jnp.minimum(u[:, 0] * cum[:, -1], jnp.nextafter(cum[:, -1], 0.0))
+            fs = jnp.sum(cum[:, :-1] <= w[:, None], -1)
+            f_main = jnp.take_along_axis(tables["f_slot"][s0], fs[:, None], -1)[:, 0]
+            f_target = jnp.take_along_axis(tables["target"][s0], f_main[:, None], -1)[:, 0]
+            regular = jnp.where(phi_i <= phi_f, j_int[i].astype(jnp.int32), f_target)
+            new = jnp.where(hit, categorical_from_rows(u[:, 0], rows, s0), regular)
+            changed = ok & (new != s0)
+            t_int_e, j_int_e, r_f_e, hz_f_e = enter(tensor, new, t + 1, t_hab_c, u[:, 1:], st.u_run)
+            # A hit cell that keeps its state has this step excluded from its clocks: the
+            # forced threshold is restored and the intrinsic event (if running) moves one later.
+            skipped = t_int_c + jnp.where(t >= t_hab_c, 1.0, 0.0)
+            to, any_ = jnp.where(changed, idx, N), jnp.where(ok, idx, N)
+            lat = lat.at[to].set(new.astype(jnp.uint8), mode="drop")
+            t_int = t_int.at[any_].set(jnp.where(changed, t_int_e, skipped), mode="drop")
+            j_int = j_int.at[to].set(j_int_e, mode="drop")
+            rf = rf.at[any_].set(jnp.where(changed, r_f_e, r_before), mode="drop")
+            if not scaled:
+                hzf = hzf.at[:, to].set(hz_f_e.T, mode="drop")
+            entered = entered.at[to].set(t + 1, mode="drop")
+            delta = (jax.nn.one_hot(new, N_STATES, dtype=jnp.int32)
+                     - jax.nn.one_hot(s0, N_STATES, dtype=jnp.int32))
+            cen = cen + jnp.sum(jnp.where(changed[:, None], delta, 0), 0)
+            return rnd + 1, (lat, t_int, j_int, rf, hzf, entered, cen)
+
+        flat = (
+            st.lattice.ravel(), st.t_int.ravel(), st.j_int.ravel(), r_f.ravel(),
+            st.hz_f.reshape(st.hz_f.shape[0], N), st.entered.ravel(), st.census,
+        )
+        # Rounds of K events until all are done (one round in the common case).
+        _, out = lax.while_loop(lambda c: c[0] * K < total, process, (jnp.int32(0), flat))
+        lat, t_int, j_int, rf, hzf, entered, cen = out
+        return ClockState(
+            lat.reshape(shape), t_int.reshape(shape), j_int.reshape(shape), rf.reshape(shape),
+            hzf.reshape(st.hz_f.shape), entered.reshape(shape), st.t_hab, cen, st.u_run,
+        )
+
+    return Model(init_fn, step_fn, lambda state: state.census, lay)

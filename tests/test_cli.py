@@ -1,0 +1,210 @@
+"""The ghz-jax command line (ghz_jax.cli): config, run, plot, errors, checkpoints."""
+
+import contextlib
+import io
+import shutil
+import subprocess
+import tomllib
+
+import h5py
+import numpy as np
+import pytest
+
+from ghz_jax import cli, config, results, simulation
+
+SETS = ["grid.cells_per_kpc=2", "time.t_now=50", "run.runs=2", "run.snapshot_epochs=[25,50]",
+        "run.chunk_steps=25"]
+TINY = [a for s in SETS for a in ("--set", s)]
+
+
+def run_cli(capsys, *argv):
+    code = cli.main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """One tiny `ghz-jax run` with a checkpoint, in a fresh working directory, default --out:
+    ``(exit code, working directory, stdout, stderr)``."""
+    cwd = tmp_path_factory.mktemp("run")
+    mp = pytest.MonkeyPatch()
+    mp.chdir(cwd)
+    out, err = io.StringIO(), io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = cli.main(["run", *TINY, "--checkpoint", "ck.h5", "--no-progress"])
+    finally:
+        mp.undo()
+    return code, cwd, out.getvalue(), err.getvalue()
+
+
+# ----------------------------------------------------------------------------- config
+def test_config_prints_toml_that_resolves_to_itself(capsys):
+    code, out, err = run_cli(capsys, "config")
+    assert code == 0 and err == ""
+    assert config.resolve(tomllib.loads(out)).config == config.default_config("quick")
+    keys = [ln for ln in out.splitlines() if ln and not ln.startswith(("#", "["))]
+    lines = out.splitlines()
+    assert all(lines[lines.index(k) - 1].startswith("# ") for k in keys)
+
+
+def test_config_presets_and_overrides(capsys):
+    code, out, _ = run_cli(capsys, "config", "--preset", "paper")
+    cfg = tomllib.loads(out)
+    assert code == 0
+    assert (cfg["grid"]["cells_per_kpc"], cfg["run"]["runs"], cfg["time"]["t_now"]) == (100, 10, 10_000)
+    code, out, _ = run_cli(capsys, "config", "--preset", "paper", "--set", "run.runs=3")
+    assert tomllib.loads(out)["run"]["runs"] == 3
+
+
+def test_config_file_layers_over_the_preset(capsys, tmp_path):
+    path = tmp_path / "my.toml"
+    path.write_text("[run]\nruns = 7\n[tensor.timescales]\nP_034 = [1.1e8, 1e7]\n")
+    code, out, _ = run_cli(capsys, "config", "--config", str(path), "--set", "run.seed=4")
+    cfg = tomllib.loads(out)
+    assert code == 0
+    assert (cfg["run"]["runs"], cfg["run"]["seed"], cfg["grid"]["cells_per_kpc"]) == (7, 4, 10)
+    assert cfg["tensor"]["timescales"]["P_034"] == [1.1e8, 1e7]
+    assert cfg["tensor"]["timescales"]["P_010"] == [1e9, 1e9]
+
+
+def test_console_script_prints_the_config():
+    exe = shutil.which("ghz-jax")
+    if exe is None:
+        pytest.skip("the ghz-jax console script is not installed (pip install -e .)")
+    proc = subprocess.run([exe, "config"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert tomllib.loads(proc.stdout) == config.default_config("quick")
+
+
+# ----------------------------------------------------------------------------- errors
+@pytest.mark.parametrize("bad, key", [
+    ("grid.nope=1", "grid.nope"),
+    ("run.runs=0", "run.runs"),
+    ("grid.cells_per_kpc=-1", "grid.cells_per_kpc"),
+    ("tensor.timescales.P_120=[-1,0]", "tensor.timescales.P_120"),
+    ("tensor.spread=bogus", "tensor.spread"),
+    ("run.snapshot_epochs=[9500]", "run.snapshot_epochs"),
+])
+def test_bad_values_exit_2_with_one_line_and_no_output(capsys, tmp_path, bad, key):
+    out = tmp_path / "r.h5"
+    code, stdout, err = run_cli(capsys, "run", *TINY, "--set", bad, "--out", str(out), "--no-progress")
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("ghz-jax: error: ") and key in err
+    assert "Traceback" not in err and stdout == ""
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("content", [None, "[run\nruns = 2\n", b"\xff\xfe binary"])
+def test_unreadable_config_file_exits_2(capsys, tmp_path, content):
+    path = tmp_path / "c.toml"
+    if isinstance(content, str):
+        path.write_text(content)
+    elif content is not None:
+        path.write_bytes(content)
+    code, _, err = run_cli(capsys, "run", "--config", str(path), "--out", str(tmp_path / "r.h5"))
+    assert code == 2 and err.count("\n") == 1
+    assert f"config file {path}" in err
+    assert not (tmp_path / "r.h5").exists()
+
+
+def test_malformed_csv_exits_2(capsys, tmp_path):
+    csv = tmp_path / "sfr.csv"
+    csv.write_text("# provenance\nage_gyr,sfr\n0,1\n1,2,3\n")
+    code, _, err = run_cli(capsys, "run", *TINY, "--set", f"habitability.sfr_csv={csv}",
+                           "--out", str(tmp_path / "r.h5"))
+    assert code == 2 and err.count("\n") == 1
+    assert "habitability.sfr_csv" in err and "data row 2" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sfr.csv"]
+
+
+def test_plot_of_a_file_that_is_not_results_exits_2(capsys, tmp_path):
+    bad = tmp_path / "x.h5"
+    bad.write_text("nope")
+    code, _, err = run_cli(capsys, "plot", str(bad), "--out", str(tmp_path / "figs"))
+    assert code == 2 and "not a ghz_jax results file" in err and err.count("\n") == 1
+
+
+# ----------------------------------------------------------------------------- run and plot
+def test_run_writes_a_complete_results_file(tiny_run, capsys):
+    code, cwd, _, _ = tiny_run
+    assert code == 0
+    path = cwd / "ghz_results.h5"  # the default output path, in the working directory
+    assert sorted(p.name for p in cwd.iterdir()) == ["ghz_results.h5"]  # checkpoint removed
+    with h5py.File(path, "r") as f:
+        census = f["census"][...]
+        assert census.shape == (1, 2, 51, 4)
+        np.testing.assert_array_equal(census.sum(-1), f.attrs["V0"])
+        assert f.attrs["V0"] == 816
+        cfg = tomllib.loads(f.attrs["config_toml"])
+        assert cfg["time"]["t_now"] == 50 and cfg["output"]["checkpoint"] == "ck.h5"
+        assert f.attrs["seed"] == 0
+        assert "jax" in f.attrs["versions_json"]
+        assert sorted(f["snapshots"]) == ["t25", "t50"]
+    ens = results.load(path)
+    with h5py.File(path, "r") as f:
+        np.testing.assert_array_equal(ens.census, f["census"][...])
+        np.testing.assert_array_equal(ens.snapshots[50]["lattice"], f["snapshots/t50/lattice"][...])
+    assert ens.config == config.resolve(tomllib.loads(ens.metadata["config_toml"])).config
+
+
+def test_run_prints_where_it_wrote_and_a_summary(tiny_run):
+    code, _, stdout, stderr = tiny_run
+    assert code == 0
+    lines = stdout.splitlines()
+    assert lines[0] == "wrote ghz_results.h5"
+    assert lines[1].startswith("final V/V0 (t = 50, fiducial tensor): 0 ± 0 (mean ± std over 2 runs)")
+    assert len(lines) == 2
+    assert "1 tensor point(s) x 2 runs, 50 steps, 40 x 40 lattice (V0 = 816 cells)" in stderr
+
+
+def test_plot_writes_png_and_pdf(tiny_run, capsys, tmp_path):
+    cwd = tiny_run[1]
+    code, stdout, _ = run_cli(capsys, "plot", str(cwd / "ghz_results.h5"), "--out", str(tmp_path / "figs"))
+    assert code == 0
+    names = sorted(p.name for p in (tmp_path / "figs").iterdir())
+    assert names == ["census.pdf", "census.png", "v_over_v0.pdf", "v_over_v0.png"]
+    assert stdout.split() == [str(tmp_path / "figs" / n) for n in
+                              ("census.png", "census.pdf", "v_over_v0.png", "v_over_v0.pdf")]
+    assert (tmp_path / "figs" / "census.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "figs" / "census.pdf").read_bytes()[:4] == b"%PDF"
+
+
+def test_interrupted_sweep_resumes_from_its_checkpoint(tiny_run, capsys, tmp_path, monkeypatch):
+    """Ctrl-C after the first chunk keeps the checkpoint (exit 130, no results file); the same
+    command then resumes and completes, one tensor point per sweep.tau."""
+    argv = ["run", *TINY, "--set", "sweep.elements=['P_010']", "--set", "sweep.tau=[1e9, 1e7]",
+            "--out", str(tmp_path / "sweep.h5"), "--checkpoint", str(tmp_path / "ck.h5"), "--no-progress"]
+    save = simulation._save_checkpoint
+
+    def save_then_interrupt(*args, **kwargs):
+        save(*args, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(simulation, "_save_checkpoint", save_then_interrupt)
+    code, _, err = run_cli(capsys, *argv)
+    assert code == 130
+    assert "interrupted" in err and str(tmp_path / "ck.h5") in err and "resume" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ck.h5"]
+
+    monkeypatch.setattr(simulation, "_save_checkpoint", save)
+    code, stdout, err = run_cli(capsys, *argv)
+    assert code == 0 and f"resuming from the checkpoint {tmp_path / 'ck.h5'}" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.h5"]
+    assert stdout.count("final V/V0") == 2 and "τ(P_010) = 1e+07 yr" in stdout
+    ens = results.load(tmp_path / "sweep.h5")
+    assert ens.census.shape == (2, 2, 51, 4)
+    # Point 0 is the fiducial tensor: with common random numbers it is the tiny run exactly.
+    np.testing.assert_array_equal(ens.census[0], results.load(tiny_run[1] / "ghz_results.h5").census[0])
+    assert ens.census[1, :, -1, 0].sum() < ens.census[0, :, -1, 0].sum()  # faster biogenesis
+
+
+def test_interrupt_without_checkpoint_says_so(capsys, tmp_path, monkeypatch):
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "simulate", interrupted)
+    code, _, err = run_cli(capsys, "run", *TINY, "--out", str(tmp_path / "r.h5"))
+    assert code == 130 and "nothing was written" in err and "--checkpoint" in err
+    assert list(tmp_path.iterdir()) == []
