@@ -2,7 +2,9 @@
 
 * ``ghz-jax config`` prints the complete resolved configuration as documented TOML;
 * ``ghz-jax run`` simulates an ensemble and writes one results file (:mod:`ghz_jax.results`);
-* ``ghz-jax plot RESULTS --out DIR`` draws the census and V/V0 figures (MODEL.md §6).
+* ``ghz-jax plot RESULTS --out DIR`` draws the census and V/V0 figures (MODEL.md §6);
+* ``ghz-jax figures RESULTS --out DIR [--sweep SWEEP] [--sensitivity SENS]`` redraws the
+  paper's figures 3–11 (:mod:`ghz_jax.figures`).
 
 A configuration is layered: the preset (default ``quick``), then ``--config FILE.toml``, then
 each ``--set section.key=value``. Any configuration, input or output problem ends the command
@@ -59,6 +61,20 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("results", metavar="RESULTS", help="results file written by `ghz-jax run`")
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the figures")
     p.set_defaults(func=_plot)
+
+    p = sub.add_parser("figures", help="redraw the paper's figures 3-11 from results files",
+                       description="Redraw the figures of Vukotic & Cirkovic (2012) (PNG and PDF): "
+                       "figures 3-10 from a main results file, figure 11 (and the spanning-vs-tau "
+                       "figure) from a colonization sweep, the P_230 sensitivity figure from its file. "
+                       "See ghz_jax.figures and experiments/reproduce_paper.py.")
+    p.add_argument("results", metavar="RESULTS", help="main results file (one tensor point, snapshots)")
+    p.add_argument("--out", required=True, metavar="DIR", help="directory for the figures")
+    p.add_argument("--sweep", metavar="SWEEP_RESULTS", help="results file of a colonization-timescale sweep")
+    p.add_argument("--sensitivity", metavar="SENS_RESULTS", help="results file of the P_230 x 10^0.5 run")
+    p.add_argument("--epoch", type=int, default=9500,
+                   help="snapshot epoch of figures 4-8, nearest stored one (default: %(default)s)")
+    p.add_argument("--dpi", type=int, default=150, help="PNG resolution (default: %(default)s)")
+    p.set_defaults(func=_figures)
     return parser
 
 
@@ -116,6 +132,17 @@ def _plot(args) -> int:
     from .plotting import write_figures  # matplotlib is loaded only by the command that draws
 
     for path in write_figures(results.load(args.results), args.out):
+        print(path)
+    return 0
+
+
+def _figures(args) -> int:
+    from .figures import write_figures  # matplotlib is loaded only by the command that draws
+
+    main = results.load(args.results)
+    sweep = results.load(args.sweep) if args.sweep else None
+    sens = results.load(args.sensitivity) if args.sensitivity else None
+    for path in write_figures(main, args.out, sweep, sens, epoch=args.epoch, dpi=args.dpi):
         print(path)
     return 0
 

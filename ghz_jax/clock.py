@@ -95,19 +95,10 @@ def select(packed, first, size: int, n: int):
 
 
 def event_capacity(V0: int) -> int:
-    """Event-buffer size per round: a deterministic function of the lattice (≈ 0.8 % of the
-    active cells, a power of two ≥ 1024); more events than this take extra rounds."""
-    return int(max(1024, 2 ** int(np.ceil(np.log2(max(V0, 1) / 128)))))
-
-
-def pack_indices(idx: jax.Array, n: int) -> jax.Array:
-    """Bit-packed words (as :func:`pack`) of a list of flat indices (sentinel ``n``: none;
-    duplicates allowed)."""
-    W = -(-n // 32)
-    idx = jnp.sort(idx)
-    first = jnp.concatenate([jnp.ones(1, bool), idx[1:] != idx[:-1]]) & (idx < n)
-    bit = jnp.where(first, jnp.uint32(1) << (idx % 32).astype(jnp.uint32), jnp.uint32(0))
-    return jnp.zeros(W, jnp.uint32).at[idx // 32].add(bit, mode="drop")
+    """Buffer size of one round of event cells: a deterministic function of the lattice
+    (≈ 0.2 % of the active cells, a power of two ≥ 512). A round costs in proportion to its
+    buffer, so it is sized for a typical step; busier steps take extra rounds."""
+    return int(max(512, 2 ** int(np.ceil(np.log2(max(V0, 1) / 512)))))
 
 
 def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -> Model:
@@ -123,6 +114,7 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
     S = lay.n_slots
     spread = tensor.spread
     K = event_capacity(geo.V0)
+    K_f = max(128, K // 4)  # forcing cells per round (each touches 8 neighbours)
 
     intrinsic = (lay.source == 0) & (lay.element >= 0)  # (5, S)
     forced_slots = [np.flatnonzero((lay.source[i] > 0) & (lay.element[i] >= 0)) for i in range(5)]
@@ -193,30 +185,78 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
             lattice, t_int, j_int, r_f, hz_f, jnp.zeros(shape, jnp.int32), t_hab, counts, u_run
         )
 
+    # Fast path: forcing only by neighbours in one state (the paper's colonization by TCs)
+    # and at most one forced slot per state. Then the forced clocks are advanced around the
+    # (few) forcing cells only, and counts are kept in the low bits of a per-cell flag byte.
+    sparse_forced = scaled and len(lay.counted) == 1
+    has_forced = jnp.asarray(f_ok[:, 0])
+    dy, dx = (jnp.asarray(v) for v in np.array(
+        [(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1) if (a, b) != (0, 0)]).T)
+
+    def neighbours(idx):
+        """(K,) flat indices (sentinel N) → (8K,) their Moore neighbours in the box."""
+        y, x = idx[:, None] // n + dy, idx[:, None] % n + dx
+        inside = (idx < N)[:, None] & (y >= 0) & (y < n) & (x >= 0) & (x < n)
+        return jnp.where(inside, y * n + x, N).ravel()
+
+    def gated(F, lat, t_hab, t):
+        return jnp.where((lat == 0) & (t < t_hab), 0.0, F) if gate_onset else F
+
+    def forced_dense(lat, rf, hzf, t_hab, t):
+        """Every cell: counts (C, N) uint8, thresholds after this step's forced hazard."""
+        counts = perceive(lat.reshape(shape), lay.counted).reshape(-1, N)
+        n_f = slot_multipliers(lat, counts, f_source, base=0.0)  # (F, N)
+        F = gated(n_f[0] if scaled else jnp.sum(hzf * n_f, axis=0), lat, t_hab, t)
+        return counts, rf - F
+
+    def forced_sparse(lat, rf, t_hab, t):
+        """Only the neighbours of forcing cells: ``aux`` gets each cell's count (bits 0–3), the
+        crossed flag (bit 7) and, during the update, a done flag (bit 5) so that a cell next to
+        forcing cells of two rounds is advanced once."""
+        src = pack(lat == lay.counted[0])
+        rounds = (src[2][-1] + K_f - 1) // K_f
+
+        def add(r, aux):
+            return aux.at[neighbours(select(src, r * K_f, K_f, N))].add(jnp.uint8(1), mode="drop")
+
+        def advance(r, carry):
+            rf, aux = carry
+            nb = neighbours(select(src, r * K_f, K_f, N))
+            c = jnp.minimum(nb, N - 1)
+            a, s_c = aux[c], lat[c].astype(jnp.int32)
+            to = jnp.where((nb < N) & ((a & 32) == 0), nb, N)
+            F = gated(jnp.where(has_forced[s_c], a & 15, 0).astype(jnp.float32), s_c, t_hab[c], t)
+            r_new = rf[c] - F
+            flag = a | 32 | jnp.where(r_new <= 0, 128, 0).astype(jnp.uint8)
+            return rf.at[to].set(r_new, mode="drop"), aux.at[to].set(flag, mode="drop")
+
+        aux = lax.fori_loop(0, rounds, add, jnp.zeros(N, jnp.uint8))
+        return lax.fori_loop(0, rounds, advance, (rf, aux))
+
     def step_fn(st: ClockState, t, run_key, tensor: TransitionTensor) -> ClockState:
         key = jax.random.fold_in(jax.random.fold_in(run_key, 1), t)
-        counts = perceive(st.lattice, lay.counted)
-        # Dense pass: the forced clocks advance, and cells whose clocks cross are flagged.
-        n_f = slot_multipliers(st.lattice, counts, f_source, base=0.0)  # (F, n, n)
-        F = n_f[0] if scaled else jnp.sum(st.hz_f * n_f, axis=0)
-        if gate_onset:
-            F = jnp.where((st.lattice == 0) & (t < st.t_hab), 0.0, F)
-        r_f = st.r_f - F
-        # Thresholds stay > 0 between events, so r ≤ 0 implies F > 0: one output per fusion
-        # (a second output would recompute the neighbour sums).
-        words = pack((st.t_int < t + 1) | (r_f <= 0))
+        lat0, t_hab = st.lattice.ravel(), st.t_hab.ravel()
+        hzf0 = st.hz_f.reshape(st.hz_f.shape[0], N)
+        # aux per cell: bit 7 forced clock crossed, bit 6 hit, bits 0–3 forcing-neighbour count
+        # (fast path). Thresholds stay > 0 between events, so a crossing implies F > 0.
+        if sparse_forced:
+            # Cost grows with the number of forcing cells, not the lattice. (A lax.cond to a
+            # dense update at high occupancy made every step 3x slower: it copies r_f.)
+            r_f, aux = forced_sparse(lat0, st.r_f.ravel(), t_hab, t)
+            counts = None
+        else:
+            counts, r_f = forced_dense(lat0, st.r_f.ravel(), hzf0, t_hab, t)
+            aux = jnp.where(r_f <= 0, 128, 0).astype(jnp.uint8)
         k_hit = jax.random.fold_in(key, 0)
         if hit_indices is not None:
-            hit_words = pack_indices(hit_indices(k_hit, t), N)
+            hi = hit_indices(k_hit, t)
+            aux = aux.at[hi].set(aux.at[hi].get(mode="fill", fill_value=0) | 64, mode="drop")
         else:
-            hit_words = pack(hit_mask(k_hit, t))[0]
-        words = words[0] | hit_words
-        pc = lax.population_count(words).astype(jnp.int32)
-        packed = (words, pc, jnp.cumsum(pc))
+            aux = aux | jnp.where(hit_mask(k_hit, t).ravel(), 64, 0).astype(jnp.uint8)
+        packed = pack((st.t_int.ravel() < t + 1) | (aux >= 64))
         total = packed[2][-1]
         k_cells = jax.random.fold_in(key, 1)
         rows = reset_rows(tensor)
-        counts_flat, t_hab = counts.reshape(len(lay.counted), N), st.t_hab.ravel()
 
         def process(carry):
             # Each cell is processed in exactly one round and only its own entries change, so
@@ -228,11 +268,13 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
             i = jnp.minimum(idx, N - 1)
             s0 = lat[i].astype(jnp.int32)
             u = jax.vmap(lambda c: jax.random.uniform(jax.random.fold_in(k_cells, c), (4 + S,)))(i)
-            hit = ((hit_words[i // 32] >> (i % 32).astype(jnp.uint32)) & 1) > 0
+            a = aux[i]
+            hit = (a & 64) > 0
             # This step's forced terms of the event cells, from the start-of-step counts.
+            per_state = (a & 15)[:, None] if counts is None else counts[:, i].T  # (K, C)
             src = tables["f_source"][s0]  # (K, F)
             n_k = jnp.where(
-                tables["f_ok"][s0], jnp.take_along_axis(counts_flat[:, i].T, src, -1), 0
+                tables["f_ok"][s0], jnp.take_along_axis(per_state, src, -1), 0
             ).astype(jnp.float32)
             t_hab_c = t_hab[i]
             if gate_onset:
@@ -242,7 +284,7 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
             t_int_c, r_now = t_int[i], rf[i]
             r_before = r_now + Fc
             fire_i = t_int_c < t + 1
-            fire_f = r_now <= 0
+            fire_f = (a & 128) > 0
             # The earlier crossing wins: the competing-hazards split h_c / H (§3).
             phi_i = jnp.where(fire_i, t_int_c - t, jnp.inf)
             phi_f = jnp.where(fire_f, r_before / jnp.where(Fc > 0, Fc, 1.0), jnp.inf)
@@ -271,10 +313,7 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
             cen = cen + jnp.sum(jnp.where(changed[:, None], delta, 0), 0)
             return rnd + 1, (lat, t_int, j_int, rf, hzf, entered, cen)
 
-        flat = (
-            st.lattice.ravel(), st.t_int.ravel(), st.j_int.ravel(), r_f.ravel(),
-            st.hz_f.reshape(st.hz_f.shape[0], N), st.entered.ravel(), st.census,
-        )
+        flat = (lat0, st.t_int.ravel(), st.j_int.ravel(), r_f, hzf0, st.entered.ravel(), st.census)
         # Rounds of K events until all are done (one round in the common case).
         _, out = lax.while_loop(lambda c: c[0] * K < total, process, (jnp.int32(0), flat))
         lat, t_int, j_int, rf, hzf, entered, cen = out

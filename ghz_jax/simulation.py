@@ -8,6 +8,7 @@ snapshots only at requested epochs). The result's census has shape
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from dataclasses import dataclass, field
@@ -128,9 +129,13 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec) -> 
     box = galaxy.geometry.n ** 2
     S = layout(tensor).n_slots
     P, R = n_points(tensor) or 1, spec.runs
-    per_cell = 1 + 4 + 4 + (4 * S if tensor.spread == "entry" else 0)
-    # Step temporaries: uniforms, hazards, cumulative hazards, counts (upper bound, unfused).
-    temp_cell = 4 * (1 + S) + 8 * S + 16
+    if spec.kernel == "clock":
+        # lattice, t_int, j_int, r_f, (hz_f), entered, t_hab; temporaries: flags, packed words.
+        per_cell, temp_cell = 1 + 4 + 1 + 4 + 4 + 4 + 4, 8
+    else:
+        per_cell = 1 + 4 + 4 + (4 * S if tensor.spread == "entry" else 0)
+        # Step temporaries: uniforms, hazards, cumulative hazards, counts (unfused bound).
+        temp_cell = 4 * (1 + S) + 8 * S + 16
     age_bytes = 2 if galaxy.t_now < 2**15 else 4
     parts = {
         "state": P * R * box * per_cell * 2,  # input and output of a chunk
@@ -181,8 +186,18 @@ def make_ensemble_fns(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor, 
     """``(init, advance)``: jitted, vmapped over (points, runs).
 
     ``init(keys, tensors) → states``; ``advance(states, keys, tensors, t0, length) →
-    (states, census (P, R, length, 4))``; ``length`` is static."""
-    model = KERNELS[kernel](galaxy, resets, tensor)
+    (states, census (P, R, length, 4))``; ``length`` is static. Cached on the setting and the
+    tensor's static structure, so repeated ensembles reuse their compiled code."""
+    return _ensemble_fns(galaxy, resets, tensor.elements, tensor.spread, tensor.conversion, kernel)
+
+
+@functools.lru_cache(maxsize=16)
+def _ensemble_fns(galaxy, resets, elements, spread, conversion, kernel):
+    template = TransitionTensor(
+        elements, jnp.ones(len(elements)), jnp.zeros(len(elements)), jnp.zeros((4, 4)),
+        spread, conversion,
+    )
+    model = KERNELS[kernel](galaxy, resets, template)
 
     def init_one(key, tens):
         return model.init_fn(key, tens)

@@ -74,6 +74,14 @@ def perceive(lattice: jax.Array, counted: tuple[int, ...]) -> jax.Array:
     return jnp.stack(out) if out else jnp.zeros((0,) + lattice.shape, jnp.uint8)
 
 
+def perceive_onehot(onehot: jax.Array, counted: tuple[int, ...]) -> jax.Array:
+    """``(len(counted), n, n)`` float neighbour counts from a one-hot (or relaxed) lattice
+    ``onehot`` of shape ``(4, n, n)``, zero on inert cells: :func:`perceive` by the same box
+    sum, differentiable, for the relaxed sampler of :mod:`ghz_jax.relaxed`."""
+    out = [_box_sum(onehot[state]) for state in counted]
+    return jnp.stack(out) if out else jnp.zeros((0,) + onehot.shape[1:], onehot.dtype)
+
+
 def _box_sum(eq):
     z_col = jnp.zeros((eq.shape[0], 1), eq.dtype)
     rows = eq + jnp.concatenate([eq[:, 1:], z_col], 1) + jnp.concatenate([z_col, eq[:, :-1]], 1)
@@ -104,7 +112,8 @@ def slot_hazards(lattice, hz, counts, lay: Layout, habitable) -> jax.Array:
     ``hz``: ``(S, n, n)`` per-unit hazards of the current state's slots; ``counts`` from
     :func:`perceive`; ``habitable``: ``(n, n)`` bool, False before a cell's onset (§4)."""
     mult = slot_multipliers(lattice, counts, lay.source)
-    return hz * mult * habitable.astype(hz.dtype)
+    # where, not a product: a certain transition has hz = inf, and inf * 0 would be NaN.
+    return jnp.where((mult > 0) & habitable, hz * mult, 0.0)
 
 
 def sample_exact(u, h):
