@@ -175,6 +175,26 @@ def chunk_bounds(t_now: int, chunk: int, epochs) -> list[tuple[int, int]]:
     return list(zip(cuts[:-1], cuts[1:]))
 
 
+def run_sharding(runs: int):
+    """Sharding of the Monte Carlo run axis over the local devices, or ``None`` on one device.
+
+    Uses the largest device count that divides ``runs``. Runs never interact, so the
+    result is the same on any number of devices (tested with 4 forced host devices).
+    Returns ``shard(ndim, axis)`` giving a ``NamedSharding`` that splits ``axis``."""
+    devices = jax.local_devices()
+    d = max(k for k in range(1, len(devices) + 1) if runs % k == 0)
+    if d == 1:
+        return None
+    mesh = jax.sharding.Mesh(np.array(devices[:d]), ("runs",))
+
+    def shard(ndim: int, axis: int):
+        spec = [None] * ndim
+        spec[axis] = "runs"
+        return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(*spec))
+
+    return shard
+
+
 def run_keys(spec: RunSpec) -> jax.Array:
     """``(runs, 2)`` per-run keys ``fold_in(PRNGKey(seed), first_run + r)``."""
     base = jax.random.PRNGKey(spec.seed)
@@ -264,6 +284,9 @@ def simulate(
 
     init, advance = make_ensemble_fns(galaxy, resets, batch, spec.kernel)
     keys = run_keys(spec)
+    shard = run_sharding(spec.runs)
+    if shard is not None:
+        keys = jax.device_put(keys, shard(keys.ndim, axis=0))
     P = n_points(batch)
     T = galaxy.t_now
     cen = np.zeros((P, spec.runs, T + 1, 4), np.int32)
@@ -274,6 +297,10 @@ def simulate(
         states, t_done, cen, snaps = _load_checkpoint(checkpoint, fingerprint)
     else:
         states = init(keys, batch)
+    if shard is not None:
+        # Every leaf is (points, runs, ...): split the run axis.
+        states = jax.tree.map(lambda x: jax.device_put(x, shard(x.ndim, axis=1)), states)
+    if t_done == 0:
         cen[:, :, 0] = np.asarray(jax.vmap(jax.vmap(census))(states.lattice))
         if 0 in spec.snapshot_epochs:
             snaps[0] = _snapshot(states, 0, age_dtype)
