@@ -2,6 +2,8 @@
 
 * ``ghz-jax config`` prints the complete resolved configuration as documented TOML;
 * ``ghz-jax run`` simulates an ensemble and writes one results file (:mod:`ghz_jax.results`);
+* ``ghz-jax run --distributed`` runs one host's block of a multi-host ensemble, and
+  ``ghz-jax merge PARTS --out PATH`` joins the parts;
 * ``ghz-jax plot RESULTS --out DIR`` draws the census and V/V0 figures (MODEL.md §6);
 * ``ghz-jax figures RESULTS --out DIR [--sweep SWEEP] [--sensitivity SENS]`` redraws the
   paper's figures 3–11 (:mod:`ghz_jax.figures`).
@@ -14,12 +16,13 @@ with exit status 2 and one line on stderr, before anything is written.
 from __future__ import annotations
 
 import argparse
+import copy
 import sys
 from pathlib import Path
 
 from . import config as cfgmod
 from . import results
-from .simulation import n_points, simulate
+from .simulation import n_points, process_share, simulate
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
@@ -54,7 +57,22 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", metavar="PATH",
                    help="save the state after every chunk; rerun the same command to resume")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--distributed", action="store_true",
+                   help="one process of a multi-host ensemble: jax.distributed.initialize(), then "
+                   "this process runs its block of runs and writes PATH.partIII-of-NNN.h5; join "
+                   "the parts with `ghz-jax merge`")
+    p.add_argument("--coordinator", metavar="HOST:PORT",
+                   help="with --distributed: the coordinator address (default: auto-detected)")
+    p.add_argument("--num-processes", type=int, help="with --distributed: number of processes")
+    p.add_argument("--process-id", type=int, help="with --distributed: this process's index")
     p.set_defaults(func=_run)
+
+    p = sub.add_parser("merge", help="join the results files of a multi-host ensemble",
+                       description="Join results files of disjoint blocks of runs (the parts of a "
+                       "`ghz-jax run --distributed` launch) into one results file.")
+    p.add_argument("parts", nargs="+", metavar="PART")
+    p.add_argument("--out", required=True, metavar="PATH", help="merged results file")
+    p.set_defaults(func=_merge)
 
     p = sub.add_parser("plot", help="draw the census and V/V0 figures of a results file",
                        description="Draw the census and V/V0 figures (PNG and PDF).")
@@ -74,6 +92,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--epoch", type=int, default=9500,
                    help="snapshot epoch of figures 4-8, nearest stored one (default: %(default)s)")
     p.add_argument("--dpi", type=int, default=150, help="PNG resolution (default: %(default)s)")
+    p.add_argument("--n-boot", type=int, default=200,
+                   help="bootstrap resamples of the MLE alpha errors (default: %(default)s)")
     p.set_defaults(func=_figures)
     return parser
 
@@ -96,7 +116,13 @@ def _config(args) -> int:
 def _run(args) -> int:
     flags = {"path": args.out, "checkpoint": args.checkpoint, "progress": False if args.no_progress else None}
     cfg = cfgmod.merge(_layered(args), {"output": {k: v for k, v in flags.items() if v is not None}})
+    if args.distributed:  # before anything touches a JAX backend
+        import jax
+
+        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
     resolved = cfgmod.resolve(cfg)
+    if args.distributed:
+        resolved = _process_share(resolved)
     out, geo = resolved.output, resolved.galaxy.geometry
     points = n_points(resolved.tensor) or 1
     print(f"ghz-jax: {points} tensor point(s) x {resolved.spec.runs} runs, {resolved.galaxy.t_now} "
@@ -128,6 +154,26 @@ def _run(args) -> int:
     return 0
 
 
+def _process_share(resolved):
+    """This process's block of runs and its part file (the runs are independent)."""
+    import jax
+
+    index, count = jax.process_index(), jax.process_count()
+    spec = process_share(resolved.spec, index, count)
+    config = copy.deepcopy(resolved.config)
+    config["run"].update(runs=spec.runs, first_run=spec.first_run)
+    path = Path(resolved.output["path"])
+    config["output"]["path"] = str(path.with_name(f"{path.stem}.part{index:03d}-of-{count:03d}{path.suffix}"))
+    return cfgmod.resolve(config)
+
+
+def _merge(args) -> int:
+    merged = results.merge(args.parts)
+    results.save(merged, args.out, cfgmod.to_toml(merged.config))
+    print(f"wrote {args.out} ({merged.census.shape[1]} runs from {len(args.parts)} parts)")
+    return 0
+
+
 def _plot(args) -> int:
     from .plotting import write_figures  # matplotlib is loaded only by the command that draws
 
@@ -142,7 +188,8 @@ def _figures(args) -> int:
     main = results.load(args.results)
     sweep = results.load(args.sweep) if args.sweep else None
     sens = results.load(args.sensitivity) if args.sensitivity else None
-    for path in write_figures(main, args.out, sweep, sens, epoch=args.epoch, dpi=args.dpi):
+    for path in write_figures(main, args.out, sweep, sens, epoch=args.epoch, dpi=args.dpi,
+                              n_boot=args.n_boot):
         print(path)
     return 0
 

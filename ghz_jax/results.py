@@ -153,3 +153,40 @@ def load(path: str | os.PathLike) -> Ensemble:
             config=json.loads(f.attrs["config_json"]),
             metadata=metadata,
         )
+
+
+def merge(paths) -> Ensemble:
+    """Join results files of disjoint blocks of runs of one ensemble (e.g. one per host of a
+    ``ghz-jax run --distributed`` launch) into one :class:`Ensemble`, runs in order.
+
+    The parts must share every configuration key except ``run.first_run``, ``run.runs`` and
+    ``[output]``, and their runs must be contiguous. Run ``r`` always uses the key
+    ``fold_in(PRNGKey(seed), r)``, so the merged ensemble equals the same runs done at once."""
+    parts = sorted((load(p) for p in paths), key=lambda e: e.config["run"]["first_run"])
+    if not parts:
+        raise ValueError("merge: no results files given")
+
+    def invariant(cfg):
+        cfg = json.loads(json.dumps(cfg))
+        cfg.pop("output", None)
+        cfg["run"].pop("first_run")
+        cfg["run"].pop("runs")
+        cfg["run"].pop("memory_limit_gb", None)
+        return cfg
+
+    expect = parts[0].config["run"]["first_run"]
+    for e, p in zip(parts, paths):
+        if invariant(e.config) != invariant(parts[0].config):
+            raise ValueError(f"merge: {p} was run with a different configuration")
+        if e.config["run"]["first_run"] != expect:
+            raise ValueError(f"merge: runs are not contiguous (expected first_run = {expect})")
+        expect += e.config["run"]["runs"]
+    config = json.loads(json.dumps(parts[0].config))
+    config["run"]["runs"] = expect - config["run"]["first_run"]
+    snapshots = {
+        epoch: {k: np.concatenate([e.snapshots[epoch][k] for e in parts], axis=1) for k in d}
+        for epoch, d in parts[0].snapshots.items()
+    }
+    metadata = dict(parts[0].metadata, runs=config["run"]["runs"], merged_from=[str(p) for p in paths])
+    return Ensemble(np.concatenate([e.census for e in parts], axis=1), snapshots, parts[0].V0,
+                    config, metadata)

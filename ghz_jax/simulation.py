@@ -8,6 +8,7 @@ snapshots only at requested epochs). The result's census has shape
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 import time
@@ -193,6 +194,19 @@ def run_sharding(runs: int):
         return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(*spec))
 
     return shard
+
+
+def process_share(spec: RunSpec, process_index: int, process_count: int) -> RunSpec:
+    """The block of runs of one process of a multi-host ensemble (``jax.distributed``):
+    ``runs / process_count`` consecutive runs starting at ``first_run + index · share``.
+    Runs never interact, so hosts need no collectives; :func:`ghz_jax.results.merge` joins
+    their results files."""
+    if spec.runs % process_count:
+        raise ValueError(
+            f"run.runs = {spec.runs}: must be a multiple of the {process_count} processes"
+        )
+    share = spec.runs // process_count
+    return dataclasses.replace(spec, runs=share, first_run=spec.first_run + process_index * share)
 
 
 def run_keys(spec: RunSpec) -> jax.Array:

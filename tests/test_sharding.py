@@ -50,3 +50,44 @@ def test_results_identical_on_one_and_four_devices(tmp_path, kernel):
     for name in ("census", "lattice", "tc_age"):
         assert np.array_equal(one[name], four[name]), name
     assert one["census"].shape == (2, 4, 81, 4)
+
+
+def _free_port():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_process_distributed_run_merges_to_the_single_process_run(tmp_path):
+    """``ghz-jax run --distributed`` on two local processes (coordinator on loopback), then
+    ``ghz-jax merge``: the same census and snapshots as one process running all the runs."""
+    from ghz_jax.results import load
+
+    common = ["--set", "grid.cells_per_kpc=2", "--set", "time.t_now=40", "--set", "run.runs=4",
+              "--set", "run.snapshot_epochs=[40]", "--no-progress"]
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    cli = [sys.executable, "-m", "ghz_jax.cli", "run"]
+    full = subprocess.run(cli + common + ["--out", str(tmp_path / "full.h5")], env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert full.returncode == 0, full.stderr[-2000:]
+    address = f"127.0.0.1:{_free_port()}"
+    procs = [
+        subprocess.Popen(cli + common + ["--out", str(tmp_path / "mh.h5"), "--distributed",
+                                         "--coordinator", address, "--num-processes", "2",
+                                         "--process-id", str(i)],
+                         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for i in range(2)
+    ]
+    for p in procs:
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err[-2000:]
+    parts = [str(tmp_path / f"mh.part00{i}-of-002.h5") for i in range(2)]
+    merged = subprocess.run([sys.executable, "-m", "ghz_jax.cli", "merge", *parts, "--out",
+                             str(tmp_path / "merged.h5")], env=env, capture_output=True, text=True)
+    assert merged.returncode == 0, merged.stderr
+    a, b = load(tmp_path / "full.h5"), load(tmp_path / "merged.h5")
+    assert np.array_equal(a.census, b.census)
+    assert np.array_equal(a.snapshots[40]["lattice"], b.snapshots[40]["lattice"])
+    assert b.config["run"]["runs"] == 4 and b.config["run"]["first_run"] == 0
