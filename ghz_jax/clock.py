@@ -166,10 +166,13 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
         hz_f = jnp.where(
             tables["f_ok"][state], jnp.take_along_axis(h, tables["f_slot"][state], -1), 0.0
         )
-        # Strictly positive, so that "r ≤ 0" alone says a clock crossed.
-        r_f = jnp.maximum(-jnp.log1p(-u[..., 2]), jnp.finfo(jnp.float32).tiny)
+        # Strictly positive (also for a certain transition, h = inf), so that "r ≤ 0" alone
+        # says a clock crossed.
+        tiny = jnp.finfo(jnp.float32).tiny
+        r_f = jnp.maximum(-jnp.log1p(-u[..., 2]), tiny)
         if scaled:
-            r_f = jnp.where(hz_f[..., 0] > 0, r_f / jnp.where(hz_f[..., 0] > 0, hz_f[..., 0], 1.0), jnp.inf)
+            h_f = hz_f[..., 0]
+            r_f = jnp.where(h_f > 0, jnp.maximum(r_f / jnp.where(h_f > 0, h_f, 1.0), tiny), jnp.inf)
         return t_int, j_int.astype(jnp.uint8), r_f, hz_f
 
     def init_fn(run_key, tensor: TransitionTensor) -> ClockState:
