@@ -87,7 +87,9 @@ def _parser() -> argparse.ArgumentParser:
                        "See ghz_jax.figures and experiments/reproduce_paper.py.")
     p.add_argument("results", metavar="RESULTS", help="main results file (one tensor point, snapshots)")
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the figures")
-    p.add_argument("--sweep", metavar="SWEEP_RESULTS", help="results file of a colonization-timescale sweep")
+    p.add_argument("--sweep", metavar="SWEEP_RESULTS", action="append", default=[],
+                   help="results file of a colonization-timescale sweep (repeatable: batches of one "
+                   "sweep are merged)")
     p.add_argument("--sensitivity", metavar="SENS_RESULTS", help="results file of the P_230 x 10^0.5 run")
     p.add_argument("--epoch", type=int, default=9500,
                    help="snapshot epoch of figures 4-8, nearest stored one (default: %(default)s)")
@@ -183,10 +185,10 @@ def _plot(args) -> int:
 
 
 def _figures(args) -> int:
-    from .figures import write_figures  # matplotlib is loaded only by the command that draws
+    from .figures import merge_sweeps, write_figures  # matplotlib is loaded only here
 
     main = results.load(args.results)
-    sweep = results.load(args.sweep) if args.sweep else None
+    sweep = merge_sweeps([results.load(p) for p in args.sweep]) if args.sweep else None
     sens = results.load(args.sensitivity) if args.sensitivity else None
     for path in write_figures(main, args.out, sweep, sens, epoch=args.epoch, dpi=args.dpi,
                               n_boot=args.n_boot):

@@ -114,7 +114,7 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
     S = lay.n_slots
     spread = tensor.spread
     K = event_capacity(geo.V0)
-    K_f = max(128, K // 4)  # forcing cells per round (each touches 8 neighbours)
+    K_f = 2 * K  # forcing cells per round: TCs number up to a few % of the cells late on
 
     intrinsic = (lay.source == 0) & (lay.element >= 0)  # (5, S)
     forced_slots = [np.flatnonzero((lay.source[i] > 0) & (lay.element[i] >= 0)) for i in range(5)]
@@ -183,7 +183,8 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
         u = jax.random.uniform(jax.random.fold_in(k, 1), shape + (3 + S,))
         t_int, j_int, r_f, hz_f = enter(tensor, lattice.astype(jnp.int32), 0, t_hab, u, u_run)
         hz_f = jnp.zeros((0,) + shape, jnp.float32) if scaled else jnp.moveaxis(hz_f, -1, 0)
-        counts = jnp.stack([jnp.sum(lattice == s, dtype=jnp.int32) for s in range(N_STATES)])
+        # Known without counting (counting a constant lattice makes XLA constant-fold it slowly).
+        counts = jnp.array([geo.V0, 0, 0, 0], jnp.int32)
         return ClockState(
             lattice, t_int, j_int, r_f, hz_f, jnp.zeros(shape, jnp.int32), t_hab, counts, u_run
         )
@@ -212,117 +213,139 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
         F = gated(n_f[0] if scaled else jnp.sum(hzf * n_f, axis=0), lat, t_hab, t)
         return counts, rf - F
 
-    def forced_sparse(lat, rf, t_hab, t):
-        """Only the neighbours of forcing cells: ``aux`` gets each cell's count (bits 0–3), the
-        crossed flag (bit 7) and, during the update, a done flag (bit 5) so that a cell next to
-        forcing cells of two rounds is advanced once."""
-        src = pack(lat == lay.counted[0])
-        rounds = (src[2][-1] + K_f - 1) // K_f
+    # The sparse forced update and the event processing are loops over rounds of a fixed
+    # buffer. They are written per run and vmapped *inside* a loop whose trip count is the
+    # largest over the batch: a while loop under vmap would instead select over every carried
+    # lattice-sized array at every round (measured 20x slower with 4 runs).
+    def add_counts(r, src, aux):
+        """Round r of forcing cells: add 1 to the count of each of their neighbours."""
+        return aux.at[neighbours(select(src, r * K_f, K_f, N))].add(jnp.uint8(1), mode="drop")
 
-        def add(r, aux):
-            return aux.at[neighbours(select(src, r * K_f, K_f, N))].add(jnp.uint8(1), mode="drop")
+    def advance_forced(r, src, lat, rf, aux, t_hab, t):
+        """Round r: advance the forced clocks of the forcing cells' neighbours. ``aux`` gets the
+        crossed flag (bit 7) and a done flag (bit 5) so that a cell next to forcing cells of
+        two rounds is advanced once."""
+        nb = neighbours(select(src, r * K_f, K_f, N))
+        c = jnp.minimum(nb, N - 1)
+        a, s_c = aux[c], lat[c].astype(jnp.int32)
+        to = jnp.where((nb < N) & ((a & 32) == 0), nb, N)
+        F = gated(jnp.where(has_forced[s_c], a & 15, 0).astype(jnp.float32), s_c, t_hab[c], t)
+        r_new = rf[c] - F
+        flag = a | 32 | jnp.where(r_new <= 0, 128, 0).astype(jnp.uint8)
+        return rf.at[to].set(r_new, mode="drop"), aux.at[to].set(flag, mode="drop")
 
-        def advance(r, carry):
-            rf, aux = carry
-            nb = neighbours(select(src, r * K_f, K_f, N))
-            c = jnp.minimum(nb, N - 1)
-            a, s_c = aux[c], lat[c].astype(jnp.int32)
-            to = jnp.where((nb < N) & ((a & 32) == 0), nb, N)
-            F = gated(jnp.where(has_forced[s_c], a & 15, 0).astype(jnp.float32), s_c, t_hab[c], t)
-            r_new = rf[c] - F
-            flag = a | 32 | jnp.where(r_new <= 0, 128, 0).astype(jnp.uint8)
-            return rf.at[to].set(r_new, mode="drop"), aux.at[to].set(flag, mode="drop")
-
-        aux = lax.fori_loop(0, rounds, add, jnp.zeros(N, jnp.uint8))
-        return lax.fori_loop(0, rounds, advance, (rf, aux))
-
-    def step_fn(st: ClockState, t, run_key, tensor: TransitionTensor) -> ClockState:
-        key = jax.random.fold_in(jax.random.fold_in(run_key, 1), t)
-        lat0, t_hab = st.lattice.ravel(), st.t_hab.ravel()
-        hzf0 = st.hz_f.reshape(st.hz_f.shape[0], N)
-        # aux per cell: bit 7 forced clock crossed, bit 6 hit, bits 0–3 forcing-neighbour count
-        # (fast path). Thresholds stay > 0 between events, so a crossing implies F > 0.
-        if sparse_forced:
-            # Cost grows with the number of forcing cells, not the lattice. (A lax.cond to a
-            # dense update at high occupancy made every step 3x slower: it copies r_f.)
-            r_f, aux = forced_sparse(lat0, st.r_f.ravel(), t_hab, t)
-            counts = None
-        else:
-            counts, r_f = forced_dense(lat0, st.r_f.ravel(), hzf0, t_hab, t)
-            aux = jnp.where(r_f <= 0, 128, 0).astype(jnp.uint8)
+    def flag_events(key, st, aux, t):
+        """Add this step's reset hits to ``aux`` (bit 6) and pack every cell with an event."""
         k_hit = jax.random.fold_in(key, 0)
         if hit_indices is not None:
             hi = hit_indices(k_hit, t)
             aux = aux.at[hi].set(aux.at[hi].get(mode="fill", fill_value=0) | 64, mode="drop")
         else:
             aux = aux | jnp.where(hit_mask(k_hit, t).ravel(), 64, 0).astype(jnp.uint8)
-        packed = pack((st.t_int.ravel() < t + 1) | (aux >= 64))
-        total = packed[2][-1]
+        return aux, pack((st.t_int.ravel() < t + 1) | (aux >= 64))
+
+    def process(rnd, flat, packed, aux, counts, key, st, tensor, t):
+        """Round ``rnd`` of event cells of one run: apply each one's transition and redraw the
+        clocks of cells that entered a new state. Each cell is processed in exactly one round and only its own entries
+        change, so reading the carried arrays gives start-of-step values (synchronous update);
+        neighbour counts were taken before any round."""
+        lat, t_int, j_int, rf, hzf, entered, cen = flat
+        idx = select(packed, rnd * K, K, N)
+        ok = idx < N
+        i = jnp.minimum(idx, N - 1)
+        s0 = lat[i].astype(jnp.int32)
         k_cells = jax.random.fold_in(key, 1)
-        rows = reset_rows(tensor)
+        u = jax.vmap(lambda c: jax.random.uniform(jax.random.fold_in(k_cells, c), (4 + S,)))(i)
+        a = aux[i]
+        hit = (a & 64) > 0
+        # This step's forced terms of the event cells, from the start-of-step counts.
+        per_state = (a & 15)[:, None] if counts is None else counts[:, i].T  # (K, C)
+        src = tables["f_source"][s0]  # (K, F)
+        n_k = jnp.where(
+            tables["f_ok"][s0], jnp.take_along_axis(per_state, src, -1), 0
+        ).astype(jnp.float32)
+        t_hab_c = st.t_hab.ravel()[i]
+        if gate_onset:
+            n_k = jnp.where(((s0 == 0) & (t < t_hab_c))[:, None], 0.0, n_k)
+        terms = n_k if scaled else hzf[:, i].T * n_k
+        Fc = terms.sum(-1)
+        t_int_c, r_now = t_int[i], rf[i]
+        r_before = r_now + Fc
+        fire_i = t_int_c < t + 1
+        fire_f = (a & 128) > 0
+        # The earlier crossing wins: the competing-hazards split h_c / H (§3).
+        phi_i = jnp.where(fire_i, t_int_c - t, jnp.inf)
+        phi_f = jnp.where(fire_f, r_before / jnp.where(Fc > 0, Fc, 1.0), jnp.inf)
+        cum = jnp.cumsum(terms, -1)
+        w = jnp.minimum(u[:, 0] * cum[:, -1], jnp.nextafter(cum[:, -1], 0.0))
+        fs = jnp.sum(cum[:, :-1] <= w[:, None], -1)
+        f_main = jnp.take_along_axis(tables["f_slot"][s0], fs[:, None], -1)[:, 0]
+        f_target = jnp.take_along_axis(tables["target"][s0], f_main[:, None], -1)[:, 0]
+        regular = jnp.where(phi_i <= phi_f, j_int[i].astype(jnp.int32), f_target)
+        new = jnp.where(hit, categorical_from_rows(u[:, 0], reset_rows(tensor), s0), regular)
+        changed = ok & (new != s0)
+        t_int_e, j_int_e, r_f_e, hz_f_e = enter(tensor, new, t + 1, t_hab_c, u[:, 1:], st.u_run)
+        # A hit cell that keeps its state has this step excluded from its clocks: the
+        # forced threshold is restored and the intrinsic event (if running) moves one later.
+        skipped = t_int_c + jnp.where(t >= t_hab_c, 1.0, 0.0)
+        to, any_ = jnp.where(changed, idx, N), jnp.where(ok, idx, N)
+        delta = (jax.nn.one_hot(new, N_STATES, dtype=jnp.int32)
+                 - jax.nn.one_hot(s0, N_STATES, dtype=jnp.int32))
+        lat = lat.at[to].set(new.astype(jnp.uint8), mode="drop")
+        t_int = t_int.at[any_].set(jnp.where(changed, t_int_e, skipped), mode="drop")
+        j_int = j_int.at[to].set(j_int_e, mode="drop")
+        rf = rf.at[any_].set(jnp.where(changed, r_f_e, r_before), mode="drop")
+        if not scaled:
+            hzf = hzf.at[:, to].set(hz_f_e.T, mode="drop")
+        entered = entered.at[to].set(t + 1, mode="drop")
+        return lat, t_int, j_int, rf, hzf, entered, cen + jnp.sum(jnp.where(changed[:, None], delta, 0), 0)
 
-        def process(carry):
-            # Each cell is processed in exactly one round and only its own entries change, so
-            # reading the carried arrays gives start-of-step values (synchronous update);
-            # neighbour counts were taken before any round.
-            rnd, (lat, t_int, j_int, rf, hzf, entered, cen) = carry
-            idx = select(packed, rnd * K, K, N)
-            ok = idx < N
-            i = jnp.minimum(idx, N - 1)
-            s0 = lat[i].astype(jnp.int32)
-            u = jax.vmap(lambda c: jax.random.uniform(jax.random.fold_in(k_cells, c), (4 + S,)))(i)
-            a = aux[i]
-            hit = (a & 64) > 0
-            # This step's forced terms of the event cells, from the start-of-step counts.
-            per_state = (a & 15)[:, None] if counts is None else counts[:, i].T  # (K, C)
-            src = tables["f_source"][s0]  # (K, F)
-            n_k = jnp.where(
-                tables["f_ok"][s0], jnp.take_along_axis(per_state, src, -1), 0
-            ).astype(jnp.float32)
-            t_hab_c = t_hab[i]
-            if gate_onset:
-                n_k = jnp.where(((s0 == 0) & (t < t_hab_c))[:, None], 0.0, n_k)
-            terms = n_k if scaled else hzf[:, i].T * n_k
-            Fc = terms.sum(-1)
-            t_int_c, r_now = t_int[i], rf[i]
-            r_before = r_now + Fc
-            fire_i = t_int_c < t + 1
-            fire_f = (a & 128) > 0
-            # The earlier crossing wins: the competing-hazards split h_c / H (§3).
-            phi_i = jnp.where(fire_i, t_int_c - t, jnp.inf)
-            phi_f = jnp.where(fire_f, r_before / jnp.where(Fc > 0, Fc, 1.0), jnp.inf)
-            cum = jnp.cumsum(terms, -1)
-            w = jnp.minimum(u[:, 0] * cum[:, -1], jnp.nextafter(cum[:, -1], 0.0))
-            fs = jnp.sum(cum[:, :-1] <= w[:, None], -1)
-            f_main = jnp.take_along_axis(tables["f_slot"][s0], fs[:, None], -1)[:, 0]
-            f_target = jnp.take_along_axis(tables["target"][s0], f_main[:, None], -1)[:, 0]
-            regular = jnp.where(phi_i <= phi_f, j_int[i].astype(jnp.int32), f_target)
-            new = jnp.where(hit, categorical_from_rows(u[:, 0], rows, s0), regular)
-            changed = ok & (new != s0)
-            t_int_e, j_int_e, r_f_e, hz_f_e = enter(tensor, new, t + 1, t_hab_c, u[:, 1:], st.u_run)
-            # A hit cell that keeps its state has this step excluded from its clocks: the
-            # forced threshold is restored and the intrinsic event (if running) moves one later.
-            skipped = t_int_c + jnp.where(t >= t_hab_c, 1.0, 0.0)
-            to, any_ = jnp.where(changed, idx, N), jnp.where(ok, idx, N)
-            lat = lat.at[to].set(new.astype(jnp.uint8), mode="drop")
-            t_int = t_int.at[any_].set(jnp.where(changed, t_int_e, skipped), mode="drop")
-            j_int = j_int.at[to].set(j_int_e, mode="drop")
-            rf = rf.at[any_].set(jnp.where(changed, r_f_e, r_before), mode="drop")
-            if not scaled:
-                hzf = hzf.at[:, to].set(hz_f_e.T, mode="drop")
-            entered = entered.at[to].set(t + 1, mode="drop")
-            delta = (jax.nn.one_hot(new, N_STATES, dtype=jnp.int32)
-                     - jax.nn.one_hot(s0, N_STATES, dtype=jnp.int32))
-            cen = cen + jnp.sum(jnp.where(changed[:, None], delta, 0), 0)
-            return rnd + 1, (lat, t_int, j_int, rf, hzf, entered, cen)
+    def rounds(total, size):
+        return (jnp.max(total) + size - 1) // size
 
-        flat = (lat0, st.t_int.ravel(), st.j_int.ravel(), r_f, hzf0, st.entered.ravel(), st.census)
-        # Rounds of K events until all are done (one round in the common case).
-        _, out = lax.while_loop(lambda c: c[0] * K < total, process, (jnp.int32(0), flat))
-        lat, t_int, j_int, rf, hzf, entered, cen = out
+    def batch_step_fn(st: ClockState, t, run_keys, tensor: TransitionTensor) -> ClockState:
+        """One step for a batch of runs (leading axis of every leaf of ``st``, ``run_keys``
+        and ``tensor``)."""
+        B = run_keys.shape[0]
+        keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, 1), t))(run_keys)
+        lat, t_hab = st.lattice.reshape(B, N), st.t_hab.reshape(B, N)
+        hzf = st.hz_f.reshape(B, st.hz_f.shape[1], N)
+        # aux per cell: bit 7 forced clock crossed, bit 6 hit, bits 0–3 forcing-neighbour count
+        # (fast path). Thresholds stay > 0 between events, so a crossing implies F > 0.
+        if sparse_forced:
+            # Cost grows with the number of forcing cells, not the lattice. (A lax.cond to a
+            # dense update at high occupancy made every step 3x slower: it copies r_f.)
+            src = jax.vmap(pack)(lat == lay.counted[0])
+            n_f = rounds(src[2][:, -1], K_f)
+            aux = lax.fori_loop(0, n_f, lambda r, aux: jax.vmap(add_counts, (None, 0, 0))(r, src, aux),
+                                jnp.zeros((B, N), jnp.uint8))
+            r_f, aux = lax.fori_loop(
+                0, n_f,
+                lambda r, c: jax.vmap(advance_forced, (None, 0, 0, 0, 0, 0, None))(r, src, lat, *c, t_hab, t),
+                (st.r_f.reshape(B, N), aux),
+            )
+            counts = None
+        else:
+            counts, r_f = jax.vmap(forced_dense, (0, 0, 0, 0, None))(lat, st.r_f.reshape(B, N), hzf, t_hab, t)
+            aux = jnp.where(r_f <= 0, 128, 0).astype(jnp.uint8)
+        aux, packed = jax.vmap(flag_events, (0, 0, 0, None))(keys, st, aux, t)
+        flat = (lat, st.t_int.reshape(B, N), st.j_int.reshape(B, N), r_f, hzf,
+                st.entered.reshape(B, N), st.census)
+        one_round = jax.vmap(process, (None, 0, 0, 0, None if counts is None else 0, 0, 0, 0, None))
+
+        flat = lax.fori_loop(
+            0, rounds(packed[2][:, -1], K),
+            lambda r, f: one_round(r, f, packed, aux, counts, keys, st, tensor, t), flat,
+        )
+        lat, t_int, j_int, rf, hzf, entered, cen = flat
+        full = (B,) + shape
         return ClockState(
-            lat.reshape(shape), t_int.reshape(shape), j_int.reshape(shape), rf.reshape(shape),
-            hzf.reshape(st.hz_f.shape), entered.reshape(shape), st.t_hab, cen, st.u_run,
+            lat.reshape(full), t_int.reshape(full), j_int.reshape(full), rf.reshape(full),
+            hzf.reshape(st.hz_f.shape), entered.reshape(full), st.t_hab, cen, st.u_run,
         )
 
-    return Model(init_fn, step_fn, lambda state: state.census, lay)
+    def step_fn(st: ClockState, t, run_key, tensor: TransitionTensor) -> ClockState:
+        one = jax.tree.map(lambda x: x[None], (st, run_key, tensor))
+        return jax.tree.map(lambda x: x[0], batch_step_fn(one[0], t, one[1], one[2]))
+
+    return Model(init_fn, step_fn, lambda state: state.census, lay, batch_step_fn)

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,7 +44,9 @@ import numpy as np
 from matplotlib.colors import BoundaryNorm, ListedColormap
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
+from matplotlib.ticker import NullFormatter
 
+from .clusters import _GAMMA_BOUNDS  # the MLE's search interval, marked on figure 9
 from .clusters import (
     Cluster,
     PowerLawFit,
@@ -77,8 +80,10 @@ __all__ = [
     "fig12_p230_sensitivity",
     "fig13_spanning_vs_tau",
     "geometry_of",
+    "merge_sweeps",
     "setting_text",
     "sweep_taus_myr",
+    "tau_of",
     "write_figures",
 ]
 
@@ -103,6 +108,7 @@ FIGURES = (
     "fig11_v_over_v0_sweep", "fig12_p230_sensitivity", "fig13_spanning_vs_tau",
 )
 NO_CLUSTERS = "no σ = 3 clusters"
+_GAMMA_MAX = _GAMMA_BOUNDS[1]  # upper bound of the MLE's density exponent γ (α = γ − 1)
 _MAP_COLORS = ("#e6e6e6", "#cce8c0", "#bcd4f0", "#d62728", "white")  # σ = 0..3, inert
 
 
@@ -131,9 +137,11 @@ def setting_text(ens: Ensemble, extra: str = "") -> str:
             f"{'s' if runs != 1 else ''}, t_now = {ens.census.shape[2] - 1}, V0 = {ens.V0:,} cells")
     if points > 1:
         text += f", {points} tensor points"
+    if extra:
+        text += f"; {extra}"
     if (geo.cells_per_kpc, runs) != (PAPER["cells_per_kpc"], PAPER["runs"]):
-        text += "  [paper: R = 100 cells/kpc, 10 runs]"
-    return text + (f"; {extra}" if extra else "")
+        text += "\n[reduced run; paper: R = 100 cells/kpc, 10 runs]"
+    return text
 
 
 def _figure(title: str, ens: Ensemble, ncols: int = 1, size=(7.5, 4.6), extra: str = ""):
@@ -197,6 +205,40 @@ def sweep_taus_myr(ens: Ensemble) -> list[float] | None:
 
 def _late(ens: Ensemble, last_gyr: float) -> np.ndarray:
     return ens.t >= ens.t[-1] - last_gyr * 1000.0 / DT_MYR
+
+
+def merge_sweeps(sweeps: Sequence[Ensemble]) -> Ensemble:
+    """Several sweep results files of the same elements and settings (grid, time, runs, seeds,
+    snapshot epochs, every other timescale) as one, tensor points ordered by the swept τ.
+
+    A sweep run in batches (e.g. the slow short-τ points apart) is analysed as one."""
+    sweeps = list(sweeps)
+    if len(sweeps) == 1:
+        return sweeps[0]
+    if not sweeps:
+        raise ValueError("merge_sweeps: need at least one ensemble")
+
+    def rest(e: Ensemble) -> dict:
+        cfg = {k: v for k, v in e.config.items() if k != "output"}
+        cfg["sweep"] = {k: v for k, v in cfg.get("sweep", {}).items() if k != "tau"}
+        cfg["run"] = {k: v for k, v in cfg.get("run", {}).items() if k != "memory_limit_gb"}
+        return cfg
+
+    first = sweeps[0]
+    for a, e in enumerate(sweeps[1:], 1):
+        if sweep_taus_myr(e) is None or rest(e) != rest(first) or e.census.shape[1:] != first.census.shape[1:] \
+                or sorted(e.snapshots) != sorted(first.snapshots):
+            raise ValueError(f"merge_sweeps: sweep file {a} differs from the first in more than sweep.tau")
+    taus = [t for e in sweeps for t in e.config["sweep"]["tau"]]
+    order = np.argsort(taus, kind="stable")
+    census = np.concatenate([e.census for e in sweeps])[order]
+    snaps = {ep: {k: np.concatenate([e.snapshots[ep][k] for e in sweeps])[order] for k in first.snapshots[ep]}
+             for ep in first.snapshots}
+    config = {**first.config, "sweep": {**first.config["sweep"], "tau": [taus[i] for i in order]}}
+    walls = [e.metadata.get("stage_wall_s", e.metadata.get("wall_s")) for e in sweeps]
+    metadata = {**first.metadata, "merged_from": len(sweeps),
+                "stage_wall_s": sum(w for w in walls if w is not None), "points": len(taus)}
+    return Ensemble(census, snaps, first.V0, config, metadata)
 
 
 # ----------------------------------------------------------------------------- analysis
@@ -395,7 +437,7 @@ def fig04_map(ens: Ensemble, an: Analysis, run: int = 0) -> Figure:
     big = max(clusters, key=lambda c: c.mass)
     lo, hi = big.hull.min(0), big.hull.max(0)
     centre = (lo + hi) / 2
-    half = max(0.75, 0.6 * float((hi - lo).max()))
+    half = max(0.4, 0.6 * float((hi - lo).max()))
     half = min(half, geo.r_outer_kpc)
     zoom.set_xlim(centre[0] - half, centre[0] + half)
     zoom.set_ylim(centre[1] - half, centre[1] + half)
@@ -503,12 +545,16 @@ def fig06_filling(ens: Ensemble, an: Analysis) -> Figure:
     bins = np.linspace(0, 1, 21)
     hist.hist(fill[multi], bins=bins, color="0.75", label=f"S ≥ 3 ({multi.sum():,} clusters)")
     large = mass >= an.large_mass
-    if large.any():
+    if large.sum() >= 10:
         hist.hist(fill[large], bins=bins, color="tab:red", alpha=0.8,
                   label=f"S ≥ {an.large_mass} ({large.sum():,}); median {np.median(fill[large]):.2f}")
-    else:
-        hist.text(0.5, 0.9, f"no clusters of ≥ {an.large_mass} cells", transform=hist.transAxes,
-                  ha="center", fontsize="small")
+    else:  # too few large clusters: the 10 largest of every run
+        top = [c for cl in an.clusters for c in sorted(cl, key=lambda c: -c.mass)[:10]]
+        f_top = np.array([c.filling for c in top])
+        lo_m = min(c.mass for c in top)
+        hist.hist(f_top, bins=bins, color="tab:red", alpha=0.8,
+                  label=f"10 largest of each run (S ≥ {lo_m}; {large.sum()} reach S ≥ {an.large_mass}); "
+                        f"median {np.median(f_top):.2f}")
     hist.axvline(PAPER["filling_large"], color="k", ls=":", lw=1, label="paper: ≈ 0.5")
     hist.set_yscale("log")
     hist.set_xlabel("filling factor")
@@ -588,8 +634,9 @@ def fig08_lengthscale(ens: Ensemble, an: Analysis) -> Figure:
     hist.set_yscale("log")
     hist.set_xlabel("lengthscale (polygon diameter) [kpc]")
     hist.set_ylabel("clusters per bin (0.1 dex)")
-    hist.set_title(f"+ {single:,} single-cell clusters (lengthscale 0, not shown)", fontsize="x-small")
-    hist.legend(fontsize="x-small", loc="upper right")
+    hist.legend(fontsize="x-small", loc="upper right",
+                title=f"+ {single:,} single-cell clusters (lengthscale 0, not shown)",
+                title_fontsize="x-small")
     top = hist.secondary_xaxis("top", functions=(lambda x: x / geo.cell_kpc, lambda c: c * geo.cell_kpc))
     top.set_xlabel("lengthscale [cells]", fontsize="small")
     if multi.any():
@@ -602,6 +649,8 @@ def fig08_lengthscale(ens: Ensemble, an: Analysis) -> Figure:
     sc.axvline(width, color="k", lw=1.2)
     sc.set_xscale("log")
     sc.set_yscale("log")
+    for axis in (sc.xaxis, sc.yaxis):
+        axis.set_minor_formatter(NullFormatter())
     sc.set_xlabel("lengthscale [kpc]")
     sc.set_ylabel("cluster mass S [cells]")
     return fig
@@ -633,6 +682,10 @@ def fig09_alpha_late_epochs(ens: Ensemble, an: Analysis) -> Figure:
         for r in range(a.shape[0]):
             ax.plot(age, a[r], "-o", ms=2.5, lw=0.8, alpha=0.7, label=f"run {r}" if a.shape[0] <= 10 else None)
         ax.plot(age, an.alpha_t_pooled[k], "k-", lw=2, label="all runs pooled")
+        if k == "mle":
+            ax.axhline(_GAMMA_MAX - 1, color="0.5", ls=":", lw=0.8)
+            ax.text(age[0], _GAMMA_MAX - 1, "MLE search bound (not power-law-like there)", fontsize="xx-small",
+                    color="0.4", va="bottom")
         _alpha_axes(ax, ens, an, None)
         ax.set_title(what, fontsize="small")
         ax.legend(fontsize="xx-small", ncol=2)
@@ -667,8 +720,8 @@ def alpha_last_gyr(an: Analysis, t_now: int, method: str = "mle"):
     sel = ep >= t_now - 1000
     a = an.alpha_t[method][:, sel]
     n = np.sum(np.isfinite(a), 0)
-    with np.errstate(invalid="ignore", divide="ignore"), np.testing.suppress_warnings() as sup:
-        sup.filter(RuntimeWarning)
+    with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-nan columns: no clusters there
         mean = np.nanmean(a, 0)
         if a.shape[0] > 1:
             err = np.nanstd(a, 0, ddof=1) / np.sqrt(n)
@@ -731,6 +784,10 @@ def fig11_v_over_v0_sweep(sweep: Ensemble, main: Ensemble | None = None, last_gy
         ax.plot(disk_age_gyr(main.t, _t_offset(main))[km], vm, "k--", lw=1.2,
                 label=f"main ensemble, fiducial ({gm.cells_per_kpc:g} cells/kpc, {main.census.shape[1]} runs)")
     ax.set_yscale("log")
+    means = v.mean(1)
+    positive = means[means > 0]
+    if positive.size:
+        ax.set_ylim(max(0.5 * positive.min(), 1e-3 * positive.max()), 2 * positive.max())
     ax.set_ylabel("⟨V/V0⟩  (TC cells / GHZ cells)")
     _age_xaxis(ax, sweep)
     ax.set_xlim(age[0], age[-1])
@@ -744,8 +801,9 @@ def fig12_p230_sensitivity(sens: Ensemble, base: Ensemble, base_point: int = 0, 
     """P_230 × 10^0.5 (its τ divided by √10) against the fiducial baseline: ``V/V0(t)`` over the
     last 2 Gyr and the mass functions at the analysis epoch."""
     fig, (vax, max_) = _figure("P_230 × 10^0.5 sensitivity run against the fiducial tensor", sens, 2, (11, 4.6))
-    for ens, p, label, color in ((base, base_point, "fiducial (τ_230 = 600 Myr)", "k"),
-                                 (sens, sens_point, f"P_230 × 10^0.5 (τ_230 = {600 / divisor:.0f} Myr)", "tab:orange")):
+    t_b, t_s = tau_of(base, base_point, "P_230"), tau_of(sens, sens_point, "P_230")
+    for ens, p, label, color in ((base, base_point, f"fiducial (τ_230 = {t_b:.3g} Myr)", "k"),
+                                 (sens, sens_point, f"P_230 × 10^0.5 (τ_230 = {t_s:.3g} Myr)", "tab:orange")):
         keep = _late(ens, 2.0)
         v = ens.v_over_v0[p][:, keep]
         age = disk_age_gyr(ens.t, _t_offset(ens))[keep]
@@ -793,7 +851,8 @@ def spanning_by_point(sweep: Ensemble, analyses: Sequence[Analysis]) -> dict[str
             "max_span_over_width": np.array(span), "v_over_v0_now": sweep.v_over_v0[:, :, -1].mean(1)}
 
 
-def fig13_spanning_vs_tau(sweep: Ensemble, analyses: Sequence[Analysis]) -> Figure:
+def fig13_spanning_vs_tau(sweep: Ensemble, analyses: Sequence[Analysis],
+                          fiducial_tau_myr: float | None = 110.0) -> Figure:
     """Spanning clusters at the analysis epoch and today's ⟨V/V0⟩ against the colonization
     timescale (the tension of MODEL.md §8 targets 5 and 6)."""
     epoch = analyses[0].epoch if analyses else None
@@ -808,8 +867,9 @@ def fig13_spanning_vs_tau(sweep: Ensemble, analyses: Sequence[Analysis]) -> Figu
     ax.set_ylim(-0.05, 1.1)
     ax.set_xlabel("colonization timescale τ(P_134) = τ(P_234)  [Myr]")
     ax.set_ylabel("fraction of runs;  span / width")
-    ax.axvline(110, color="0.5", ls=":", lw=1)
-    ax.text(110, 1.02, " fiducial 110 Myr", fontsize="x-small", color="0.4")
+    if fiducial_tau_myr is not None and min(taus) <= fiducial_tau_myr <= max(taus):
+        ax.axvline(fiducial_tau_myr, color="0.5", ls=":", lw=1)
+        ax.text(fiducial_tau_myr, 1.02, f" fiducial {fiducial_tau_myr:g} Myr", fontsize="x-small", color="0.4")
     right = ax.twinx()
     right.plot(taus, d["v_over_v0_now"], "D-", color="tab:red", label="⟨V/V0⟩ today (right axis)")
     right.set_yscale("log")
@@ -878,7 +938,7 @@ def write_figures(main: Ensemble, out_dir: str | os.PathLike, sweep: Ensemble | 
         if sweep_analyses is None:
             sweep_analyses = [analyse(sweep, p, **kw, alpha_epochs=False)
                               for p in range(sweep.census.shape[0])]
-        figs["fig13_spanning_vs_tau"] = fig13_spanning_vs_tau(sweep, sweep_analyses)
+        figs["fig13_spanning_vs_tau"] = fig13_spanning_vs_tau(sweep, sweep_analyses, _fiducial_tau(main, sweep))
     if sensitivity is not None:
         pairing = sensitivity_pairing or default_pairing(sensitivity, sweep)
         if pairing is not None:
@@ -893,6 +953,26 @@ def write_figures(main: Ensemble, out_dir: str | os.PathLike, sweep: Ensemble | 
         if name in figs:
             paths += _save(figs[name], name, out, small, dpi, small_dpi, small_max_bytes)
     return paths
+
+
+def tau_of(ens: Ensemble, point: int, element: str) -> float | None:
+    """The timescale τ (Myr) of ``element`` at tensor point ``point`` of an ensemble: the swept
+    value when the file sweeps it, else its configured value."""
+    tens = ens.config.get("tensor", {})
+    sweep = ens.config.get("sweep", {})
+    taus = sweep_taus_myr(ens)
+    if taus is not None and element in sweep.get("elements", []):
+        return taus[point]
+    tau = tens.get("timescales", {}).get(element, [None])[0]
+    return None if tau is None else float(tau) * UNITS[tens.get("unit", "yr")]
+
+
+def _fiducial_tau(main: Ensemble, sweep: Ensemble) -> float | None:
+    """The main ensemble's timescale (Myr) of the sweep's first element."""
+    tens = main.config.get("tensor", {})
+    element = (sweep.config.get("sweep", {}).get("elements") or [None])[0]
+    tau = tens.get("timescales", {}).get(element, [None])[0]
+    return None if tau is None else float(tau) * UNITS[tens.get("unit", "yr")]
 
 
 def default_pairing(sens: Ensemble, sweep: Ensemble | None) -> tuple[Ensemble, int, int] | None:

@@ -66,7 +66,7 @@ from .tensor import N_STATES, TransitionTensor
 
 #: Default Gumbel-softmax temperature; see experiments/inference_results.md for the bias and
 #: cosine similarity of the gradient against the exact one at several temperatures.
-DEFAULT_TEMPERATURE = 0.5
+DEFAULT_TEMPERATURE = 0.25
 MODES = ("st", "soft")
 
 
@@ -140,9 +140,10 @@ def sample_categories(h, u, v, temperature, mode: str = "st"):
 
 # ----------------------------------------------------------------------------- the model
 def branch_targets(lay: Layout) -> np.ndarray:
-    """``(4, S + 1)`` static target state of each category of each state (stay → itself)."""
-    stay = np.arange(N_STATES, dtype=np.int32)[:, None]
-    return np.concatenate([stay, lay.target[:N_STATES]], 1)
+    """``(5, S + 1)`` static target state of each category (stay, slots) of each state and of
+    the inert value (stay → itself)."""
+    stay = np.arange(lay.target.shape[0], dtype=np.int32)[:, None]
+    return np.concatenate([stay, lay.target], 1)
 
 
 def make_relaxed_model(
@@ -198,17 +199,29 @@ def make_relaxed_model(
             else:
                 hz = unit_hazards(cell._replace(lattice=lattice_i), spread)
             h = slot_hazards(lattice_i, hz, counts, lay, habitable)
-            k, y = sample_categories(h, u, v, temperature, mode)
             # A hit applies P[i, :, 5] and nothing else (§3 step 1), with the step's u.
-            r = categorical_from_rows(u, rows, lattice_i)
-            out = jnp.stack([
+            r = categorical_from_rows(u, rows, i)
+            if mode == "st":
+                moved, slot = sample_exact(u, jax.lax.stop_gradient(h))
+                hard_i = jnp.where(hit, r, jnp.asarray(targets[i])[jnp.where(moved, 1 + slot, 0)])
+                return jax.nn.one_hot(hard_i, N_STATES, axis=0, dtype=x.dtype), hard_i
+            k, y = sample_categories(h, u, v, temperature, "soft")
+            w = jnp.stack([
                 jnp.where(hit, (r == j).astype(x.dtype), y[leads_to[i][j]].sum(0))
                 for j in range(N_STATES)
             ])
-            return out, jnp.where(hit, r, jnp.asarray(targets[i])[k])
+            return w, jnp.where(hit, r, jnp.asarray(targets[i])[k])
 
-        outs, hard = zip(*(branch(i) for i in range(N_STATES)))
-        x_new = sum(x[i] * outs[i] for i in range(N_STATES))
+        weights, hard = zip(*(branch(i) for i in range(N_STATES)))
+        x_new = sum(x[i] * weights[i] for i in range(N_STATES))
+        if mode == "st":
+            # Only the occupied state's relaxed sample reaches the gradient (the other branches
+            # enter with x_i = 0): add it once, zero in value.
+            h = slot_hazards(cell.lattice, unit_hazards(cell, spread), counts, lay, habitable)
+            _, y = sample_categories(h, u, v, temperature, "st")
+            dy = jnp.where(hit, 0.0, y - jax.lax.stop_gradient(y))
+            to = jnp.moveaxis(jnp.asarray(targets)[cell.lattice.astype(jnp.int32)], -1, 0)
+            x_new = x_new + sum(dy[c] * jax.nn.one_hot(to[c], N_STATES, axis=0) for c in range(S + 1))
         hard = jnp.stack(hard + (jnp.full(shape, INERT, jnp.int32),))
         new = jnp.take_along_axis(hard, cell.lattice[None].astype(jnp.int32), 0)[0].astype(jnp.uint8)
         changed = new != cell.lattice
@@ -219,7 +232,8 @@ def make_relaxed_model(
             hz = jnp.where(changed[None], entry_hazards(tensor, lay, new, u_s), hz)
         return RelaxedState(CellState(new, hz, entered, cell.t_hab), x_new)
 
-    return Model(init_fn, step_fn, lambda state: state.x.sum((1, 2)), lay)
+    return Model(init_fn=init_fn, step_fn=step_fn, census_fn=lambda state: state.x.sum((1, 2)),
+                 layout=lay, batch_step_fn=jax.vmap(step_fn, (0, None, 0, 0)))
 
 
 # ----------------------------------------------------------------------------- histories

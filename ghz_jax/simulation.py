@@ -131,16 +131,20 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec) -> 
     S = layout(tensor).n_slots
     P, R = n_points(tensor) or 1, spec.runs
     if spec.kernel == "clock":
-        # lattice, t_int, j_int, r_f, (hz_f), entered, t_hab; temporaries: flags, packed words.
+        # lattice, t_int, j_int, r_f, (hz_f), entered, t_hab; step temporaries: flags, words.
         per_cell, temp_cell = 1 + 4 + 1 + 4 + 4 + 4 + 4, 8
     else:
         per_cell = 1 + 4 + 4 + (4 * S if tensor.spread == "entry" else 0)
         # Step temporaries: uniforms, hazards, cumulative hazards, counts (unfused bound).
         temp_cell = 4 * (1 + S) + 8 * S + 16
+    # Initialisation runs one run at a time; its draws and hazards (measured ≈ 150 B/cell).
+    init_cell = 40 * (3 + S)
     age_bytes = 2 if galaxy.t_now < 2**15 else 4
     parts = {
-        "state": P * R * box * per_cell * 2,  # input and output of a chunk
+        "state": P * R * box * per_cell,  # chunks donate their input state
         "step_temporaries": P * R * box * temp_cell,
+        "initialisation": box * init_cell,
+        "compiler": 400 * 2**20,  # XLA's own working set, measured at every lattice size
         "census": P * R * (galaxy.t_now + 1) * 4 * 4,
         "snapshots": len(spec.snapshot_epochs) * P * R * box * (1 + age_bytes),
     }
@@ -233,22 +237,28 @@ def _ensemble_fns(galaxy, resets, elements, spread, conversion, kernel):
     )
     model = KERNELS[kernel](galaxy, resets, template)
 
-    def init_one(key, tens):
-        return model.init_fn(key, tens)
+    def advance_all(states, keys, tensors, t0, length):
+        # (points, runs) flattened into one batch: every point reuses the run keys (common
+        # random numbers) and each member carries its point's tensor.
+        P, R = tensors.tau_myr.shape[0], keys.shape[0]
+        flat = jax.tree.map(lambda x: x.reshape((P * R,) + x.shape[2:]), states)
+        member_keys = jnp.tile(keys, (P, 1))
+        member_tensors = jax.tree.map(lambda x: jnp.repeat(x, R, axis=0), tensors)
 
-    def advance_one(state, key, tens, t0, length):
         def body(s, t):
-            s = model.step_fn(s, t, key, tens)
-            return s, model.census_fn(s)
+            s = model.batch_step_fn(s, t, member_keys, member_tensors)
+            return s, jax.vmap(model.census_fn)(s)
 
-        return jax.lax.scan(body, state, t0 + jnp.arange(length))
+        flat, cen = jax.lax.scan(body, flat, t0 + jnp.arange(length))
+        unflat = jax.tree.map(lambda x: x.reshape((P, R) + x.shape[1:]), flat)
+        return unflat, jnp.moveaxis(cen, 0, 1).reshape(P, R, length, 4)
 
-    init = jax.jit(jax.vmap(jax.vmap(init_one, (0, None)), (None, 0)))
-    advance = jax.jit(
-        jax.vmap(jax.vmap(advance_one, (0, 0, None, None, None)), (0, None, 0, None, None)),
-        static_argnums=4,
-        donate_argnums=0,
-    )
+    def init_all(keys, tensors):
+        # One run at a time: the initial draws are the largest temporaries of a run.
+        return jax.lax.map(lambda tens: jax.lax.map(lambda k: model.init_fn(k, tens), keys), tensors)
+
+    init = jax.jit(init_all)
+    advance = jax.jit(advance_all, static_argnums=4, donate_argnums=0)
     return init, advance
 
 

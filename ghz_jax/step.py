@@ -185,13 +185,17 @@ class Model(NamedTuple):
     """Pure functions of one run (jax-md style), shared by every kernel.
 
     ``init_fn(run_key, tensor) → state``; ``step_fn(state, t, run_key, tensor) → state``
-    advances from step t to t + 1; ``census_fn(state) → (4,)`` int32 ``M_σ``. Every state has
-    ``lattice`` and ``entered`` fields (so :func:`tc_age` applies to all)."""
+    advances from step t to t + 1; ``census_fn(state) → (4,)`` int32 ``M_σ``;
+    ``batch_step_fn(states, t, run_keys, tensors)`` is ``step_fn`` over a leading batch axis
+    (``vmap`` for the reference step; a kernel with data-dependent loops vmaps their bodies
+    inside loops over the batch's largest trip count). Every state has ``lattice`` and
+    ``entered`` fields (so :func:`tc_age` applies to all)."""
 
     init_fn: Callable
     step_fn: Callable
     census_fn: Callable
     layout: Layout
+    batch_step_fn: Callable
 
 
 def unit_hazards(state: CellState, spread: str) -> jax.Array:
@@ -251,7 +255,8 @@ def make_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -> Mode
             hz = jnp.where(changed[None], entry_hazards(tensor, lay, new, u_s), hz)
         return CellState(new, hz, entered, state.t_hab)
 
-    return Model(init_fn, step_fn, lambda state: census(state.lattice), lay)
+    return Model(init_fn, step_fn, lambda state: census(state.lattice), lay,
+                 jax.vmap(step_fn, (0, None, 0, 0)))
 
 
 def census(lattice) -> jax.Array:
