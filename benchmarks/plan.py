@@ -1,0 +1,62 @@
+"""What the benchmark measures: one :class:`Config` per (kernel, lattice, batch) combination."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+KERNELS = ("clock", "exact", "numpy")
+#: ghz_jax kernels whose cost depends on the lattice contents (events are compacted), so
+#: they are timed from a state advanced to a realistic epoch; the others are dense programs.
+EPOCH_DEPENDENT = ("clock",)
+
+#: (points, runs) batches per lattice size R (cells per kpc) for each ghz_jax kernel. The
+#: NumPy baseline is always one run: it loops over runs, so its throughput does not depend on
+#: their number.
+_FULL = {25: [(1, 1), (1, 4), (1, 16), (4, 1), (4, 4)], 50: [(1, 1), (1, 4), (1, 16)],
+         100: [(1, 1), (1, 4)], 200: [(1, 1)]}
+FULL = {"clock": _FULL, "exact": _FULL}
+QUICK = {"clock": {25: [(1, 1), (1, 4)], 50: [(1, 1)]}, "exact": {25: [(1, 1)], 50: [(1, 1)]}}
+
+
+@dataclass(frozen=True)
+class Config:
+    """One measurement.
+
+    ``kernel``: ``"clock"``, ``"exact"`` (ghz_jax) or ``"numpy"`` (the baseline);
+    ``cells_per_kpc``: lattice resolution R (box of ``20 R × 20 R`` cells); ``points``: tensor
+    points in the batch; ``runs``: Monte Carlo runs per point; ``t0``: step the kernel's own
+    state is advanced to (from t = 0) before timing; ``steps``: steps per timed block;
+    ``repeats``: timed blocks (the median is reported); ``seed``: base seed."""
+
+    kernel: str
+    cells_per_kpc: int
+    points: int
+    runs: int
+    t0: int
+    steps: int
+    repeats: int
+    seed: int = 0
+
+    def label(self) -> str:
+        return f"{self.kernel} R={self.cells_per_kpc} points={self.points} runs={self.runs}"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def plan(*, quick: bool, sizes, kernels, t0: int, dense_t0: int, steps: int, repeats: int,
+         seed: int = 0) -> list[Config]:
+    """The configurations to measure, NumPy first at each size (its figure is the reference of
+    that size's ratios). ``t0`` applies to :data:`EPOCH_DEPENDENT` kernels, ``dense_t0`` to
+    the others; ``sizes`` restricts the lattice sizes of the chosen table."""
+    table = QUICK if quick else FULL
+    known = sorted(table["clock"])
+    out = []
+    for R in sizes or known:
+        if R not in known:
+            raise ValueError(f"size R={R}: this plan has {known}")
+        for kernel in sorted(kernels, key=lambda k: k != "numpy"):
+            start = t0 if kernel in EPOCH_DEPENDENT else dense_t0
+            batches = [(1, 1)] if kernel == "numpy" else table[kernel][R]
+            out += [Config(kernel, R, p, r, start, steps, repeats, seed) for p, r in batches]
+    return out
