@@ -58,7 +58,7 @@ from .clusters import (
     mass_function,
 )
 from .config import T_OFFSET_GYR, disk_age_gyr
-from .galaxy import INERT, Geometry
+from .galaxy import Geometry
 from .plotting import STATE_COLORS, STATE_LABELS
 from .simulation import Ensemble
 from .tensor import DT_MYR, UNITS
@@ -107,7 +107,7 @@ FIGURES = (
     "fig08_lengthscale", "fig09_alpha_late_epochs", "fig10_alpha_last_gyr",
     "fig11_v_over_v0_sweep", "fig12_p230_sensitivity", "fig13_spanning_vs_tau",
 )
-NO_CLUSTERS = "no σ = 3 clusters"
+NO_CLUSTERS = "no clusters of σ = 3"
 _GAMMA_MAX = _GAMMA_BOUNDS[1]  # upper bound of the MLE's density exponent γ (α = γ − 1)
 _MAP_COLORS = ("#e6e6e6", "#cce8c0", "#bcd4f0", "#d62728", "white")  # σ = 0..3, inert
 
@@ -154,6 +154,12 @@ def _figure(title: str, ens: Ensemble, ncols: int = 1, size=(7.5, 4.6), extra: s
 def _empty(ax, text: str = NO_CLUSTERS) -> None:
     ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center",
             fontsize="large", color="0.3")
+
+
+def _legend(ax, **kw) -> None:
+    """A legend, when there is anything labelled to put in it."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kw)
 
 
 def _age_xaxis(ax, ens: Ensemble) -> None:
@@ -394,7 +400,7 @@ def fig03_census(ens: Ensemble, point: int = 0) -> Figure:
 
 
 # ----------------------------------------------------------------------------- figure 4
-def _state_image(lattice: np.ndarray):
+def _state_image():
     cmap = ListedColormap(_MAP_COLORS)
     norm = BoundaryNorm(np.arange(-0.5, 5.5), cmap.N)
     return cmap, norm
@@ -416,7 +422,7 @@ def fig04_map(ens: Ensemble, an: Analysis, run: int = 0) -> Figure:
     fig, (full, zoom) = _figure(f"{title} at t = {an.epoch} (run {run})", ens, 2, (11, 5.6))
     geo = an.geometry
     lat = ens.snapshots[an.epoch]["lattice"][an.point, run]
-    cmap, norm = _state_image(lat)
+    cmap, norm = _state_image()
     ext = geo.extent_kpc()
     for ax in (full, zoom):
         ax.imshow(lat, origin="lower", extent=ext, cmap=cmap, norm=norm, interpolation="nearest")
@@ -528,7 +534,7 @@ def fig06_filling(ens: Ensemble, an: Analysis) -> Figure:
     multi = mass >= 3  # one or two cells fill their polygon by construction
     if not multi.any():
         for ax in (sc, hist):
-            _empty(ax, f"{NO_CLUSTERS} of ≥ 3 cells" if an.epoch is not None else "no snapshots")
+            _empty(ax, "no clusters of σ = 3 with ≥ 3 cells" if an.epoch is not None else "no snapshots")
         return fig
     sc.scatter(mass[multi], fill[multi], s=4, alpha=0.35, color="tab:red", lw=0, label="clusters (all runs)")
     xc, med = _log_bin_stat(mass[multi], fill[multi])
@@ -657,7 +663,7 @@ def fig08_lengthscale(ens: Ensemble, an: Analysis) -> Figure:
 
 
 # ----------------------------------------------------------------------------- figures 9–10
-def _alpha_axes(ax, ens, an, epochs_sel):
+def _alpha_axes(ax, ens, an):
     ax.set_ylabel("mass index α  (N(>S) ∝ S^−α)")
     _age_xaxis(ax, ens)
     if an.epoch is not None and PAPER["epoch"] <= ens.t[-1]:
@@ -686,9 +692,13 @@ def fig09_alpha_late_epochs(ens: Ensemble, an: Analysis) -> Figure:
             ax.axhline(_GAMMA_MAX - 1, color="0.5", ls=":", lw=0.8)
             ax.text(age[0], _GAMMA_MAX - 1, "MLE search bound (not power-law-like there)", fontsize="xx-small",
                     color="0.4", va="bottom")
-        _alpha_axes(ax, ens, an, None)
+        _alpha_axes(ax, ens, an)
         ax.set_title(what, fontsize="small")
-        ax.legend(fontsize="xx-small", ncol=2)
+        if age.size > 1:
+            ax.set_xlim(age[0] - 0.02, age[-1] + 0.02)
+        if np.all(np.isnan(a)):
+            ax.set_ylim(0, 3)
+        _legend(ax, fontsize="xx-small", ncol=2)
     return fig
 
 
@@ -749,9 +759,9 @@ def fig10_alpha_last_gyr(ens: Ensemble, an: Analysis) -> Figure:
                     label=f"{what}: trend {slope:+.3f} ± {slope_err:.3f} per Gyr")
     if not any_drawn:
         _empty(ax, NO_CLUSTERS + " in the last Gyr" if an.alpha_epochs else "no snapshots")
-    _alpha_axes(ax, ens, an, None)
+    _alpha_axes(ax, ens, an)
     ax.set_title(f"run mean ± standard error over {an.runs} runs", fontsize="small")
-    ax.legend(fontsize="x-small")
+    _legend(ax, fontsize="x-small")
     return fig
 
 
@@ -768,7 +778,7 @@ def fig11_v_over_v0_sweep(sweep: Ensemble, main: Ensemble | None = None, last_gy
     """Figure 11: ``⟨V/V0⟩(t)`` over the last ``last_gyr`` Gyr for each colonization timescale of
     a sweep (mean over runs, band ±1σ); the main ensemble's fiducial curve dashed when given."""
     fig, (ax,) = _figure(f"Fig. 11: ⟨V/V0⟩ over the last {last_gyr:g} Gyr for several colonization timescales",
-                         sweep, 1, (8.0, 5.4))
+                         sweep, 1, (10.0, 5.4))
     keep = _late(sweep, last_gyr)
     age = disk_age_gyr(sweep.t, _t_offset(sweep))[keep]
     v = sweep.v_over_v0[:, :, keep]
@@ -791,7 +801,8 @@ def fig11_v_over_v0_sweep(sweep: Ensemble, main: Ensemble | None = None, last_gy
     ax.set_ylabel("⟨V/V0⟩  (TC cells / GHZ cells)")
     _age_xaxis(ax, sweep)
     ax.set_xlim(age[0], age[-1])
-    ax.legend(fontsize="x-small", title="mean over runs (band: ±1σ)", title_fontsize="x-small")
+    ax.legend(fontsize="x-small", title="mean over runs (band: ±1σ)", title_fontsize="x-small",
+              loc="center left", bbox_to_anchor=(1.01, 0.5))
     return fig
 
 

@@ -1,0 +1,919 @@
+#!/usr/bin/env python
+"""Reproduce Vukotić & Ćirković (2012): figures 3–11 and the claims of MODEL.md §8.
+
+Three stages, each saved with :func:`ghz_jax.results.save` so the figures and the numbers can
+be redone from the files (``--results``, ``--sweep-results``, ``--sensitivity-results``):
+
+(a) ``main``: the paper's ensemble, one tensor point (the fiducial Table 2 timescales), with
+    snapshots over the last 2 Gyr: figures 3–10;
+(b) ``sweep``: the colonization timescale τ(P_134) = τ(P_234) over several values, one batch of
+    tensor points in one ``simulate`` call: figure 11 and the spanning-vs-τ rows;
+(c) ``sensitivity``: P_230 × 10^0.5 (its τ divided by √10), paired with the sweep's fiducial
+    point (same resolution, runs and seeds) or with a fiducial point run beside it.
+
+Then it writes every figure (PNG + PDF, full size, into ``--out``), small PNGs for the
+repository (``--figures-dir``), the machine-readable numbers (``--numbers``) and the markdown
+rows of the reproduction table (printed, written to ``OUT/reproduction_table.md`` and, with
+``--update-md``, spliced into experiments/REPRODUCTION.md between its markers).
+
+The paper's full run (R = 100 cells/kpc, 10 runs; hours on a 2-core CPU)::
+
+    python experiments/reproduce_paper.py --out results/reproduce_paper_full \\
+        --checkpoint-dir results/reproduce_paper_full/checkpoints --update-md experiments/REPRODUCTION.md
+
+A reduced run (the committed figures and numbers: see experiments/REPRODUCTION.md for the exact
+commands, which ran the stages as separate processes and the sweep in two batches)::
+
+    python experiments/reproduce_paper.py --out results/reproduce_paper \\
+        --main-set grid.cells_per_kpc=50 --main-set run.runs=4 \\
+        --sweep-set grid.cells_per_kpc=25 --sweep-set run.runs=3 \\
+        --update-md experiments/REPRODUCTION.md
+
+Redo only the figures and numbers from saved files::
+
+    python experiments/reproduce_paper.py --out results/reproduce_paper \\
+        --results results/reproduce_paper/main.h5 \\
+        --sweep-results results/reproduce_paper/sweep.h5 \\
+        --sensitivity-results results/reproduce_paper/sensitivity.h5
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import datetime
+import json
+import math
+import shlex
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+if str(ROOT) not in sys.path:  # run from a checkout without installing the package
+    sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from ghz_jax import config as cfgmod  # noqa: E402
+from ghz_jax import results  # noqa: E402
+
+DEFAULT_TOML = HERE / "reproduce_paper.toml"
+DEFAULT_OUT = ROOT / "results" / "reproduce_paper"
+DEFAULT_FIGDIR = HERE / "figures"
+DEFAULT_NUMBERS = HERE / "reproduction_numbers.json"
+STAGES = ("main", "sweep", "sensitivity")
+FULL_RUN_COMMAND = (
+    "python experiments/reproduce_paper.py --out results/reproduce_paper_full "
+    "--checkpoint-dir results/reproduce_paper_full/checkpoints --update-md experiments/REPRODUCTION.md"
+)
+
+
+def log(msg: str) -> None:
+    stamp = datetime.datetime.now().strftime("%H:%M:%S")
+    print(f"[reproduce_paper {stamp}] {msg}", flush=True)
+
+
+# ----------------------------------------------------------------------------- configuration
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="reproduce_paper.py",
+        description="Reproduce the figures 3-11 and the claims of Vukotic & Cirkovic (2012).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__.split("Then it writes", 1)[0].split("\n\n", 1)[1],
+    )
+    p.add_argument("--config", default=str(DEFAULT_TOML), metavar="FILE.toml",
+                   help="experiment configuration (default: %(default)s)")
+    p.add_argument("--preset", choices=list(cfgmod.PRESETS),
+                   help="base ghz_jax preset of every stage (default: the TOML's, 'paper')")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="ghz_jax override for every stage (repeatable)")
+    p.add_argument("--main-set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override for the main ensemble only")
+    p.add_argument("--sweep-set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override for the colonization sweep only")
+    p.add_argument("--sens-set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override for the P_230 sensitivity run only")
+    p.add_argument("--results", metavar="PATH", help="reuse this main results file (skip stage a)")
+    p.add_argument("--sweep-results", metavar="PATH", action="append", default=[],
+                   help="reuse this sweep results file (skip b); repeatable: batches of one sweep "
+                   "(same settings, other tau) are merged")
+    p.add_argument("--sensitivity-results", metavar="PATH",
+                   help="reuse this sensitivity results file (skip c)")
+    p.add_argument("--stages", default=",".join(STAGES),
+                   help="stages to simulate when no results file is given (default: %(default)s)")
+    p.add_argument("--no-analysis", action="store_true",
+                   help="only simulate and save (no figures, numbers or table)")
+    p.add_argument("--out", default=str(DEFAULT_OUT), metavar="DIR",
+                   help="results files, full-size figures (PNG+PDF) and the table (default: %(default)s)")
+    p.add_argument("--figures-dir", default=str(DEFAULT_FIGDIR), metavar="DIR",
+                   help="small PNGs for the repository; '' = none (default: %(default)s)")
+    p.add_argument("--numbers", default=str(DEFAULT_NUMBERS), metavar="PATH",
+                   help="machine-readable numbers (JSON); '' = none (default: %(default)s)")
+    p.add_argument("--dpi", type=int, default=150, help="resolution of the full-size PNGs (default: %(default)s)")
+    p.add_argument("--update-md", metavar="PATH",
+                   help="splice the table rows into this markdown file between its markers")
+    p.add_argument("--checkpoint-dir", metavar="DIR",
+                   help="save each stage's state there after every chunk (<stage>.ckpt.h5); rerun "
+                   "the same command to resume an interrupted stage")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return p
+
+
+def experiment_config(path: str | Path) -> dict:
+    """The experiment TOML with its defaults filled in."""
+    exp = cfgmod.load_toml(path) if path else {}
+    out = {
+        "preset": exp.get("preset", "paper"),
+        "main": {"config": exp.get("main", {}).get("config", {})},
+        "sweep": {"config": exp.get("sweep", {}).get("config", {})},
+        "sensitivity": {
+            "config": exp.get("sensitivity", {}).get("config", {}),
+            "p230_divisor": float(exp.get("sensitivity", {}).get("p230_divisor", math.sqrt(10.0))),
+            "follow_sweep": bool(exp.get("sensitivity", {}).get("follow_sweep", True)),
+        },
+        "analysis": {"epoch": 9500, "connectivity": 8, "large_mass": 100, "n_boot": 200,
+                     **exp.get("analysis", {})},
+    }
+    return out
+
+
+def stage_configs(exp: dict, args) -> dict[str, dict]:
+    """The layered (unresolved) ghz_jax configuration of each stage."""
+    preset = args.preset or exp["preset"]
+    base = cfgmod.preset_config(preset)
+
+    def layered(stage: str, own: list[str]) -> dict:
+        cfg = cfgmod.merge(base, exp[stage]["config"])
+        return cfgmod.apply_overrides(cfg, [*args.set, *own])
+
+    main = layered("main", args.main_set)
+    sweep = layered("sweep", args.sweep_set)
+    sens = exp["sensitivity"]
+    if sens["follow_sweep"]:
+        # The sweep's configuration less its sweep ([sensitivity.config] is not used), then
+        # the stage's own overrides.
+        scfg = copy.deepcopy(sweep)
+        scfg.pop("sweep", None)
+        scfg = cfgmod.apply_overrides(scfg, args.sens_set)
+    else:
+        scfg = layered("sensitivity", args.sens_set)
+    for cfg in (main, sweep, scfg):
+        cfg.setdefault("output", {})
+        if args.no_progress:
+            cfg["output"]["progress"] = False
+    return {"main": main, "sweep": sweep, "sensitivity": scfg}
+
+
+def sensitivity_plan(sens_cfg: dict, sweep_resolved, divisor: float):
+    """``(config, baseline_in_sweep)``: the sensitivity configuration to run, and whether the
+    sweep holds its paired fiducial baseline (then only the raised-P_230 point is run; else the
+    run is a 2-point batch, P_230 = [τ, τ/divisor])."""
+    filled = cfgmod._fill(sens_cfg)  # every key, Table 2 in the configured unit
+    tau, dtau = filled["tensor"]["timescales"]["P_230"]
+    raised = float(f"{tau / divisor:.12g}")
+    baseline = sweep_resolved is not None and _sweep_holds_baseline(filled, sweep_resolved.config)
+    cfg = copy.deepcopy(sens_cfg)
+    if baseline:
+        cfg.setdefault("tensor", {}).setdefault("timescales", {})["P_230"] = [raised, dtau]
+        cfg.pop("sweep", None)
+    else:
+        cfg["sweep"] = {"elements": ["P_230"], "tau": [tau, raised]}
+    return cfg, baseline
+
+
+# What must agree between the sensitivity run and the sweep for the sweep's fiducial point to be
+# its paired baseline: everything that determines a history, P_230 aside.
+def _sweep_holds_baseline(sens: dict, sweep: dict) -> bool:
+    same = all(sens[s] == sweep[s] for s in ("grid", "time", "habitability", "resets"))
+    keys = ("runs", "seed", "first_run", "kernel", "snapshot_epochs")
+    same &= all(sens["run"][k] == sweep["run"][k] for k in keys)
+    ts, tw = sens["tensor"], sweep["tensor"]
+    same &= all(ts[k] == tw[k] for k in ("unit", "spread", "conversion", "resets"))
+    elements = sweep["sweep"]["elements"]
+    others = {k: v for k, v in tw["timescales"].items() if k not in elements}
+    same &= others == {k: v for k, v in ts["timescales"].items() if k not in elements}
+    fid = [ts["timescales"][e][0] for e in elements]
+    same &= len(set(fid)) == 1 and any(math.isclose(t, fid[0]) for t in sweep["sweep"]["tau"])
+    return bool(same)
+
+
+def run_stage(name: str, cfg: dict, path: Path, checkpoint: Path | None = None):
+    """Simulate one stage and save it; returns the ensemble."""
+    from ghz_jax.simulation import n_points, simulate
+
+    resolved = cfgmod.resolve(cfg)
+    geo, spec = resolved.galaxy.geometry, resolved.spec
+    points = n_points(resolved.tensor) or 1
+    log(f"stage {name}: {points} tensor point(s) x {spec.runs} runs x {resolved.galaxy.t_now} steps "
+        f"at {geo.cells_per_kpc:g} cells/kpc ({geo.n} x {geo.n} lattice, V0 = {geo.V0}), "
+        f"{len(spec.snapshot_epochs)} snapshot epochs -> {path}")
+    t0 = time.perf_counter()
+    if checkpoint is not None and checkpoint.exists():
+        log(f"stage {name}: resuming from the checkpoint {checkpoint}")
+    ens = simulate(resolved.galaxy, resolved.tensor, resolved.resets, spec,
+                   checkpoint=checkpoint, progress=resolved.output["progress"],
+                   memory_limit_bytes=resolved.memory_limit_bytes, config=resolved.result_config)
+    wall = time.perf_counter() - t0
+    ens.config = resolved.config
+    ens.metadata["stage"] = name
+    ens.metadata["stage_wall_s"] = wall
+    results.save(ens, path, cfgmod.to_toml(resolved.config, header=f"reproduce_paper.py stage {name}"))
+    v = ens.v_over_v0[:, :, -1]
+    log(f"stage {name}: done in {wall:.0f} s ({wall / 60:.1f} min); final V/V0 per point "
+        + ", ".join(f"{m:.4g}" for m in v.mean(1)) + f"; saved {path}")
+    return ens
+
+
+# ----------------------------------------------------------------------------- numbers
+def _ms(x) -> dict:
+    """Mean, standard deviation over runs (ddof 1) and the values, of a per-run quantity."""
+    x = np.asarray(x, float)
+    ok = x[np.isfinite(x)]
+    return {
+        "mean": float(ok.mean()) if ok.size else None,
+        "sd": float(ok.std(ddof=1)) if ok.size > 1 else None,
+        "per_run": [None if not np.isfinite(v) else float(v) for v in x],
+    }
+
+
+def _fit(f) -> dict | None:
+    if f is None:
+        return None
+    return {"alpha": f.alpha, "alpha_err": f.alpha_err, "s_min": f.s_min, "s_max": f.s_max,
+            "n_used": f.n_used, "method": f.method}
+
+
+def _first_time(mask: np.ndarray) -> int | None:
+    idx = np.flatnonzero(mask)
+    return int(idx[0]) if idx.size else None
+
+
+def _setting(ens) -> dict:
+    geo = figmod().geometry_of(ens)
+    return {
+        "cells_per_kpc": geo.cells_per_kpc, "cell_pc": 1000.0 / geo.cells_per_kpc,
+        "runs": int(ens.census.shape[1]), "points": int(ens.census.shape[0]),
+        "t_now": int(ens.census.shape[2] - 1), "V0": int(ens.V0),
+        "seed": ens.config.get("run", {}).get("seed"),
+        "snapshot_epochs": sorted(int(e) for e in ens.snapshots),
+        "wall_s": ens.metadata.get("stage_wall_s", ens.metadata.get("wall_s")),
+    }
+
+
+def census_numbers(ens, point: int = 0, epoch: int = 9500) -> dict:
+    """Claims 1, 2 (census) and 6 (V/V0) of MODEL.md §8 for one tensor point."""
+    c = ens.census[point].astype(float)  # (runs, t, 4)
+    V0, T = ens.V0, c.shape[1] - 1
+    runs = c.shape[0]
+    living = c[:, -1, 1:].sum(-1)
+    out = {
+        "share_now": {f"sigma{s}": _ms(c[:, -1, s] / V0) for s in range(4)},
+        "sigma1_share_of_living_now": _ms(c[:, -1, 1] / np.maximum(living, 1)),
+        "dominant_state_now": [int(np.argmax(c[r, -1])) for r in range(runs)],
+    }
+    out["sigma1_dominant_all_runs"] = all(d == 1 for d in out["dominant_state_now"])
+    m1 = c[..., 1].mean(0)
+    out["sigma1_t_at_10_50_90pct_of_final"] = [_first_time(m1 >= q * m1[-1]) for q in (0.1, 0.5, 0.9)]
+    m3 = c[..., 3]
+    mean3 = m3.mean(0)
+    out["tc_onset_t_0p1pct"] = _first_time(mean3 >= 1e-3 * V0)
+    out["tc_onset_t_10pct_of_max"] = _first_time(mean3 >= 0.1 * mean3.max()) if mean3.max() > 0 else None
+    out["tc_onset_t_0p1pct_per_run"] = _ms([_first_time(m3[r] >= 1e-3 * V0) or np.nan for r in range(runs)])
+    # Non-monotonic rise: 100-Myr samples of each run's M_3 after the onset.
+    onset = out["tc_onset_t_0p1pct"]
+    if onset is not None and T - onset >= 300:
+        samples = m3[:, onset::100]
+        d = np.diff(samples, axis=1)
+        out["tc_fraction_of_100myr_steps_decreasing"] = _ms((d < 0).mean(1))
+        peak_so_far = np.maximum.accumulate(samples, axis=1)
+        out["tc_max_drawdown_after_onset"] = _ms((1 - samples / np.maximum(peak_so_far, 1)).max(1))
+        out["tc_rose_overall"] = bool(np.all(samples[:, -1] > samples[:, 0]))
+    v = ens.v_over_v0[point]
+    out["v_over_v0_now"] = _ms(v[:, -1])
+    back = max(T - 2000, 0)
+    out["v_over_v0_2gyr_ago"] = _ms(v[:, back])
+    out["v_over_v0_ratio_now_over_2gyr_ago"] = _ms(v[:, -1] / np.where(v[:, back] > 0, v[:, back], np.nan))
+    t = np.arange(back, T + 1) / 1000.0
+    out["v_over_v0_slope_last_2gyr_per_gyr"] = _ms([np.polyfit(t, v[r, back:], 1)[0] for r in range(runs)])
+    if 0 <= epoch <= T:
+        out["v_over_v0_at_epoch"] = _ms(v[:, epoch])
+    return out
+
+
+def cluster_numbers(an) -> dict:
+    """Claims 3, 4 and 5 of MODEL.md §8 from an analysis (one tensor point)."""
+    fm = figmod()
+    geo = an.geometry
+    width = geo.r_outer_kpc - geo.r_inner_kpc
+    out = {"epoch": an.epoch, "connectivity": an.connectivity, "large_mass_cells": an.large_mass}
+    if an.epoch is None:
+        return out
+    runs = range(an.runs)
+    mass = an.column("mass")
+    out["clusters_per_run"] = _ms([len(an.clusters[r]) for r in runs])
+    out["tc_cells_per_run"] = _ms([an.column("mass", r).sum() for r in runs])
+    out["largest_mass_per_run"] = _ms([an.column("mass", r).max(initial=0) for r in runs])
+    out["s_min_ks"] = an.s_min
+    out["alpha_pooled"] = {k: _fit(f) for k, f in an.fits.items()}
+    out["alpha_per_run"] = {k: _ms([np.nan if f is None else f.alpha for f in fs])
+                            for k, fs in an.run_fits.items()}
+    # Filling factors (claim 4).
+    fill = an.column("filling")
+    large = mass >= an.large_mass
+    out["filling_large"] = {
+        "n": int(large.sum()),
+        "median": float(np.median(fill[large])) if large.any() else None,
+        "q25_q75": [float(q) for q in np.quantile(fill[large], [0.25, 0.75])] if large.any() else None,
+        "mass_weighted_mean": float(np.average(fill[large], weights=mass[large])) if large.any() else None,
+    }
+    # Fallback when few clusters reach large_mass: the 10 largest clusters of every run.
+    top = [c.filling for r in runs for c in sorted(an.clusters[r], key=lambda c: -c.mass)[:10]]
+    top_mass = [c.mass for r in runs for c in sorted(an.clusters[r], key=lambda c: -c.mass)[:10]]
+    out["filling_top10_per_run"] = {
+        "n": len(top), "median": float(np.median(top)) if top else None,
+        "q25_q75": [float(q) for q in np.quantile(top, [0.25, 0.75])] if top else None,
+        "mass_range": [int(min(top_mass)), int(max(top_mass))] if top_mass else None,
+    }
+    out["filling_largest_per_run"] = _ms([
+        max(an.clusters[r], key=lambda c: c.mass).filling if an.clusters[r] else np.nan for r in runs])
+    # Lengthscales (claim 5).
+    L = an.column("lengthscale_kpc")
+    multi = mass >= 2
+    lo = geo.cell_kpc
+    edges = lo * 10 ** np.arange(0, np.log10(2 * geo.r_outer_kpc / lo) + 0.1, 0.1)
+    if multi.any():
+        counts, _ = np.histogram(L[multi], edges)
+        k = int(np.argmax(counts))
+        mode = float(np.sqrt(edges[k] * edges[k + 1]))
+        out["lengthscale_mode_kpc"] = mode
+        out["lengthscale_mode_cells"] = mode / geo.cell_kpc
+        out["lengthscale_mode_kpc_at_R100_same_cells"] = mode / geo.cell_kpc / 100.0
+        out["lengthscale_median_kpc_S_ge_2"] = float(np.median(L[multi]))
+    if L.size:  # the other reading of "peak near 0.1 kpc": linear bins of 0.1 kpc
+        lin_edges = np.arange(0.0, L.max() + 0.1 + 1e-12, 0.1)
+        lin_counts, _ = np.histogram(L, lin_edges)
+        out["lengthscale_linear_0p1kpc_bins"] = {
+            "counts_first_bins": [int(x) for x in lin_counts[:6]],
+            "fraction_first_bin": float(lin_counts[0] / L.size),
+            "first_bin_is_peak": bool(np.argmax(lin_counts) == 0),
+            "peak_bin_kpc": [float(lin_edges[np.argmax(lin_counts)]), float(lin_edges[np.argmax(lin_counts) + 1])],
+        }
+    out["single_cell_clusters_fraction"] = float(np.mean(mass == 1)) if mass.size else None
+    out["ghz_width_kpc"] = width
+    out["clusters_lengthscale_ge_width_per_run"] = _ms(
+        [np.count_nonzero(an.column("lengthscale_kpc", r) >= width) for r in runs])
+    out["fraction_clusters_lengthscale_ge_width"] = float(np.mean(L >= width)) if L.size else None
+    out["max_lengthscale_kpc_per_run"] = _ms([an.column("lengthscale_kpc", r).max(initial=0) for r in runs])
+    out["spanning_default_per_run"] = [bool(an.column("spanning", r).any()) for r in runs]
+    out["spanning_literal_per_run"] = [bool(an.spanning_literal(r).any()) for r in runs]
+    out["spanning_default_fraction_of_runs"] = float(np.mean(out["spanning_default_per_run"]))
+    out["spanning_literal_fraction_of_runs"] = float(np.mean(out["spanning_literal_per_run"]))
+    out["max_radial_span_over_width_per_run"] = _ms(
+        [an.column("radial_span_kpc", r).max(initial=0) / width for r in runs])
+    out["spanning_slack_cells"] = 2
+    # alpha(t) over the last Gyr (claim 3, second half).
+    if an.alpha_epochs:
+        T = max(an.alpha_epochs)
+        trends = {}
+        for k in ("mle", "lsq"):
+            ep, mean, err = fm.alpha_last_gyr(an, T, k)
+            slope, slope_err = fm.trend(ep / 1000.0, mean, err if an.runs > 1 else None)
+            trends[k] = {"epochs": [int(e) for e in ep],
+                         "alpha_mean": [None if not np.isfinite(a) else float(a) for a in mean],
+                         "alpha_err": [None if not np.isfinite(a) else float(a) for a in err],
+                         "slope_per_gyr": slope, "slope_err_per_gyr": slope_err}
+        out["alpha_last_gyr"] = trends
+    return out
+
+
+def numbers(main, sweep, sens, analyses: dict, exp: dict, timings: dict, args) -> dict:
+    """Everything the reproduction table is made of (machine-readable)."""
+    fm = figmod()
+    a = exp["analysis"]
+    out: dict = {
+        "generated_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "command": "python " + " ".join(shlex.quote(x) for x in sys.argv) if argv_is_cli() else None,
+        "full_run_command": FULL_RUN_COMMAND,
+        "paper": dict(fm.PAPER),
+        "analysis": dict(a),
+        "timings_s": {k: round(v, 1) for k, v in timings.items()},
+        "V0_at_R100": int(__import__("ghz_jax.galaxy", fromlist=["Geometry"]).Geometry(100.0).V0),
+        "main": None, "sweep": None, "sensitivity": None, "resolution_check": None,
+    }
+    if main is not None and sweep is not None:
+        out["fiducial_tau_col_myr"] = _fiducial_tau_col_myr(main, sweep)
+    if main is not None:
+        out["main"] = {"setting": _setting(main), "census": census_numbers(main, 0, a["epoch"]),
+                       "clusters": cluster_numbers(analyses["main"])}
+    if sweep is not None:
+        taus = fm.sweep_taus_myr(sweep)
+        points = []
+        for p in range(sweep.census.shape[0]):
+            an = analyses["sweep"][p]
+            cn = census_numbers(sweep, p, a["epoch"])
+            cl = cluster_numbers(an)
+            points.append({
+                "tau_col_myr": None if taus is None else taus[p],
+                "v_over_v0_now": cn["v_over_v0_now"],
+                "v_over_v0_ratio_now_over_2gyr_ago": cn["v_over_v0_ratio_now_over_2gyr_ago"],
+                "tc_onset_t_0p1pct": cn["tc_onset_t_0p1pct"],
+                "spanning_default_fraction_of_runs": cl.get("spanning_default_fraction_of_runs"),
+                "spanning_literal_fraction_of_runs": cl.get("spanning_literal_fraction_of_runs"),
+                "max_radial_span_over_width": cl.get("max_radial_span_over_width_per_run"),
+                "alpha_mle_pooled": (cl.get("alpha_pooled") or {}).get("mle"),
+                "alpha_lsq_pooled": (cl.get("alpha_pooled") or {}).get("lsq"),
+                "filling_large_median": (cl.get("filling_large") or {}).get("median"),
+                "filling_large_n": (cl.get("filling_large") or {}).get("n"),
+                "filling_top10_median": (cl.get("filling_top10_per_run") or {}).get("median"),
+                "runs": an.runs,
+                "lengthscale_mode_kpc": cl.get("lengthscale_mode_kpc"),
+                "lengthscale_mode_cells": cl.get("lengthscale_mode_cells"),
+            })
+        spanning_all = [q["tau_col_myr"] for q in points
+                        if q["spanning_default_fraction_of_runs"] == 1.0 and q["tau_col_myr"] is not None]
+        out["sweep"] = {"setting": _setting(sweep), "elements": sweep.config["sweep"]["elements"],
+                        "epoch": analyses["sweep"][0].epoch if analyses["sweep"] else None,
+                        "points": points,
+                        "largest_tau_with_spanning_in_every_run_myr": max(spanning_all) if spanning_all else None}
+    if sens is not None and analyses.get("sensitivity") is not None:
+        base, bp, sp = analyses["pairing"]
+        an_b, an_s = analyses["sensitivity"]
+        vb, vs = base.v_over_v0[bp][:, -1], sens.v_over_v0[sp][:, -1]
+        cb, cs = cluster_numbers(an_b), cluster_numbers(an_s)
+        div = exp["sensitivity"]["p230_divisor"]
+
+        def g(cl, *keys):
+            x = cl
+            for k in keys:
+                x = None if x is None else x.get(k)
+            return x
+
+        out["sensitivity"] = {
+            "setting": _setting(sens), "p230_divisor": div,
+            "tau_230_myr": {"baseline": fm.tau_of(base, bp, "P_230"), "raised": fm.tau_of(sens, sp, "P_230")},
+            "baseline": "sweep point %d (paired seeds)" % bp if base is sweep else "point 0 of the same batch",
+            "v_over_v0_now": {"baseline": _ms(vb), "raised": _ms(vs)},
+            "v_over_v0_paired_ratio": _ms(vs / np.where(vb > 0, vb, np.nan)),
+            "alpha_mle": {"baseline": g(cb, "alpha_pooled", "mle"), "raised": g(cs, "alpha_pooled", "mle")},
+            "alpha_lsq": {"baseline": g(cb, "alpha_pooled", "lsq"), "raised": g(cs, "alpha_pooled", "lsq")},
+            "filling_large_median": {"baseline": g(cb, "filling_large", "median"),
+                                     "raised": g(cs, "filling_large", "median")},
+            "filling_top10_median": {"baseline": g(cb, "filling_top10_per_run", "median"),
+                                     "raised": g(cs, "filling_top10_per_run", "median")},
+            "lengthscale_mode_kpc": {"baseline": cb.get("lengthscale_mode_kpc"),
+                                     "raised": cs.get("lengthscale_mode_kpc")},
+            "spanning_default_fraction_of_runs": {"baseline": cb.get("spanning_default_fraction_of_runs"),
+                                                  "raised": cs.get("spanning_default_fraction_of_runs")},
+            "tc_onset_t_0p1pct": {"baseline": census_numbers(base, bp)["tc_onset_t_0p1pct"],
+                                  "raised": census_numbers(sens, sp)["tc_onset_t_0p1pct"]},
+        }
+    if main is not None and sweep is not None and out["sweep"]["points"]:
+        fid_tau = _fiducial_tau_col_myr(main, sweep)
+        fid = [q for q in out["sweep"]["points"] if q["tau_col_myr"] is not None
+               and fid_tau is not None and math.isclose(q["tau_col_myr"], fid_tau)]
+        if fid:
+            m, s = out["main"], fid[0]
+            out["resolution_check"] = {
+                "R_main": m["setting"]["cells_per_kpc"], "R_sweep": out["sweep"]["setting"]["cells_per_kpc"],
+                "v_over_v0_now": {"main": m["census"]["v_over_v0_now"]["mean"], "sweep": s["v_over_v0_now"]["mean"]},
+                "alpha_mle": {"main": (m["clusters"].get("alpha_pooled") or {}).get("mle"),
+                              "sweep": s["alpha_mle_pooled"]},
+                "lengthscale_mode_cells": {"main": m["clusters"].get("lengthscale_mode_cells"),
+                                           "sweep": s["lengthscale_mode_cells"]},
+                "lengthscale_mode_kpc": {"main": m["clusters"].get("lengthscale_mode_kpc"),
+                                         "sweep": s["lengthscale_mode_kpc"]},
+                "spanning_default_fraction_of_runs": {
+                    "main": m["clusters"].get("spanning_default_fraction_of_runs"),
+                    "sweep": s["spanning_default_fraction_of_runs"]},
+            }
+    return _jsonable(out)
+
+
+def _fiducial_tau_col_myr(main, sweep) -> float | None:
+    """The main ensemble's timescale of the sweep's first element, Myr."""
+    from ghz_jax.tensor import UNITS
+
+    tens = main.config.get("tensor", {})
+    element = sweep.config.get("sweep", {}).get("elements", [None])[0]
+    tau = tens.get("timescales", {}).get(element, [None])[0]
+    return None if tau is None else float(tau) * UNITS[tens.get("unit", "yr")]
+
+
+def argv_is_cli() -> bool:
+    return Path(sys.argv[0]).name == Path(__file__).name
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.floating, float)):
+        return None if not np.isfinite(x) else float(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+# ----------------------------------------------------------------------------- table
+def _pm(d, digits=3, scale=1.0) -> str:
+    """``mean ± sd`` of a _ms dict."""
+    if not d or d.get("mean") is None:
+        return "n/a"
+    m = d["mean"] * scale
+    s = "" if d.get("sd") is None else f" ± {d['sd'] * scale:.{digits}g}"
+    return f"{m:.{digits}g}{s}"
+
+
+def _f(x, digits=3) -> str:
+    return "n/a" if x is None else f"{x:.{digits}g}"
+
+
+def _a(fit) -> str:
+    if not fit:
+        return "n/a"
+    return f"{fit['alpha']:.3f} ± {fit['alpha_err']:.3f} (S ≥ {fit['s_min']})"
+
+
+def table_rows(nb: dict) -> list[dict]:
+    """One row per claim: ``{id, claim, paper, ours, how, verdict, refresh}``."""
+    rows: list[dict] = []
+    m, sw, se = nb.get("main"), nb.get("sweep"), nb.get("sensitivity")
+
+    def row(id_, claim, paper, ours, how, verdict, refresh=True):
+        rows.append({"id": id_, "claim": claim, "paper": paper, "ours": ours, "how": how,
+                     "verdict": verdict, "refresh": refresh})
+
+    row("V0", "GHZ volume V0 at R = 100 cells/kpc", "2 010 660 cells (MODEL.md §1)",
+        f"{nb['V0_at_R100']:,} cells", "count of cell centres with 6 ≤ r < 10 kpc on the 2000² box",
+        "agrees" if nb["V0_at_R100"] == 2010660 else "differs", refresh=False)
+    if m:
+        st = m["setting"]
+        row("setting", "ensemble: R = 100 cells/kpc, 10 runs, t_now = 10 000", "R = 100, 10 runs",
+            f"R = {st['cells_per_kpc']:g}, {st['runs']} runs, t_now = {st['t_now']}",
+            "main ensemble of this table (reduced run unless R = 100, 10 runs)",
+            "agrees" if (st["cells_per_kpc"], st["runs"]) == (100.0, 10) else "differs (reduced run)")
+        c, cl = m["census"], m["clusters"]
+        s1 = c["share_now"]["sigma1"]
+        dom = c["sigma1_dominant_all_runs"]
+        t10, t50, t90 = c["sigma1_t_at_10_50_90pct_of_final"]
+        row("1", "M_σ(t) strongly nonlinear, σ = 1 dominant at late times", "qualitative (Fig. 3)",
+            f"M_1/V0 = {_pm(s1)} at t_now; σ = 1 the most populous state in "
+            f"{sum(d == 1 for d in c['dominant_state_now'])}/{st['runs']} runs; ⟨M_1⟩ reaches 10/50/90 % "
+            f"of its final value at t = {t10}/{t50}/{t90}",
+            "census at t_now (mean ± sd over runs); times from the run-mean M_1(t)",
+            "agrees" if dom else "differs")
+        on = c["tc_onset_t_0p1pct"]
+        verdict = "n/a" if on is None else ("agrees" if abs(on - 7000) <= 500 else
+                                           "in tension" if abs(on - 7000) <= 1000 else "differs")
+        row("2a", "σ = 3 appears in significant number at t ≈ 7000", "t ≈ 7000 (≈ 3 Gyr before now)",
+            f"⟨M_3⟩ ≥ 0.1 % of V0 first at t = {on} (per run {_pm(c['tc_onset_t_0p1pct_per_run'], 4)}); "
+            f"≥ 10 % of its maximum at t = {c['tc_onset_t_10pct_of_max']}",
+            "first step where the run-mean census crosses the threshold; agrees if within ±500 steps "
+            "of 7000, in tension within ±1000", verdict)
+        if "tc_fraction_of_100myr_steps_decreasing" in c:
+            dec = c["tc_fraction_of_100myr_steps_decreasing"]
+            non_mono = dec["mean"] is not None and min(v for v in dec["per_run"] if v is not None) > 0
+            row("2b", "after that the σ = 3 count rises non-monotonically", "qualitative (Fig. 3)",
+                f"{_pm(dec, 2, 100)} % of 100-Myr steps after onset decrease; largest drawdown "
+                f"{_pm(c['tc_max_drawdown_after_onset'], 2, 100)} %; overall rise: {c['tc_rose_overall']}",
+                "each run's M_3 sampled every 100 Myr from the onset (2a) to t_now",
+                "agrees" if non_mono and c["tc_rose_overall"] else "differs")
+        ap = cl.get("alpha_pooled") or {}
+        alphas = [f for f in ap.values() if f]
+        if alphas:
+            lo = min(f["alpha"] - 2 * f["alpha_err"] for f in alphas)
+            hi = max(f["alpha"] + 2 * f["alpha_err"] for f in alphas)
+            for key, name in (("lsq", "least squares on N(>S)"), ("mle", "discrete MLE, KS s_min"),
+                              ("lsq_smin", "least squares, S ≥ KS s_min"), ("mle_s1", "discrete MLE, S ≥ 1")):
+                f = ap.get(key)
+                if not f:
+                    continue
+                per = cl["alpha_per_run"].get(key, {})
+                err = math.hypot(max(f["alpha_err"], (per.get("sd") or 0) / math.sqrt(st["runs"])), 0.01)
+                z = abs(f["alpha"] - 1.72) / err
+                verdict = "agrees" if z <= 2 else "in tension" if z <= 4 else "differs"
+                row(f"3-{key}", f"α = 1.72 ± 0.01 at t = 9500 ({name})", "1.72 ± 0.01",
+                    f"{_a(f)}; per run {_pm(per, 3)}",
+                    f"clusters of all runs pooled at t = {cl['epoch']}; error = max(fit error, run sd/√runs) "
+                    f"⊕ 0.01; {z:.1f}σ from 1.72", verdict)
+            inside = [abs(f["alpha"] - 1.72) <= 2 * math.hypot(f["alpha_err"], 0.01) for f in alphas]
+            verdict = ("agrees" if all(inside) else "in tension" if any(inside) else
+                       "differs (1.72 only between fits)" if lo <= 1.72 <= hi else "differs")
+            row("3-range", "α = 1.72: the four fits together", "1.72 ± 0.01",
+                f"{lo:.2f} … {hi:.2f} (envelope of the fits ± 2 errors); {sum(inside)} of {len(alphas)} fits "
+                "within 2σ of 1.72",
+                "the spread over fit method and range is the systematic error of α; agrees if every fit "
+                "agrees, in tension if some do", verdict)
+        tr = (cl.get("alpha_last_gyr") or {}).get("mle")
+        if tr and tr["slope_per_gyr"] is not None:
+            s, e = tr["slope_per_gyr"], tr["slope_err_per_gyr"] or float("nan")
+            lsq_tr = cl["alpha_last_gyr"]["lsq"]
+            verdict = ("agrees" if s > 2 * e else "in tension" if s > -2 * e else "differs")
+            row("3-trend", "weak rise of α over the last Gyr", "weak rise, within errors (Fig. 10)",
+                f"MLE: {s:+.3f} ± {e:.3f} per Gyr; least squares: {_f(lsq_tr['slope_per_gyr'])} ± "
+                f"{_f(lsq_tr['slope_err_per_gyr'])} per Gyr",
+                "straight line through the run-mean α at t_now − 1000 … t_now every 100 Myr "
+                "(weights: standard error over runs); agrees if > 2σ above 0, in tension if within ±2σ",
+                verdict)
+        fl = cl.get("filling_large") or {}
+        top = cl.get("filling_top10_per_run") or {}
+        use_top = fl.get("n", 0) < 10
+        med = top.get("median") if use_top else fl.get("median")
+        verdict = "n/a" if med is None else ("agrees" if 0.4 <= med <= 0.6 else
+                                            "in tension" if 0.3 <= med <= 0.7 else "differs")
+
+        def iqr(d):
+            return ", ".join(f"{q:.2f}" for q in d["q25_q75"]) if d.get("q25_q75") else "n/a"
+
+        ours = (f"S ≥ {cl['large_mass_cells']}: median {_f(fl.get('median'), 2)} (IQR {iqr(fl)}) of "
+                f"{fl.get('n', 0)} clusters; 10 largest of each run (S = {top.get('mass_range')}): median "
+                f"{_f(top.get('median'), 2)} (IQR {iqr(top)}); largest cluster of each run "
+                f"{_pm(cl.get('filling_largest_per_run'), 2)}")
+        row("4", "large clusters fill ≈ 50 % of their polygons", "≈ 0.5 (Fig. 6)", ours,
+            f"S / active cells inside or on the convex hull of the cell centres, t = {cl['epoch']}; verdict on "
+            + ("the 10 largest clusters of each run (fewer than 10 reach S ≥ "
+               f"{cl['large_mass_cells']})" if use_top else f"the clusters of S ≥ {cl['large_mass_cells']}")
+            + ": agrees if the median is in [0.4, 0.6], in tension in [0.3, 0.7]", verdict)
+        mode = cl.get("lengthscale_mode_kpc")
+        verdict = "n/a" if mode is None else ("agrees" if 0.05 <= mode <= 0.2 else
+                                             "in tension" if 0.1 / 3 <= mode <= 0.3 else "differs")
+        row("5a", "cluster lengthscales peak near 0.1 kpc", "≈ 0.1 kpc (Fig. 8)",
+            f"mode {_f(mode)} kpc = {_f(cl.get('lengthscale_mode_cells'))} cells (the same cell count is "
+            f"{_f(cl.get('lengthscale_mode_kpc_at_R100_same_cells'))} kpc at R = 100); median "
+            f"{_f(cl.get('lengthscale_median_kpc_S_ge_2'))} kpc; {_f(100 * (cl.get('single_cell_clusters_fraction') or 0), 3)} % "
+            "of clusters are single cells (lengthscale 0)",
+            "mode of the 0.1-dex histogram of hull diameters, clusters of ≥ 2 cells; agrees if within "
+            "a factor 2 of 0.1 kpc, in tension within a factor 3", verdict)
+        lin = cl.get("lengthscale_linear_0p1kpc_bins")
+        if lin:
+            row("5a-lin", "lengthscale peak near 0.1 kpc, read as linear 0.1-kpc bins", "≈ 0.1 kpc (Fig. 8)",
+                f"peak bin {lin['peak_bin_kpc'][0]:.1f}–{lin['peak_bin_kpc'][1]:.1f} kpc, holding "
+                f"{100 * lin['fraction_first_bin']:.3g} % of all clusters in 0–0.1 kpc; counts of the first bins "
+                f"{lin['counts_first_bins']}",
+                "histogram of all clusters' lengthscales in 0.1-kpc bins (the paper's binning is not stated); "
+                "agrees if the 0–0.1 kpc bin is the peak", "agrees" if lin["first_bin_is_peak"] else "differs")
+        big = cl.get("clusters_lengthscale_ge_width_per_run")
+        row("5b", "clusters as large as the GHZ width are marginal", "marginal (Fig. 8)",
+            f"{_pm(big, 3)} clusters per run with lengthscale ≥ {cl.get('ghz_width_kpc'):g} kpc "
+            f"({_f(100 * (cl.get('fraction_clusters_lengthscale_ge_width') or 0), 2)} % of clusters); "
+            f"largest lengthscale {_pm(cl.get('max_lengthscale_kpc_per_run'), 3)} kpc",
+            "hull diameter ≥ R_out − R_inn, t = 9500; agrees if ≤ 5 per run (0 included)",
+            "agrees" if big and big["mean"] is not None and big["mean"] <= 5 else "differs")
+        for key, rule in (("default", "2-cell slack (clusters.py default)"), ("literal", "literal rule, span_tol = 1e-9 kpc")):
+            frac = cl.get(f"spanning_{key}_fraction_of_runs")
+            verdict = "n/a" if frac is None else ("agrees" if frac == 1 else "in tension" if frac > 0 else "differs")
+            row(f"5c-{key}", f"each run has ≥ 1 spanning cluster at t = 9500 ({rule})", "every run (Fig. 6 text)",
+                f"{_f(100 * frac if frac is not None else None, 3)} % of {st['runs']} runs; largest radial span / "
+                f"GHZ width per run {_pm(cl.get('max_radial_span_over_width_per_run'), 2)}",
+                "a cluster spans if max r − min r of its cell centres ≥ R_out − R_inn − slack "
+                "(slack = 2 cells, or 1e-9 kpc for the literal rule)", verdict)
+        v = c["v_over_v0_now"]
+        verdict = "n/a" if v["mean"] is None else ("agrees" if v["mean"] <= 0.2 else
+                                                  "in tension" if v["mean"] <= 0.5 else "differs")
+        row("6a", "⟨V/V0⟩ ≪ 1", "≪ 1 (Fig. 11)", f"{_pm(v, 3)} at t_now",
+            "M_3 / V0 at t_now, mean ± sd over runs; ≪ 1 read as ≤ 0.2", verdict)
+        ratio = c["v_over_v0_ratio_now_over_2gyr_ago"]
+        slope = c["v_over_v0_slope_last_2gyr_per_gyr"]
+        r_ = ratio["mean"]
+        verdict = "n/a" if r_ is None else ("agrees" if 1.0 < r_ <= 2.0 and slope["mean"] > 0 else
+                                           "in tension" if 0.9 <= r_ <= 3.0 else "differs")
+        row("6b", "⟨V/V0⟩ rises slowly over the last 2 Gyr", "slow rise (Fig. 11)",
+            f"V/V0(t_now) / V/V0(t_now − 2000) = {_pm(ratio, 3)}; slope {_pm(slope, 2)} per Gyr",
+            "per run; agrees if the ratio is in (1, 2] and the slope > 0", verdict)
+    if se:
+        r = se["v_over_v0_paired_ratio"]
+        ab, ar = se["alpha_mle"]["baseline"], se["alpha_mle"]["raised"]
+        da = None if not (ab and ar) else ar["alpha"] - ab["alpha"]
+        ok_v = r["mean"] is not None and abs(r["mean"] - 1) <= 0.25
+        ok_a = da is None or abs(da) <= 0.1
+        mid_v = r["mean"] is not None and abs(r["mean"] - 1) <= 0.5
+        verdict = "agrees" if ok_v and ok_a else "in tension" if mid_v else "differs"
+        sset = se["setting"]
+        row("7", "clustering and V/V0 change little when P_230 is raised by ~0.5 dex",
+            "little change (§2 text)",
+            f"V/V0 ratio (raised / fiducial, paired runs) {_pm(r, 3)}: {_pm(se['v_over_v0_now']['raised'], 3)} vs "
+            f"{_pm(se['v_over_v0_now']['baseline'], 3)}; MLE α {_a(ar)} vs {_a(ab)}; least-squares α "
+            f"{_a(se['alpha_lsq']['raised'])} vs {_a(se['alpha_lsq']['baseline'])}; filling of the 10 largest "
+            f"clusters per run {_f(se['filling_top10_median']['raised'], 2)} vs "
+            f"{_f(se['filling_top10_median']['baseline'], 2)}; "
+            f"spanning runs {_f(se['spanning_default_fraction_of_runs']['raised'])} vs "
+            f"{_f(se['spanning_default_fraction_of_runs']['baseline'])}",
+            f"τ_230 = {_f(se['tau_230_myr']['baseline'])} → {_f(se['tau_230_myr']['raised'])} Myr (δτ kept) "
+            f"at R = {sset['cells_per_kpc']:g}, "
+            f"{sset['runs']} runs, baseline {se['baseline']}; agrees if V/V0 changes ≤ 25 % and α ≤ 0.1",
+            verdict)
+    if m and sw:
+        cl, c = m["clusters"], m["census"]
+        span_all = cl.get("spanning_default_fraction_of_runs") == 1.0
+        small = (c["v_over_v0_now"]["mean"] or 1) <= 0.2
+        tau_span = sw["largest_tau_with_spanning_in_every_run_myr"]
+        at = [q for q in sw["points"] if q["tau_col_myr"] == tau_span]
+        v_at = at[0]["v_over_v0_now"] if at else None
+        row("5c+6a", f"targets 5 and 6 together at the fiducial τ_col = {_f(nb.get('fiducial_tau_col_myr'))} Myr",
+            "spanning in every run and V/V0 ≪ 1",
+            f"fiducial: spanning in {_f(100 * (cl.get('spanning_default_fraction_of_runs') or 0), 3)} % of runs, "
+            f"V/V0 = {_pm(c['v_over_v0_now'], 3)}; "
+            + (f"every sweep run spans for τ_col ≤ {_f(tau_span)} Myr (R = {sw['setting']['cells_per_kpc']:g}), "
+               f"where V/V0 = {_pm(v_at, 3)}" if tau_span is not None else
+               f"no swept τ_col ({', '.join(_f(q['tau_col_myr']) for q in sw['points'])} Myr, "
+               f"R = {sw['setting']['cells_per_kpc']:g}) gives a spanning cluster in every run"),
+            "rows 5c-default and 6a of the main ensemble; the sweep (below) for the τ_col where all runs span",
+            "agrees" if span_all and small else "in tension")
+    if sw:
+        ss = sw["setting"]
+        for q in sw["points"]:
+            row(f"alt-τ{_f(q['tau_col_myr'])}", f"alternative, not a default: τ(P_134) = τ(P_234) = {_f(q['tau_col_myr'])} Myr",
+                "(the paper ran several τ in Fig. 11)",
+                f"V/V0 = {_pm(q['v_over_v0_now'], 3)}; ratio to 2 Gyr ago {_pm(q['v_over_v0_ratio_now_over_2gyr_ago'], 3)}; "
+                f"spanning in {_runs(q['spanning_default_fraction_of_runs'], q['runs'])} runs (literal rule "
+                f"{_runs(q['spanning_literal_fraction_of_runs'], q['runs'])}), largest span / width "
+                f"{_pm(q['max_radial_span_over_width'], 2)}; MLE α {_a(q['alpha_mle_pooled'])}, least-squares α "
+                f"{_a(q['alpha_lsq_pooled'])}; filling "
+                + (f"{_f(q['filling_large_median'], 2)} (S ≥ {nb['analysis']['large_mass']})"
+                   if (q['filling_large_n'] or 0) >= 10 else f"{_f(q['filling_top10_median'], 2)} (10 largest per run)")
+                + f"; lengthscale mode {_f(q['lengthscale_mode_kpc'])} kpc",
+                f"sweep at R = {ss['cells_per_kpc']:g}, {ss['runs']} runs; clusters at t = {sw.get('epoch')}",
+                "—")
+    rc = nb.get("resolution_check")
+    if rc:
+        row("res", "resolution dependence (not a paper claim)", "—",
+            f"fiducial V/V0: {_f(rc['v_over_v0_now']['main'])} at R = {rc['R_main']:g} vs "
+            f"{_f(rc['v_over_v0_now']['sweep'])} at R = {rc['R_sweep']:g}; lengthscale mode "
+            f"{_f(rc['lengthscale_mode_cells']['main'])} vs {_f(rc['lengthscale_mode_cells']['sweep'])} cells "
+            f"({_f(rc['lengthscale_mode_kpc']['main'])} vs {_f(rc['lengthscale_mode_kpc']['sweep'])} kpc); "
+            f"spanning runs {_f(rc['spanning_default_fraction_of_runs']['main'])} vs "
+            f"{_f(rc['spanning_default_fraction_of_runs']['sweep'])}",
+            "main ensemble against the sweep's fiducial point", "—")
+    return rows
+
+
+def _runs(frac, runs) -> str:
+    return "n/a" if frac is None or runs is None else f"{round(frac * runs)}/{runs}"
+
+
+def markdown_table(rows: list[dict]) -> str:
+    def esc(s) -> str:
+        return str(s).replace("|", "\\|").replace("\n", " ")
+
+    lines = ["| # | claim | paper | ours (± sd over runs or fit error) | how measured | verdict |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        mark = " †" if r["refresh"] else ""
+        lines.append(f"| {esc(r['id'])} | {esc(r['claim'])} | {esc(r['paper'])} | {esc(r['ours'])} | "
+                     f"{esc(r['how'])} | **{esc(r['verdict'])}**{mark} |")
+    return "\n".join(lines) + "\n"
+
+
+BEGIN, END = "<!-- BEGIN GENERATED TABLE (experiments/reproduce_paper.py) -->", "<!-- END GENERATED TABLE -->"
+
+
+def splice_markdown(path: Path, table: str, settings: str) -> None:
+    text = path.read_text() if path.exists() else f"{BEGIN}\n{END}\n"
+    if BEGIN not in text or END not in text:
+        text += f"\n{BEGIN}\n{END}\n"
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    path.write_text(f"{head}{BEGIN}\n{settings}\n\n{table}{END}{tail}")
+
+
+def settings_line(nb: dict) -> str:
+    parts = []
+    for k in ("main", "sweep", "sensitivity"):
+        st = (nb.get(k) or {}).get("setting")
+        if st:
+            wall = st.get("wall_s")
+            parts.append(f"{k}: R = {st['cells_per_kpc']:g} cells/kpc, {st['runs']} runs × {st['points']} "
+                         f"tensor point(s), t_now = {st['t_now']}, V0 = {st['V0']:,}"
+                         + (f", {wall / 60:.1f} min" if wall else ""))
+    return ("_Generated " + nb["generated_utc"] + " from: " + "; ".join(parts)
+            + ". † = from a reduced run: refresh with the full run._")
+
+
+# ----------------------------------------------------------------------------- report
+_FIG = None
+
+
+def figmod():
+    global _FIG
+    if _FIG is None:
+        from ghz_jax import figures
+
+        _FIG = figures
+    return _FIG
+
+
+def report(args, exp, main_ens, sweep_ens, sens_ens, timings, t_start) -> int:
+    fm = figmod()
+    a = exp["analysis"]
+    kw = dict(epoch=int(a["epoch"]), connectivity=int(a["connectivity"]),
+              large_mass=int(a["large_mass"]), n_boot=int(a["n_boot"]))
+    analyses: dict = {}
+    if main_ens is None:
+        log("no main ensemble: nothing to analyse")
+        return 1
+    t0 = time.perf_counter()
+    analyses["main"] = fm.analyse(main_ens, 0, **kw)
+    log(f"analysed the main ensemble in {time.perf_counter() - t0:.0f} s")
+    if sweep_ens is not None:
+        analyses["sweep"] = [fm.analyse(sweep_ens, p, **kw, alpha_epochs=False)
+                             for p in range(sweep_ens.census.shape[0])]
+    pairing = None
+    if sens_ens is not None:
+        pairing = fm.default_pairing(sens_ens, sweep_ens)
+        if pairing is None:
+            log("sensitivity: no fiducial baseline found (neither a 2-point file nor a matching sweep point)")
+        else:
+            base, bp, sp = pairing
+            an_b = (analyses["sweep"][bp] if base is sweep_ens and "sweep" in analyses
+                    else fm.analyse(base, bp, **kw, alpha_epochs=False))
+            analyses["sensitivity"] = (an_b, fm.analyse(sens_ens, sp, **kw, alpha_epochs=False))
+            analyses["pairing"] = pairing
+    out = Path(args.out)
+    small = Path(args.figures_dir) if args.figures_dir else None
+    paths = fm.write_figures(
+        main_ens, out / "figures", sweep_ens, sens_ens, analysis=analyses["main"],
+        sweep_analyses=analyses.get("sweep"), sensitivity_analyses=analyses.get("sensitivity"),
+        sensitivity_pairing=pairing, small_dir=small, divisor=exp["sensitivity"]["p230_divisor"],
+        dpi=args.dpi, **kw)
+    log(f"wrote {len(paths)} figure files to {out / 'figures'}" + (f" and {small}" if small else ""))
+    nb = numbers(main_ens, sweep_ens, sens_ens, analyses, exp, timings, args)
+    nb["timings_s"]["total_this_call"] = round(time.perf_counter() - t_start, 1)
+    rows = table_rows(nb)
+    nb["table_rows"] = rows
+    if args.numbers:
+        Path(args.numbers).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.numbers).write_text(json.dumps(nb, indent=1, ensure_ascii=False) + "\n")
+        log(f"wrote {args.numbers}")
+    table = markdown_table(rows)
+    settings = settings_line(nb)
+    (out / "reproduction_table.md").write_text(settings + "\n\n" + table)
+    if args.update_md:
+        splice_markdown(Path(args.update_md), table, settings)
+        log(f"updated the table in {args.update_md}")
+    print(settings + "\n\n" + table)
+    log(f"done in {time.perf_counter() - t_start:.0f} s")
+    return 0
+
+
+# ----------------------------------------------------------------------------- main
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    exp = experiment_config(args.config)
+    cfgs = stage_configs(exp, args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stages = {s.strip() for s in args.stages.split(",") if s.strip()}
+    bad = stages - set(STAGES)
+    if bad:
+        raise SystemExit(f"--stages: unknown {sorted(bad)}; allowed {', '.join(STAGES)}")
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    def obtain(name: str, given, cfg: dict | None):
+        if given:
+            files = [given] if isinstance(given, str) else list(given)
+            log(f"stage {name}: reusing {', '.join(files)}")
+            loaded = [results.load(f) for f in files]
+            if len(loaded) == 1:
+                return loaded[0]
+            from ghz_jax.figures import merge_sweeps
+
+            return merge_sweeps(loaded)
+        if name not in stages or cfg is None:
+            log(f"stage {name}: skipped (not in --stages and no results file)")
+            return None
+        t0 = time.perf_counter()
+        ckpt = None
+        if args.checkpoint_dir:
+            Path(args.checkpoint_dir).mkdir(parents=True, exist_ok=True)
+            ckpt = Path(args.checkpoint_dir) / f"{name}.ckpt.h5"
+        ens = run_stage(name, cfg, out / f"{name}.h5", ckpt)
+        timings[name] = time.perf_counter() - t0
+        return ens
+
+    main_ens = obtain("main", args.results, cfgs["main"])
+    sweep_ens = obtain("sweep", args.sweep_results, cfgs["sweep"])
+    sens_cfg = None
+    if not args.sensitivity_results and "sensitivity" in stages:
+        sweep_resolved = cfgmod.resolve(sweep_ens.config) if sweep_ens is not None else None
+        sens_cfg, paired = sensitivity_plan(cfgs["sensitivity"], sweep_resolved,
+                                            exp["sensitivity"]["p230_divisor"])
+        log("stage sensitivity: baseline = " + ("the sweep's fiducial point (paired seeds)" if paired
+            else "a fiducial point run in the same batch"))
+    sens_ens = obtain("sensitivity", args.sensitivity_results, sens_cfg)
+
+    if args.no_analysis:
+        log(f"done (no analysis) in {time.perf_counter() - t_start:.0f} s")
+        return 0
+    return report(args, exp, main_ens, sweep_ens, sens_ens, timings, t_start)
+
+
+
+
+if __name__ == "__main__":
+    sys.exit(main())
