@@ -1,8 +1,13 @@
 """ghz_jax: the Vukotić & Ćirković (2012) probabilistic cellular automaton of the Galactic
-Habitable Zone, in JAX. See README.md and docs/model.md; the specification is MODEL.md."""
+Habitable Zone, in JAX. See README.md and docs/model.md; the specification is MODEL.md.
+
+The inference layer (optimistix, emcee; the ``inference`` extra) is imported on demand:
+``ghz_jax.inference`` and ``ghz_jax.constraints``."""
 
 from .config import ConfigError, Resolved, default_config, resolve
 from .galaxy import Galaxy, Geometry, Habitability, InputCurve, load_curve
+from .params import ParameterSpace
+from .relaxed import make_relaxed_model
 from .resets import Resets
 from .results import load as load_results
 from .results import save as save_results
@@ -17,6 +22,7 @@ __all__ = [
     "Geometry",
     "Habitability",
     "InputCurve",
+    "ParameterSpace",
     "Resets",
     "Resolved",
     "RunSpec",
@@ -27,6 +33,7 @@ __all__ = [
     "load_curve",
     "load_results",
     "make_model",
+    "make_relaxed_model",
     "memory_estimate",
     "resolve",
     "save_results",

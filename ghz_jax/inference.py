@@ -57,24 +57,31 @@ def keys_for(seed: int, runs: int, first_run: int = 0) -> jax.Array:
 def history_fn(galaxy: Galaxy, resets: Resets, space: ParameterSpace, *, kernel: str = "relaxed",
                mode: str = "st", temperature: float = DEFAULT_TEMPERATURE,
                chunk: int | None = None) -> Callable:
-    """``f(theta (d,), keys (R, 2)) → (final states, census (R, t_now + 1, 4) float32)``.
+    """``f(theta (d,), keys (R, 2), temperature=temperature) → (final states, census
+    (R, t_now + 1, 4) float32)``.
 
     ``kernel="relaxed"``: :func:`ghz_jax.relaxed.make_relaxed_model` (differentiable; ``mode``
-    and ``temperature`` apply); ``"exact"``: :func:`ghz_jax.step.make_model`. ``chunk``: steps
-    per ``jax.checkpoint`` chunk for reverse mode (see :func:`ghz_jax.relaxed.rollout`)."""
+    and the temperature, which may be traced, apply); ``"exact"``: :func:`ghz_jax.step.make_model`
+    (the temperature is ignored). ``chunk``: steps per ``jax.checkpoint`` chunk for reverse mode
+    (see :func:`ghz_jax.relaxed.rollout`)."""
     if kernel not in KERNELS:
         raise ValueError(f"kernel={kernel!r}: allowed {KERNELS}")
-    if kernel == "relaxed":
+    relaxed = kernel == "relaxed"
+    if relaxed:
         model = make_relaxed_model(galaxy, resets, space.base, mode=mode, temperature=temperature)
-        kwargs = {"temperature": temperature}
     else:
         model = make_model(galaxy, resets, space.base)
-        kwargs = {}
 
-    def one(theta, key):
+    def one(theta, key, temp):
+        kwargs = {"temperature": temp} if relaxed else {}
         return rollout(model, space.to_tensor(theta), key, galaxy.t_now, chunk=chunk, **kwargs)
 
-    return jax.vmap(one, (None, 0))
+    batched = jax.vmap(one, (None, 0, None))
+
+    def f(theta, keys, temperature=temperature):
+        return batched(theta, keys, temperature)
+
+    return f
 
 
 def mean_v_over_v0_fn(galaxy: Galaxy, resets: Resets, space: ParameterSpace, keys, **kwargs):

@@ -27,7 +27,8 @@ linear in ``x``: ``x' = Σ_i x_i · A_i(y_i)``, where branch ``i`` is the step a
 i* would take with the same uniforms and ``A_i`` maps its categories to target states. The
 occupied branch gives the forward value; the others carry the derivative of "had the cell
 been in state i", without which a gradient would stop at the first transition of a chain
-such as 0 → 1 → 2 → 3.
+such as 0 → 1 → 2 → 3. In ``"st"`` the off-state branches enter with ``x_i = 0``, so only
+their hard draws matter and the relaxed sample is computed once, for the occupied state.
 
 Gradients: reset hits, reset outcomes and onset steps are fixed given the key (no gradient);
 spread ``"run"`` is reparameterized (τ = τ̄ + δτ(2u − 1)); spread ``"entry"`` keeps the
