@@ -1,4 +1,5 @@
-"""Inference drivers: optimistix boundaries and fits, emcee posteriors (MODEL.md §7).
+"""Inference drivers: optimistix boundaries and fits, emcee posteriors (MODEL.md §7), and the
+gradient checks of the relaxed step (§3; the exact joint chain of a tiny lattice, as in §9).
 
 Everything here is a function of a :class:`~ghz_jax.params.ParameterSpace` vector θ
 (log10 τ / yr) and a fixed set of run keys, so every evaluation of an ensemble observable
@@ -133,7 +134,7 @@ def boundary_newton(f: Callable, threshold: float, theta0: float, *, lower: floa
     Pass data that changes between calls (run keys) in ``args``, not in a closure, so the
     solver compiles once."""
     sol = optx.root_find(
-        _relative_residual(f, threshold, ytol, ftol, False), optx.Newton(rtol=0.0, atol=ytol),
+        _relative_residual(f, float(threshold), ytol, ftol, False), optx.Newton(rtol=0.0, atol=ytol),
         jnp.atleast_1d(jnp.asarray(theta0, jnp.float32)), args,
         options={"lower": jnp.asarray([lower], jnp.float32), "upper": jnp.asarray([upper], jnp.float32)},
         max_steps=max_steps, throw=False,
@@ -147,7 +148,7 @@ def boundary_bisection(f: Callable, threshold: float, *, lower: float, upper: fl
     (``f`` need not be differentiable; the root must be bracketed). Stops when the bracket
     is below ``ytol`` (dex) and ``|f/threshold − 1| < ftol``."""
     sol = optx.root_find(
-        _relative_residual(f, threshold, ytol, ftol, True), optx.Bisection(rtol=0.0, atol=ytol),
+        _relative_residual(f, float(threshold), ytol, ftol, True), optx.Bisection(rtol=0.0, atol=ytol),
         jnp.asarray(0.5 * (lower + upper), jnp.float32), args,
         options={"lower": lower, "upper": upper}, max_steps=max_steps, throw=False,
     )
