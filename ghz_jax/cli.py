@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import os
 import sys
 from pathlib import Path
 
@@ -57,6 +58,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", metavar="PATH",
                    help="save the state after every chunk; rerun the same command to resume")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--cpu-devices", type=int, default=0, metavar="N",
+                   help="JAX CPU devices, each advancing its own runs at the same time (default 0: "
+                   "one per available core; ignored on a GPU, when XLA_FLAGS sets a host device "
+                   "count, or once JAX has started in this process)")
     p.add_argument("--distributed", action="store_true",
                    help="one process of a multi-host ensemble: jax.distributed.initialize(), then "
                    "this process runs its block of runs and writes PATH.partIII-of-NNN.h5; join "
@@ -115,7 +120,24 @@ def _config(args) -> int:
     return 0
 
 
+def _use_cpu_devices(n: int):
+    """Show JAX ``n`` CPU devices (0: one per available core), so that the runs are split over
+    the cores (:func:`ghz_jax.simulation.run_mesh`): on 2 cores two runs at once gave 1.5× the
+    throughput of one. Only possible before JAX starts a backend."""
+    import jax
+
+    if n < 0:
+        raise ValueError(f"--cpu-devices = {n}: must be >= 0 (0: one per available core)")
+    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+        return
+    try:
+        jax.config.update("jax_num_cpu_devices", n or len(os.sched_getaffinity(0)))
+    except RuntimeError:  # JAX is already running in this process (main() called from Python)
+        pass
+
+
 def _run(args) -> int:
+    _use_cpu_devices(args.cpu_devices)  # before anything touches a JAX backend
     flags = {"path": args.out, "checkpoint": args.checkpoint, "progress": False if args.no_progress else None}
     cfg = cfgmod.merge(_layered(args), {"output": {k: v for k, v in flags.items() if v is not None}})
     if args.distributed:  # before anything touches a JAX backend

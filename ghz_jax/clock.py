@@ -199,8 +199,11 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
 
     def neighbours(idx):
         """(K,) flat indices (sentinel N) → (8K,) their Moore neighbours in the box."""
-        y, x = idx[:, None] // n + dy, idx[:, None] % n + dx
-        inside = (idx < N)[:, None] & (y >= 0) & (y < n) & (x >= 0) & (x < n)
+        # Repeated by a gather, not a broadcast: a broadcast lets XLA fuse the whole of
+        # `select` into every one of the 8K neighbour indices (≈ 1 ms more per step at R = 100).
+        rep = idx[jnp.arange(8 * idx.size, dtype=jnp.int32) // 8].reshape(-1, 8)
+        y, x = rep // n + dy, rep % n + dx
+        inside = (rep < N) & (y >= 0) & (y < n) & (x >= 0) & (x < n)
         return jnp.where(inside, y * n + x, N).ravel()
 
     def gated(F, lat, t_hab, t):

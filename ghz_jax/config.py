@@ -27,7 +27,7 @@ import numpy as np
 
 from .galaxy import ONSET_MODES, RADIAL_MODES, Galaxy, Geometry, Habitability, default_amr, default_sfr, load_curve
 from .resets import Resets
-from .simulation import DEFAULT_EPOCHS, KERNELS, RunSpec
+from .simulation import BATCHING, DEFAULT_EPOCHS, KERNELS, RunSpec
 from .tensor import (
     CONVERSIONS,
     DT_MYR,
@@ -207,6 +207,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "Sampler of the update rule: \"clock\" = the fast hazard-clock kernel, \"exact\" = the "
             "reference step; the same distribution, different random numbers. Allowed: "
             f"{_choices(KERNELS)}. MODEL.md §3."),
+        "batching": Key(_RUN.batching, "str",
+            "How the runs (and tensor points) on one device are advanced: \"map\" one after "
+            "another, \"vmap\" as one vectorised program, \"auto\" = map on a CPU, vmap on "
+            "a GPU; the results are bitwise the same. Allowed: "
+            f"{_choices(BATCHING)}."),
         "memory_limit_gb": Key(0.0, "float",
             "Refuse a run estimated to need more memory than this. Unit: GiB. Allowed: >= 0 "
             "(0 = the memory available when the run starts)."),
@@ -507,7 +512,7 @@ def resolve(cfg: Mapping) -> Resolved:
         spec = RunSpec(
             runs=run["runs"], seed=run["seed"], first_run=run["first_run"],
             chunk_steps=run["chunk_steps"], snapshot_epochs=tuple(run["snapshot_epochs"]),
-            kernel=run["kernel"],
+            kernel=run["kernel"], batching=run["batching"],
         )
         spec.validate_for(galaxy)
     run["snapshot_epochs"] = list(spec.snapshot_epochs)

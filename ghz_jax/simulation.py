@@ -30,6 +30,7 @@ from .tensor import TransitionTensor
 
 DEFAULT_EPOCHS = tuple(range(9000, 10001, 100))
 KERNELS = {"clock": make_clock_model, "exact": make_model}
+BATCHING = ("auto", "map", "vmap")
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,10 @@ class RunSpec:
     ``kernel``: ``"clock"`` (default, the fast hazard-clock kernel of :mod:`ghz_jax.clock`)
     or ``"exact"`` (the reference step of :mod:`ghz_jax.step`); both are exact in
     distribution but draw different random numbers.
+    ``batching``: how the members (points × runs) on one device are advanced: ``"map"``
+    one after another, ``"vmap"`` as one vectorised program, ``"auto"`` (default) ``"map"`` on
+    CPU and ``"vmap"`` on accelerators. The result is bitwise the same either way; see
+    :func:`resolve_batching` for why it matters for speed.
     """
 
     runs: int = 10
@@ -52,10 +57,13 @@ class RunSpec:
     chunk_steps: int = 500
     snapshot_epochs: tuple[int, ...] = DEFAULT_EPOCHS
     kernel: str = "clock"
+    batching: str = "auto"
 
     def __post_init__(self):
         if self.kernel not in KERNELS:
             raise ValueError(f"run.kernel = {self.kernel!r}: allowed {tuple(KERNELS)}")
+        if self.batching not in BATCHING:
+            raise ValueError(f"run.batching = {self.batching!r}: allowed {BATCHING}")
         checks = [
             ("runs", self.runs, 1, 100_000),
             ("seed", self.seed, 0, 2**31 - 1),
@@ -130,6 +138,12 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec) -> 
     box = galaxy.geometry.n ** 2
     S = layout(tensor).n_slots
     P, R = n_points(tensor) or 1, spec.runs
+    # Members whose step temporaries are alive at once: the whole batch under vmap, else one
+    # per device (plus the slice of the stacked state it works on).
+    mesh = run_mesh(R)
+    devices = 1 if mesh is None else mesh.devices.size
+    vectorised = resolve_batching(spec.batching) == "vmap"
+    at_once = P * R if vectorised else devices
     if spec.kernel == "clock":
         # lattice, t_int, j_int, r_f, (hz_f), entered, t_hab; step temporaries: flags, words.
         per_cell, temp_cell = 1 + 4 + 1 + 4 + 4 + 4 + 4, 8
@@ -142,8 +156,8 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec) -> 
     age_bytes = 2 if galaxy.t_now < 2**15 else 4
     parts = {
         "state": P * R * box * per_cell,  # chunks donate their input state
-        "step_temporaries": P * R * box * temp_cell,
-        "initialisation": box * init_cell,
+        "step_temporaries": at_once * box * (temp_cell + (0 if vectorised else per_cell)),
+        "initialisation": devices * box * init_cell,
         "compiler": 400 * 2**20,  # XLA's own working set, measured at every lattice size
         "census": P * R * (galaxy.t_now + 1) * 4 * 4,
         "snapshots": len(spec.snapshot_epochs) * P * R * box * (1 + age_bytes),
@@ -180,24 +194,36 @@ def chunk_bounds(t_now: int, chunk: int, epochs) -> list[tuple[int, int]]:
     return list(zip(cuts[:-1], cuts[1:]))
 
 
-def run_sharding(runs: int):
-    """Sharding of the Monte Carlo run axis over the local devices, or ``None`` on one device.
+def run_mesh(runs: int) -> jax.sharding.Mesh | None:
+    """Mesh that splits the Monte Carlo run axis over the local devices, or ``None`` on one.
 
-    Uses the largest device count that divides ``runs``. Runs never interact, so the
-    result is the same on any number of devices (tested with 4 forced host devices).
-    Returns ``shard(ndim, axis)`` giving a ``NamedSharding`` that splits ``axis``."""
+    Uses the largest device count that divides ``runs``. Runs never interact, so the result is
+    the same on any number of devices (tested with 4 forced host devices). On a CPU, JAX shows
+    one device unless told otherwise: ``jax.config.update("jax_num_cpu_devices", n)`` before
+    the first computation (``ghz-jax run`` does this, one device per core) makes the cores run
+    separate runs at once."""
     devices = jax.local_devices()
     d = max(k for k in range(1, len(devices) + 1) if runs % k == 0)
-    if d == 1:
-        return None
-    mesh = jax.sharding.Mesh(np.array(devices[:d]), ("runs",))
+    return None if d == 1 else jax.sharding.Mesh(np.array(devices[:d]), ("runs",))
 
-    def shard(ndim: int, axis: int):
-        spec = [None] * ndim
-        spec[axis] = "runs"
-        return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(*spec))
 
-    return shard
+def resolve_batching(batching: str, backend: str | None = None) -> str:
+    """``"map"`` or ``"vmap"`` for ``RunSpec.batching`` on ``backend`` (default: JAX's).
+
+    The clock kernel's event loops run, under ``vmap``, to the largest trip count in the batch,
+    so a vectorised batch costs as much per member as its busiest member (points of tensor
+    space with different activity differ by up to 3×). On a CPU, a vectorised batch is no
+    faster per member than one member alone (measured at R = 100), so ``"auto"`` advances them
+    one after another there; an accelerator needs the batch to fill it."""
+    if batching != "auto":
+        return batching
+    return "map" if (backend or jax.default_backend()) == "cpu" else "vmap"
+
+
+def _run_axis(mesh, ndim: int, axis: int) -> jax.sharding.NamedSharding:
+    spec = [None] * ndim
+    spec[axis] = "runs"
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(*spec))
 
 
 def process_share(spec: RunSpec, process_index: int, process_count: int) -> RunSpec:
@@ -220,22 +246,57 @@ def run_keys(spec: RunSpec) -> jax.Array:
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(ids)
 
 
-def make_ensemble_fns(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor, kernel: str = "clock"):
-    """``(init, advance)``: jitted, vmapped over (points, runs).
+def make_ensemble_fns(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor, kernel: str = "clock",
+                      batching: str = "auto", mesh: jax.sharding.Mesh | None = None):
+    """``(init, advance)``: jitted over (points, runs).
 
     ``init(keys, tensors) → states``; ``advance(states, keys, tensors, t0, length) →
-    (states, census (P, R, length, 4))``; ``length`` is static. Cached on the setting and the
-    tensor's static structure, so repeated ensembles reuse their compiled code."""
-    return _ensemble_fns(galaxy, resets, tensor.elements, tensor.spread, tensor.conversion, kernel)
+    (states, census (P, R, length, 4))``; ``length`` is static. ``batching``: see
+    :class:`RunSpec`. ``mesh`` (:func:`run_mesh`): the run axis of keys and states is split
+    over its devices with ``shard_map``, each device advancing its own runs (a per-device loop
+    over members cannot be expressed by sharding annotations alone). Cached on the setting,
+    the tensor's static structure, the batching and the mesh, so repeated ensembles reuse
+    their compiled code."""
+    return _ensemble_fns(galaxy, resets, tensor.elements, tensor.spread, tensor.conversion,
+                         kernel, resolve_batching(batching), mesh)
 
 
 @functools.lru_cache(maxsize=16)
-def _ensemble_fns(galaxy, resets, elements, spread, conversion, kernel):
+def _ensemble_fns(galaxy, resets, elements, spread, conversion, kernel, batching, mesh):
     template = TransitionTensor(
         elements, jnp.ones(len(elements)), jnp.zeros(len(elements)), jnp.zeros((4, 4)),
         spread, conversion,
     )
     model = KERNELS[kernel](galaxy, resets, template)
+
+    def vectorised(flat, keys, tensors, ts):
+        def body(s, t):
+            s = model.batch_step_fn(s, t, keys, tensors)
+            return s, jax.vmap(model.census_fn)(s)
+
+        flat, cen = jax.lax.scan(body, flat, ts)
+        return flat, jnp.moveaxis(cen, 0, 1)
+
+    def one_by_one(flat, keys, tensors, ts):
+        # A loop over members updating the stacked state in place (lax.map would keep a second
+        # copy of every member's state).
+        def member(m, carry):
+            flat, cen = carry
+            pick = lambda x: jax.lax.dynamic_index_in_dim(x, m, keepdims=False)  # noqa: E731
+            key, tens = pick(keys), jax.tree.map(pick, tensors)
+
+            def body(s, t):
+                s = model.step_fn(s, t, key, tens)
+                return s, model.census_fn(s)
+
+            s, c = jax.lax.scan(body, jax.tree.map(pick, flat), ts)
+            put = lambda x, y: jax.lax.dynamic_update_index_in_dim(x, y, m, 0)  # noqa: E731
+            return jax.tree.map(put, flat, s), put(cen, c)
+
+        cen = jnp.zeros((keys.shape[0], ts.shape[0], 4), jnp.int32)
+        return jax.lax.fori_loop(0, keys.shape[0], member, (flat, cen))
+
+    advance_members = vectorised if batching == "vmap" else one_by_one
 
     def advance_all(states, keys, tensors, t0, length):
         # (points, runs) flattened into one batch: every point reuses the run keys (common
@@ -244,18 +305,28 @@ def _ensemble_fns(galaxy, resets, elements, spread, conversion, kernel):
         flat = jax.tree.map(lambda x: x.reshape((P * R,) + x.shape[2:]), states)
         member_keys = jnp.tile(keys, (P, 1))
         member_tensors = jax.tree.map(lambda x: jnp.repeat(x, R, axis=0), tensors)
-
-        def body(s, t):
-            s = model.batch_step_fn(s, t, member_keys, member_tensors)
-            return s, jax.vmap(model.census_fn)(s)
-
-        flat, cen = jax.lax.scan(body, flat, t0 + jnp.arange(length))
+        flat, cen = advance_members(flat, member_keys, member_tensors, t0 + jnp.arange(length))
         unflat = jax.tree.map(lambda x: x.reshape((P, R) + x.shape[1:]), flat)
-        return unflat, jnp.moveaxis(cen, 0, 1).reshape(P, R, length, 4)
+        return unflat, cen.reshape(P, R, length, 4)
 
     def init_all(keys, tensors):
         # One run at a time: the initial draws are the largest temporaries of a run.
         return jax.lax.map(lambda tens: jax.lax.map(lambda k: model.init_fn(k, tens), keys), tensors)
+
+    if mesh is not None:
+        from jax.sharding import PartitionSpec as Spec
+
+        runs, states, whole = Spec("runs"), Spec(None, "runs"), Spec()
+        # No collectives anywhere, so the per-device programs need no varying-axis typing
+        # (which the kernels' fresh loop carries would otherwise have to declare).
+        smap = functools.partial(jax.shard_map, mesh=mesh, check_vma=False)
+        init_all = smap(init_all, in_specs=(runs, whole), out_specs=states)
+        local_advance = advance_all
+
+        def advance_all(states_, keys, tensors, t0, length):
+            return smap(functools.partial(local_advance, length=length),
+                        in_specs=(states, runs, whole, whole), out_specs=(states, states),
+                        )(states_, keys, tensors, t0)
 
     init = jax.jit(init_all)
     advance = jax.jit(advance_all, static_argnums=4, donate_argnums=0)
@@ -306,11 +377,11 @@ def simulate(
     fingerprint = _fingerprint(galaxy, batch, resets, spec, config)
     age_dtype = np.int16 if galaxy.t_now < 2**15 else np.int32
 
-    init, advance = make_ensemble_fns(galaxy, resets, batch, spec.kernel)
+    mesh = run_mesh(spec.runs)
+    init, advance = make_ensemble_fns(galaxy, resets, batch, spec.kernel, spec.batching, mesh)
     keys = run_keys(spec)
-    shard = run_sharding(spec.runs)
-    if shard is not None:
-        keys = jax.device_put(keys, shard(keys.ndim, axis=0))
+    if mesh is not None:
+        keys = jax.device_put(keys, _run_axis(mesh, keys.ndim, 0))
     P = n_points(batch)
     T = galaxy.t_now
     cen = np.zeros((P, spec.runs, T + 1, 4), np.int32)
@@ -321,9 +392,9 @@ def simulate(
         states, t_done, cen, snaps = _load_checkpoint(checkpoint, fingerprint)
     else:
         states = init(keys, batch)
-    if shard is not None:
-        # Every leaf is (points, runs, ...): split the run axis.
-        states = jax.tree.map(lambda x: jax.device_put(x, shard(x.ndim, axis=1)), states)
+    if mesh is not None:
+        # Every leaf is (points, runs, ...): split the run axis (a resumed state arrives whole).
+        states = jax.tree.map(lambda x: jax.device_put(x, _run_axis(mesh, x.ndim, 1)), states)
     if t_done == 0:
         cen[:, :, 0] = np.asarray(jax.vmap(jax.vmap(census))(states.lattice))
         if 0 in spec.snapshot_epochs:

@@ -1,6 +1,6 @@
 """Results are identical whatever the device count (issue: scale-out over devices).
 
-The run axis is sharded over the local devices (``ghz_jax.simulation.run_sharding``); runs
+The run axis is sharded over the local devices (``ghz_jax.simulation.run_mesh``, ``shard_map``); runs
 never interact, so four forced CPU host devices must reproduce the single-device census and
 snapshots bitwise. Each configuration runs in a fresh interpreter because the device count is
 fixed when JAX starts.
@@ -18,7 +18,7 @@ SCRIPT = r"""
 import json, sys
 import jax, numpy as np
 from ghz_jax import Galaxy, Geometry, Resets, RunSpec, TransitionTensor, simulate, stack
-from ghz_jax.simulation import run_sharding
+from ghz_jax.simulation import run_mesh
 fast = dict(P_010=(30, 30), P_120=(60, 10), P_230=(40, 10), P_310=(10, 5), P_134=(5, 1), P_234=(3, 1))
 t = TransitionTensor.from_timescales(fast, unit="Myr")
 tensors = stack([t, t.replace(P_134=(8.0, 1.0), P_234=(8.0, 1.0))])
@@ -27,7 +27,7 @@ kernel = sys.argv[2]
 e = simulate(g, tensors, Resets(3e-3, 3e-3, 0.5),
              RunSpec(runs=4, chunk_steps=40, snapshot_epochs=(80,), kernel=kernel), progress=False)
 np.savez(sys.argv[1], census=e.census, lattice=e.snapshots[80]["lattice"], tc_age=e.snapshots[80]["tc_age"])
-print(json.dumps({"devices": jax.device_count(), "sharded": run_sharding(4) is not None}))
+print(json.dumps({"devices": jax.device_count(), "sharded": run_mesh(4) is not None}))
 """
 
 

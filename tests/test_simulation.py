@@ -256,9 +256,22 @@ def test_batched_tensor_points(references, galaxy):
     )
 
 
+@pytest.mark.parametrize("kernel", ["clock", pytest.param("exact", marks=SLOW)])
+def test_vectorised_batching_equals_one_by_one(galaxy, kernel):
+    """``batching = "vmap"`` (one vectorised program) and ``"map"`` (members one after another,
+    the CPU default) draw the same numbers per member: two tensor points × 3 runs agree bitwise."""
+    tensors = stack([fast_tensor(col=4.0), fast_tensor(col=8.0)])
+    one_by_one = run(galaxy, spec(kernel=kernel, batching="map"), tensor=tensors)
+    vectorised = run(galaxy, spec(kernel=kernel, batching="vmap"), tensor=tensors)
+    assert_same(one_by_one, vectorised)
+    assert sim.resolve_batching("auto", "cpu") == "map"
+    assert sim.resolve_batching("auto", "gpu") == "vmap"
+
+
 @pytest.mark.parametrize(
     "kwargs, field",
     [
+        ({"batching": "loop"}, "run.batching"),
         ({"runs": 0}, "run.runs"),
         ({"runs": 2.5}, "run.runs"),
         ({"chunk_steps": 0}, "run.chunk_steps"),
