@@ -20,8 +20,8 @@ each 1-Myr step:
   moves one step later (for a habitable cell), which is exact by memorylessness.
 
 Per step the dense work is the Moore count, the forced-hazard update and two comparisons;
-event cells (typically < 1 % of the lattice) are compacted into a fixed-size buffer, processed
-in rounds if there are more, and draw their uniforms from ``fold_in(step_key, cell index)`` so
+event cells (typically < 1 % of the lattice) are compacted into fixed-size buffers, processed
+in rounds, and draw their uniforms from ``fold_in(step_key, cell index)`` so
 that results do not depend on the buffer size or on the order of processing.
 """
 
@@ -96,8 +96,8 @@ def select(packed, first, size: int, n: int):
 
 def event_capacity(V0: int) -> int:
     """Buffer size of one round of event cells: a deterministic function of the lattice
-    (≈ 0.2 % of the active cells, a power of two ≥ 512). A round costs in proportion to its
-    buffer, so it is sized for a typical step; busier steps take extra rounds."""
+    (≈ 0.2 % of the active cells, a power of two ≥ 512). Busier steps take extra rounds, and
+    the last cells of a step go in rounds of a quarter of it."""
     return int(max(512, 2 ** int(np.ceil(np.log2(max(V0, 1) / 512)))))
 
 
@@ -193,7 +193,6 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
     # and at most one forced slot per state. Then the forced clocks are advanced around the
     # (few) forcing cells only, and counts are kept in the low bits of a per-cell flag byte.
     sparse_forced = scaled and len(lay.counted) == 1
-    has_forced = jnp.asarray(f_ok[:, 0])
     dy, dx = (jnp.asarray(v) for v in np.array(
         [(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1) if (a, b) != (0, 0)]).T)
 
@@ -220,40 +219,40 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
     # buffer. They are written per run and vmapped *inside* a loop whose trip count is the
     # largest over the batch: a while loop under vmap would instead select over every carried
     # lattice-sized array at every round (measured 20x slower with 4 runs).
-    def add_counts(r, src, aux):
-        """Round r of forcing cells: add 1 to the count of each of their neighbours."""
-        return aux.at[neighbours(select(src, r * K_f, K_f, N))].add(jnp.uint8(1), mode="drop")
+    def force_round(first, size, src, lat, rf, aux, t_hab, t):
+        """A round of forcing cells (ranks ``first .. first + size − 1``): each adds 1 to the
+        forcing count (``aux``, bits 0–3) of each of its neighbours and advances their forced
+        clocks by one neighbour-step (``r_f`` is in neighbour-steps; it is inf in states without
+        a forced channel). Every decrement is the same 1, so the result does not depend on how
+        the forcing cells are split into rounds."""
+        nb = neighbours(select(src, first, size, N))
+        aux = aux.at[nb].add(jnp.uint8(1), mode="drop")
+        dec = jnp.float32(1.0)
+        if gate_onset:
+            c = jnp.minimum(nb, N - 1)
+            dec = jnp.where((lat[c] == 0) & (t < t_hab[c]), 0.0, dec)
+        return rf.at[nb].add(-dec, mode="drop"), aux
 
-    def advance_forced(r, src, lat, rf, aux, t_hab, t):
-        """Round r: advance the forced clocks of the forcing cells' neighbours. ``aux`` gets the
-        crossed flag (bit 7) and a done flag (bit 5) so that a cell next to forcing cells of
-        two rounds is advanced once."""
-        nb = neighbours(select(src, r * K_f, K_f, N))
-        c = jnp.minimum(nb, N - 1)
-        a, s_c = aux[c], lat[c].astype(jnp.int32)
-        to = jnp.where((nb < N) & ((a & 32) == 0), nb, N)
-        F = gated(jnp.where(has_forced[s_c], a & 15, 0).astype(jnp.float32), s_c, t_hab[c], t)
-        r_new = rf[c] - F
-        flag = a | 32 | jnp.where(r_new <= 0, 128, 0).astype(jnp.uint8)
-        return rf.at[to].set(r_new, mode="drop"), aux.at[to].set(flag, mode="drop")
-
-    def flag_events(key, st, aux, t):
-        """Add this step's reset hits to ``aux`` (bit 6) and pack every cell with an event."""
+    def flag_events(key, st, aux, rf, t):
+        """Add this step's reset hits to ``aux`` (bit 6) and pack every cell with an event: an
+        intrinsic clock due, a hit, or a forced clock crossed (thresholds are > 0 between
+        events, so ``r ≤ 0`` says it crossed this step)."""
         k_hit = jax.random.fold_in(key, 0)
         if hit_indices is not None:
             hi = hit_indices(k_hit, t)
             aux = aux.at[hi].set(aux.at[hi].get(mode="fill", fill_value=0) | 64, mode="drop")
         else:
             aux = aux | jnp.where(hit_mask(k_hit, t).ravel(), 64, 0).astype(jnp.uint8)
-        return aux, pack((st.t_int.ravel() < t + 1) | (aux >= 64))
+        return aux, pack((st.t_int.ravel() < t + 1) | (aux >= 64) | (rf <= 0))
 
-    def process(rnd, flat, packed, aux, counts, key, st, tensor, t):
-        """Round ``rnd`` of event cells of one run: apply each one's transition and redraw the
+    def process(first, size, flat, packed, aux, counts, key, st, tensor, t):
+        """A round of event cells of one run (ranks ``first .. first + size − 1``): apply each
+        one's transition and redraw the
         clocks of cells that entered a new state. Each cell is processed in exactly one round and only its own entries
         change, so reading the carried arrays gives start-of-step values (synchronous update);
         neighbour counts were taken before any round."""
         lat, t_int, j_int, rf, hzf, entered, cen = flat
-        idx = select(packed, rnd * K, K, N)
+        idx = select(packed, first, size, N)
         ok = idx < N
         i = jnp.minimum(idx, N - 1)
         s0 = lat[i].astype(jnp.int32)
@@ -275,7 +274,7 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
         t_int_c, r_now = t_int[i], rf[i]
         r_before = r_now + Fc
         fire_i = t_int_c < t + 1
-        fire_f = (a & 128) > 0
+        fire_f = r_now <= 0
         # The earlier crossing wins: the competing-hazards split h_c / H (§3).
         phi_i = jnp.where(fire_i, t_int_c - t, jnp.inf)
         phi_f = jnp.where(fire_f, r_before / jnp.where(Fc > 0, Fc, 1.0), jnp.inf)
@@ -303,8 +302,16 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
         entered = entered.at[to].set(t + 1, mode="drop")
         return lat, t_int, j_int, rf, hzf, entered, cen + jnp.sum(jnp.where(changed[:, None], delta, 0), 0)
 
-    def rounds(total, size):
-        return (jnp.max(total) + size - 1) // size
+    def in_rounds(total, big, body, carry):
+        """``body(first, size, carry)`` over the ranks ``[0, max(total))`` (``total``: (B,) event
+        or forcing cells per member): rounds of ``big`` while a full one is left, then rounds of
+        ``big / 4``. A round costs in proportion to its buffer, so a step pays for fewer than
+        ``big / 4`` empty slots (one size for every step was up to 1.4x slower, at R = 100)."""
+        most, small = jnp.max(total), max(big // 4, 1)
+        n_big = most // big
+        carry = lax.fori_loop(0, n_big, lambda r, c: body(r * big, big, c), carry)
+        n_small = (most - n_big * big + small - 1) // small
+        return lax.fori_loop(0, n_small, lambda r, c: body(n_big * big + r * small, small, c), carry)
 
     def batch_step_fn(st: ClockState, t, run_keys, tensor: TransitionTensor) -> ClockState:
         """One step for a batch of runs (leading axis of every leaf of ``st``, ``run_keys``
@@ -313,33 +320,29 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
         keys = jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, 1), t))(run_keys)
         lat, t_hab = st.lattice.reshape(B, N), st.t_hab.reshape(B, N)
         hzf = st.hz_f.reshape(B, st.hz_f.shape[1], N)
-        # aux per cell: bit 7 forced clock crossed, bit 6 hit, bits 0–3 forcing-neighbour count
-        # (fast path). Thresholds stay > 0 between events, so a crossing implies F > 0.
+        # aux per cell: bit 6 hit, bits 0–3 forcing-neighbour count (fast path).
         if sparse_forced:
             # Cost grows with the number of forcing cells, not the lattice. (A lax.cond to a
             # dense update at high occupancy made every step 3x slower: it copies r_f.)
             src = jax.vmap(pack)(lat == lay.counted[0])
-            n_f = rounds(src[2][:, -1], K_f)
-            aux = lax.fori_loop(0, n_f, lambda r, aux: jax.vmap(add_counts, (None, 0, 0))(r, src, aux),
-                                jnp.zeros((B, N), jnp.uint8))
-            r_f, aux = lax.fori_loop(
-                0, n_f,
-                lambda r, c: jax.vmap(advance_forced, (None, 0, 0, 0, 0, 0, None))(r, src, lat, *c, t_hab, t),
-                (st.r_f.reshape(B, N), aux),
-            )
+            n_src = src[2][:, -1]
+            r_f, aux = in_rounds(n_src, K_f, lambda first, size, c: jax.vmap(
+                lambda *a: force_round(first, size, *a, t))(src, lat, *c, t_hab),
+                (st.r_f.reshape(B, N), jnp.zeros((B, N), jnp.uint8)))
             counts = None
         else:
             counts, r_f = jax.vmap(forced_dense, (0, 0, 0, 0, None))(lat, st.r_f.reshape(B, N), hzf, t_hab, t)
-            aux = jnp.where(r_f <= 0, 128, 0).astype(jnp.uint8)
-        aux, packed = jax.vmap(flag_events, (0, 0, 0, None))(keys, st, aux, t)
+            aux = jnp.zeros((B, N), jnp.uint8)
+        aux, packed = jax.vmap(flag_events, (0, 0, 0, 0, None))(keys, st, aux, r_f, t)
         flat = (lat, st.t_int.reshape(B, N), st.j_int.reshape(B, N), r_f, hzf,
                 st.entered.reshape(B, N), st.census)
-        one_round = jax.vmap(process, (None, 0, 0, 0, None if counts is None else 0, 0, 0, 0, None))
+        def one_round(first, size, f):
+            return jax.vmap(
+                lambda f_, p_, a_, c_, k_, s_, tens_: process(first, size, f_, p_, a_, c_, k_, s_, tens_, t),
+                (0, 0, 0, None if counts is None else 0, 0, 0, 0),
+            )(f, packed, aux, counts, keys, st, tensor)
 
-        flat = lax.fori_loop(
-            0, rounds(packed[2][:, -1], K),
-            lambda r, f: one_round(r, f, packed, aux, counts, keys, st, tensor, t), flat,
-        )
+        flat = in_rounds(packed[2][:, -1], K, one_round, flat)
         lat, t_int, j_int, rf, hzf, entered, cen = flat
         full = (B,) + shape
         return ClockState(

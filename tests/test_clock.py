@@ -35,6 +35,8 @@ def _z(a, b):
     [
         ("forced+resets+entry", FAST, Resets(3e-3, 3e-3, 0.5), "entry"),
         ("forced, run spread, no resets", FAST, Resets(0.0, 0.0), "run"),
+        # P_034 alone: forcing of σ = 0 cells, gated by their onset, on the sparse forced path.
+        ("onset-gated sparse forcing", dict(FAST, P_034=(20, 5)), Resets(2e-3, 0.0), "entry"),
         # P_034 and panspermia P_012: several forced slots per state -> the general clock path.
         ("general forced path", dict(FAST, P_034=(20, 5), P_012=(40, 5)), Resets(2e-3, 0.0), "entry"),
     ],
