@@ -7,11 +7,12 @@ from pathlib import Path
 
 COLUMNS = (
     # header, width, row → text
-    ("kernel", 6, lambda r: r["kernel"]),
+    ("kernel", 11, lambda r: r["kernel"]),
     ("R", 4, lambda r: f"{r['cells_per_kpc']}"),
     ("V0", 9, lambda r: f"{r['V0']:,}" if "V0" in r else ""),
     ("pts", 3, lambda r: f"{r['points']}"),
     ("runs", 4, lambda r: f"{r['runs']}"),
+    ("dev", 3, lambda r: f"{r.get('devices', 1)}"),
     ("t0", 5, lambda r: f"{r['t0']}"),
     ("ms/step", 9, lambda r: f"{1e3 * r['step_s']:.2f}"),
     ("Mupd/s", 8, lambda r: f"{r['updates_per_s'] / 1e6:.1f}"),
@@ -49,7 +50,7 @@ def table(rows: list[dict]) -> str:
         if "step_s" in r:
             lines.append("  ".join(f(r).rjust(w) for _, w, f in COLUMNS))
         else:
-            lead = "  ".join(f(r).rjust(w) for _, w, f in COLUMNS[:6])
+            lead = "  ".join(f(r).rjust(w) for _, w, f in COLUMNS[:7])
             lines.append(f"{lead}  {r.get('skipped') or r.get('error')}")
     return "\n".join(lines)
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .plan import Config
+from .plan import RELAXED, Config
 
 #: A configuration runs only if this multiple of its estimated footprint fits in the available
 #: memory: the measured peak (XLA's compiler and the init temporaries included) was up to
@@ -74,11 +74,17 @@ def measure(cfg: Config, cache_dir: str) -> dict:
     processes of one benchmark run (see :func:`_warm_state`). ``base_rss_mib`` is taken once
     the libraries are imported, so ``peak − base`` is the configuration's own memory
     (its arrays, and XLA's compilation and executables)."""
-    import ghz_jax  # noqa: F401  (imports jax, whichever kernel)
+    import jax
+
+    if cfg.devices > 1:  # before the backend starts, as ghz-jax run does
+        jax.config.update("jax_num_cpu_devices", cfg.devices)
+    import ghz_jax  # noqa: F401
 
     base = proc_status_mib("VmRSS")
     if cfg.kernel == "numpy":
         out = _measure_numpy(cfg)
+    elif cfg.kernel in RELAXED:
+        out = _measure_relaxed(cfg)
     else:
         out = _measure_jax(cfg, Path(cache_dir))
     out.update(base_rss_mib=base, peak_rss_mib=proc_status_mib("VmHWM"))
@@ -108,7 +114,7 @@ def _measure_jax(cfg: Config, cache_dir: Path) -> dict:
     import jax
 
     from ghz_jax import Galaxy, Geometry, Resets, RunSpec, memory_estimate
-    from ghz_jax.simulation import make_ensemble_fns, run_keys
+    from ghz_jax.simulation import make_ensemble_fns, run_keys, run_mesh
 
     galaxy = Galaxy(Geometry(cells_per_kpc=cfg.cells_per_kpc))
     tensors = tensor_points(cfg.points)
@@ -116,7 +122,10 @@ def _measure_jax(cfg: Config, cache_dir: Path) -> dict:
     need = memory_estimate(galaxy, tensors, spec)["total"]
     if MEMORY_FACTOR * need > _available_bytes():
         return {"skipped": f"needs ~{MEMORY_FACTOR * need / 2**30:.1f} GiB (4 x ghz_jax.memory_estimate)"}
-    init, advance = make_ensemble_fns(galaxy, Resets(), tensors, cfg.kernel)
+    mesh = run_mesh(cfg.runs)
+    if cfg.devices > 1 and mesh is None:
+        return {"skipped": f"{cfg.runs} runs cannot be split over {cfg.devices} devices"}
+    init, advance = make_ensemble_fns(galaxy, Resets(), tensors, cfg.kernel, mesh=mesh)
     keys = run_keys(spec)
 
     t = time.perf_counter()
@@ -187,6 +196,71 @@ def _warm_state(cfg, treedef, keys, tensors, block, advance, init, cache_dir: Pa
     return jax.tree.unflatten(
         treedef, [jnp.array(np.broadcast_to(x, batch + x.shape[2:])) for x in leaves]
     )
+
+
+# --------------------------------------------------------------------------- relaxed step
+def _measure_relaxed(cfg: Config) -> dict:
+    """The relaxed step (mode "st", the default temperature) on the fiducial model, one run per
+    key, vmapped: ``relaxed`` times the forward pass, ``relaxed_jvp`` the forward pass with one
+    forward-mode tangent (d/d log τ of every element), which is what one gradient component
+    costs (experiments/inference_results.md). Dense programs: timed from t = ``cfg.t0``."""
+    import jax
+    import jax.numpy as jnp
+
+    from ghz_jax import Galaxy, Geometry, Resets, RunSpec
+    from ghz_jax.relaxed import make_relaxed_model
+    from ghz_jax.simulation import run_keys
+
+    if cfg.points != 1:
+        return {"skipped": "the relaxed benchmark has one tensor point"}
+    galaxy = Galaxy(Geometry(cells_per_kpc=cfg.cells_per_kpc))
+    tensor = tensor_points(1)
+    template = jax.tree.map(lambda x: x[0], tensor)
+    model = make_relaxed_model(galaxy, Resets(), template)
+    keys = run_keys(RunSpec(runs=cfg.runs, seed=cfg.seed))
+
+    def block(states, tau, t0):
+        tens = template.__class__(template.elements, tau, template.dtau_myr, template.reset,
+                                  template.spread, template.conversion)
+
+        def body(s, t):
+            s = jax.vmap(model.step_fn, (0, None, 0, None))(s, t, keys, tens)
+            return s, jax.vmap(model.census_fn)(s)
+
+        return jax.lax.scan(body, states, t0 + jnp.arange(cfg.steps))
+
+    if cfg.kernel == "relaxed":
+        fn = block
+    else:
+        def fn(states, tau, t0):
+            # Tangent τ: the derivative with respect to log τ of every element at once.
+            return jax.jvp(lambda tt: block(states, tt, t0), (tau,), (tau,))
+
+    t = time.perf_counter()
+    states = jax.block_until_ready(jax.jit(jax.vmap(model.init_fn, (0, None)))(keys, template))
+    init_s = time.perf_counter() - t
+    init_hwm = proc_status_mib("VmHWM")
+    t = time.perf_counter()
+    compiled = jax.jit(fn).lower(states, template.tau_myr, cfg.t0).compile()
+    compile_s = time.perf_counter() - t
+
+    def run_block(states, t_start):
+        out = jax.block_until_ready(compiled(states, template.tau_myr, t_start))
+        return out[0] if cfg.kernel == "relaxed" else out[0][0]
+
+    t = time.perf_counter()
+    states = run_block(states, cfg.t0)
+    first_s = time.perf_counter() - t
+    times = []
+    for rep in range(cfg.repeats):
+        t = time.perf_counter()
+        states = run_block(states, cfg.t0 + (rep + 1) * cfg.steps)
+        times.append(time.perf_counter() - t)
+    return {
+        **_summary(cfg, galaxy.geometry.V0, times),
+        "init_s": init_s, "compile_s": compile_s, "warm_s": 0.0, "first_block_s": first_s,
+        "init_peak_rss_mib": init_hwm, "memory_estimate_mib": None, "device_peak_mib": None,
+    }
 
 
 # --------------------------------------------------------------------------- NumPy baseline
