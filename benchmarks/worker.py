@@ -109,6 +109,20 @@ def _summary(cfg: Config, V0: int, block_s: list[float]) -> dict:
     }
 
 
+def _time_blocks(run_block, state, cfg: Config):
+    """``run_block(state, t_start) → state`` once (its one-time costs stay out of the timing),
+    then ``cfg.repeats`` timed blocks, each continuing from the last: ``(first_s, [block_s])``."""
+    t = time.perf_counter()
+    state = run_block(state, cfg.t0)
+    first_s = time.perf_counter() - t
+    times = []
+    for rep in range(cfg.repeats):
+        t = time.perf_counter()
+        state = run_block(state, cfg.t0 + (rep + 1) * cfg.steps)
+        times.append(time.perf_counter() - t)
+    return first_s, times
+
+
 # --------------------------------------------------------------------------- ghz_jax kernels
 def _measure_jax(cfg: Config, cache_dir: Path) -> dict:
     import jax
@@ -148,15 +162,7 @@ def _measure_jax(cfg: Config, cache_dir: Path) -> dict:
     def run_block(states, t_start):
         return jax.block_until_ready(block(states, keys, tensors, t_start))[0]
 
-    t = time.perf_counter()
-    states = run_block(states, cfg.t0)  # first execution: one-time costs stay out of the timing
-    first_s = time.perf_counter() - t
-    times = []
-    for rep in range(cfg.repeats):
-        t = time.perf_counter()
-        states = run_block(states, cfg.t0 + (rep + 1) * cfg.steps)
-        times.append(time.perf_counter() - t)
-
+    first_s, times = _time_blocks(run_block, states, cfg)
     stats = jax.devices()[0].memory_stats() or {}
     peak_dev = stats.get("peak_bytes_in_use")
     return {
@@ -248,14 +254,7 @@ def _measure_relaxed(cfg: Config) -> dict:
         out = jax.block_until_ready(compiled(states, template.tau_myr, t_start))
         return out[0] if cfg.kernel == "relaxed" else out[0][0]
 
-    t = time.perf_counter()
-    states = run_block(states, cfg.t0)
-    first_s = time.perf_counter() - t
-    times = []
-    for rep in range(cfg.repeats):
-        t = time.perf_counter()
-        states = run_block(states, cfg.t0 + (rep + 1) * cfg.steps)
-        times.append(time.perf_counter() - t)
+    first_s, times = _time_blocks(run_block, states, cfg)
     return {
         **_summary(cfg, galaxy.geometry.V0, times),
         "init_s": init_s, "compile_s": compile_s, "warm_s": 0.0, "first_block_s": first_s,
@@ -295,14 +294,7 @@ def _measure_numpy(cfg: Config) -> dict:
             census[a] = model.census(st)
         return census
 
-    t = time.perf_counter()
-    run_block(cfg.t0)
-    first_s = time.perf_counter() - t
-    times = []
-    for rep in range(cfg.repeats):
-        t = time.perf_counter()
-        run_block(cfg.t0 + (rep + 1) * cfg.steps)
-        times.append(time.perf_counter() - t)
+    first_s, times = _time_blocks(lambda _, t_start: run_block(t_start), None, cfg)
     return {
         **_summary(cfg, galaxy.geometry.V0, times),
         "init_s": init_s, "compile_s": None, "warm_s": warm_s, "first_block_s": first_s,

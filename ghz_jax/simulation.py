@@ -212,9 +212,9 @@ def resolve_batching(batching: str, backend: str | None = None) -> str:
 
     The clock kernel's event loops run, under ``vmap``, to the largest trip count in the batch,
     so a vectorised batch costs as much per member as its busiest member (points of tensor
-    space with different activity differ by up to 3×). On a CPU, a vectorised batch is no
-    faster per member than one member alone (measured at R = 100), so ``"auto"`` advances them
-    one after another there; an accelerator needs the batch to fill it."""
+    space with different activity differed by 2.6× at R = 25). On a CPU, a vectorised batch
+    is no faster per member than one member alone (measured at R = 100), so ``"auto"``
+    advances them one after another there; an accelerator needs the batch to fill it."""
     if batching != "auto":
         return batching
     return "map" if (backend or jax.default_backend()) == "cpu" else "vmap"
