@@ -122,8 +122,8 @@ def _config(args) -> int:
 
 def _use_cpu_devices(n: int):
     """Show JAX ``n`` CPU devices (0: one per available core), so that the runs are split over
-    the cores (:func:`ghz_jax.simulation.run_mesh`): on 2 cores two runs at once gave 1.5× the
-    throughput of one. Only possible before JAX starts a backend."""
+    the cores (:func:`ghz_jax.simulation.run_mesh`): on 2 cores two runs at once gave 1.4× the
+    throughput of one (BENCHMARKS.md). Only possible before JAX starts a backend."""
     import jax
 
     if n < 0:

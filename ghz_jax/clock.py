@@ -247,10 +247,10 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
 
     def process(first, size, flat, packed, aux, counts, key, st, tensor, t):
         """A round of event cells of one run (ranks ``first .. first + size − 1``): apply each
-        one's transition and redraw the
-        clocks of cells that entered a new state. Each cell is processed in exactly one round and only its own entries
-        change, so reading the carried arrays gives start-of-step values (synchronous update);
-        neighbour counts were taken before any round."""
+        one's transition and redraw the clocks of cells that entered a new state. Each cell is
+        processed in exactly one round and only its own entries change, so reading the carried
+        arrays gives start-of-step values (synchronous update); neighbour counts were taken
+        before any round."""
         lat, t_int, j_int, rf, hzf, entered, cen = flat
         idx = select(packed, first, size, N)
         ok = idx < N
@@ -336,6 +336,7 @@ def make_clock_model(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor) -
         aux, packed = jax.vmap(flag_events, (0, 0, 0, 0, None))(keys, st, aux, r_f, t)
         flat = (lat, st.t_int.reshape(B, N), st.j_int.reshape(B, N), r_f, hzf,
                 st.entered.reshape(B, N), st.census)
+
         def one_round(first, size, f):
             return jax.vmap(
                 lambda f_, p_, a_, c_, k_, s_, tens_: process(first, size, f_, p_, a_, c_, k_, s_, tens_, t),

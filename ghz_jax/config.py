@@ -210,7 +210,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "batching": Key(_RUN.batching, "str",
             "How the runs (and tensor points) on one device are advanced: \"map\" one after "
             "another, \"vmap\" as one vectorised program, \"auto\" = map on a CPU, vmap on "
-            "a GPU; the results are bitwise the same. Allowed: "
+            "an accelerator; the results are bitwise the same. Allowed: "
             f"{_choices(BATCHING)}."),
         "memory_limit_gb": Key(0.0, "float",
             "Refuse a run estimated to need more memory than this. Unit: GiB. Allowed: >= 0 "
