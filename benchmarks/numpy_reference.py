@@ -2,7 +2,7 @@
 
 This is the program a researcher would write without JAX: whole-array NumPy operations on
 the ``(n, n)`` box, one ``np.random.Generator(PCG64)`` per run, runs one after another, no
-Python loop over cells. It follows MODEL.md §1–5 directly:
+Python loop over cells. It follows docs/model.md §1–5 directly:
 
 * §1 lattice: ``uint8`` states, ``INERT`` outside the annulus; synchronous update.
 * §2 spreads: spread ``"entry"`` (each cell draws τ ~ U[τ − δτ, τ + δτ], clipped below at dt,
@@ -24,9 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ghz_jax.galaxy import INERT, Galaxy
-from ghz_jax.resets import Resets, disc_offsets
-from ghz_jax.tensor import DT_MYR, N_STATES, TransitionTensor, parse_element
+from ghz_jax.model import INERT, Galaxy
+from ghz_jax.model import Resets, disc_offsets
+from ghz_jax.model import DT_MYR, N_STATES, TransitionTensor, parse_element
 
 #: The 8 Moore offsets (dy, dx).
 MOORE = tuple((dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0))
@@ -34,7 +34,7 @@ MOORE = tuple((dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != 
 
 def moore_counts(is_state: np.ndarray) -> np.ndarray:
     """``(n, n)`` uint8 number of Moore neighbours for which ``is_state`` (``(n, n)`` bool)
-    holds; cells beyond the box edge count as False (MODEL.md §1)."""
+    holds; cells beyond the box edge count as False (docs/model.md §1)."""
     n_y, n_x = is_state.shape
     pad = np.pad(is_state, 1)
     out = np.zeros(is_state.shape, np.uint8)
@@ -99,7 +99,7 @@ class NumpyModel:
         """Per-unit hazards, per Myr, of every element: ``(E, ...)`` from uniforms ``u`` of
         that shape (spread ``"entry"``: τ ~ U[τ − δτ, τ + δτ] clipped below at dt), or the
         ``(E,)`` means for ``u = None``. ``exp``: ``h = dt/τ``; ``linear``:
-        ``h = −ln(1 − dt/τ)`` (MODEL.md §2)."""
+        ``h = −ln(1 − dt/τ)`` (docs/model.md §2)."""
         tau = self.tau
         if u is not None:
             tau, dtau = (a.reshape((-1,) + (1,) * (u.ndim - 1)) for a in (self.tau, self.dtau))
@@ -109,7 +109,7 @@ class NumpyModel:
 
     def hits(self, rng: np.random.Generator, t: int) -> np.ndarray:
         """Flat box indices of the active cells hit by reset events in step ``t``, repeats
-        allowed (MODEL.md §5): Poisson numbers of SN and GRB centres, uniform over the active
+        allowed (docs/model.md §5): Poisson numbers of SN and GRB centres, uniform over the active
         cells, rates ∝ SFR(a(t)) / SFR(0)."""
         n = self.n
         ratio = self.sfr_ratio[t]
@@ -139,7 +139,7 @@ class NumpyModel:
         return NumpyState(lattice, hz, np.zeros(shape, np.int32), t_hab)
 
     def step(self, st: NumpyState, t: int, rng: np.random.Generator) -> None:
-        """Advance ``st`` in place from step ``t`` to ``t + 1`` (MODEL.md §3)."""
+        """Advance ``st`` in place from step ``t`` to ``t + 1`` (docs/model.md §3)."""
         lat = st.lattice
         counts = {s: moore_counts(lat == s) for s in self.counted}
         habitable = t >= st.t_hab  # §3 step 4: before its onset a cell has no channel at all
@@ -179,7 +179,7 @@ class NumpyModel:
 
     @staticmethod
     def census(st: NumpyState) -> np.ndarray:
-        """``(4,)`` int64 ``M_σ``: active cells in each state (MODEL.md §6)."""
+        """``(4,)`` int64 ``M_σ``: active cells in each state (docs/model.md §6)."""
         return np.bincount(st.lattice.ravel(), minlength=INERT + 1)[:N_STATES]
 
     def run(self, seed: int, runs: int, t_end: int | None = None) -> np.ndarray:

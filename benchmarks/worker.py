@@ -2,7 +2,7 @@
 are its own): :func:`measure` returns a dict of plain numbers.
 
 The model is the exact fiducial one: ``ghz_jax.fiducial()`` (spread "entry"), ``Resets()``
-and ``Galaxy(Geometry(cells_per_kpc=R))`` with habitability onset from the PFR (MODEL.md §1–5).
+and ``Galaxy(Geometry(cells_per_kpc=R))`` with habitability onset from the PFR (docs/model.md §1–5).
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ def machine_info() -> dict:
 
 def tensor_points(points: int):
     """``points`` fiducial tensors with ``τ(P_230)`` spread over 0.5 dex below 600 Myr (the
-    paper's variation, MODEL.md §8.7), stacked; one point is the fiducial tensor itself."""
+    paper's variation, docs/model.md §8.7), stacked; one point is the fiducial tensor itself."""
     from ghz_jax import fiducial, stack
 
     fid = fiducial()
@@ -92,7 +92,7 @@ def measure(cfg: Config, cache_dir: str) -> dict:
 
 
 def _available_bytes() -> int:
-    from ghz_jax.simulation import available_memory
+    from ghz_jax.ensemble import available_memory
 
     return available_memory()
 
@@ -128,7 +128,7 @@ def _measure_jax(cfg: Config, cache_dir: Path) -> dict:
     import jax
 
     from ghz_jax import Galaxy, Geometry, Resets, RunSpec, memory_estimate
-    from ghz_jax.simulation import make_ensemble_fns, run_keys, run_mesh
+    from ghz_jax.ensemble import make_ensemble_fns, run_keys, run_mesh
 
     galaxy = Galaxy(Geometry(cells_per_kpc=cfg.cells_per_kpc))
     tensors = tensor_points(cfg.points)
@@ -214,8 +214,8 @@ def _measure_relaxed(cfg: Config) -> dict:
     import jax.numpy as jnp
 
     from ghz_jax import Galaxy, Geometry, Resets, RunSpec
-    from ghz_jax.relaxed import make_relaxed_model
-    from ghz_jax.simulation import run_keys
+    from ghz_jax.kernels import make_relaxed_model
+    from ghz_jax.ensemble import run_keys
 
     if cfg.points != 1:
         return {"skipped": "the relaxed benchmark has one tensor point"}
@@ -287,7 +287,7 @@ def _measure_numpy(cfg: Config) -> dict:
     warm_s = time.perf_counter() - t
 
     def run_block(t_start):
-        # Like ghz_jax's advance, a block also returns the census of every step (MODEL.md §6).
+        # Like ghz_jax's advance, a block also returns the census of every step (docs/model.md §6).
         census = np.empty((cfg.steps, 4), np.int64)
         for a in range(cfg.steps):
             model.step(st, t_start + a, rng)

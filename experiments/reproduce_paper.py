@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Reproduce Vukotić & Ćirković (2012): figures 3–11 and the claims of MODEL.md §8.
+"""Reproduce Vukotić & Ćirković (2012): figures 3–11 and the claims of docs/model.md §8.
 
 Three stages, each saved with :func:`ghz_jax.results.save` so the figures and the numbers can
 be redone from the files (``--results``, ``--sweep-results``, ``--sensitivity-results``):
@@ -56,8 +56,8 @@ if str(ROOT) not in sys.path:  # run from a checkout without installing the pack
 
 import numpy as np  # noqa: E402
 
-from ghz_jax import config as cfgmod  # noqa: E402
-from ghz_jax import results  # noqa: E402
+from ghz_jax import io as cfgmod  # noqa: E402
+from ghz_jax import io as gio  # noqa: E402
 
 DEFAULT_TOML = HERE / "reproduce_paper.toml"
 DEFAULT_OUT = ROOT / "results" / "reproduce_paper"
@@ -201,7 +201,7 @@ def _sweep_holds_baseline(sens: dict, sweep: dict) -> bool:
 
 def run_stage(name: str, cfg: dict, path: Path, checkpoint: Path | None = None):
     """Simulate one stage and save it; returns the ensemble."""
-    from ghz_jax.simulation import n_points, simulate
+    from ghz_jax.ensemble import n_points, simulate
 
     resolved = cfgmod.resolve(cfg)
     geo, spec = resolved.galaxy.geometry, resolved.spec
@@ -219,7 +219,7 @@ def run_stage(name: str, cfg: dict, path: Path, checkpoint: Path | None = None):
     ens.config = resolved.config
     ens.metadata["stage"] = name
     ens.metadata["stage_wall_s"] = wall
-    results.save(ens, path, cfgmod.to_toml(resolved.config, header=f"reproduce_paper.py stage {name}"))
+    gio.save_results(ens, path, cfgmod.to_toml(resolved.config, header=f"reproduce_paper.py stage {name}"))
     v = ens.v_over_v0[:, :, -1]
     log(f"stage {name}: done in {wall:.0f} s ({wall / 60:.1f} min); final V/V0 per point "
         + ", ".join(f"{m:.4g}" for m in v.mean(1)) + f"; saved {path}")
@@ -263,7 +263,7 @@ def _setting(ens) -> dict:
 
 
 def census_numbers(ens, point: int = 0, epoch: int = 9500) -> dict:
-    """Claims 1, 2 (census) and 6 (V/V0) of MODEL.md §8 for one tensor point."""
+    """Claims 1, 2 (census) and 6 (V/V0) of docs/model.md §8 for one tensor point."""
     c = ens.census[point].astype(float)  # (runs, t, 4)
     V0, T = ens.V0, c.shape[1] - 1
     runs = c.shape[0]
@@ -303,7 +303,7 @@ def census_numbers(ens, point: int = 0, epoch: int = 9500) -> dict:
 
 
 def cluster_numbers(an) -> dict:
-    """Claims 3, 4 and 5 of MODEL.md §8 from an analysis (one tensor point)."""
+    """Claims 3, 4 and 5 of docs/model.md §8 from an analysis (one tensor point)."""
     fm = figmod()
     geo = an.geometry
     width = geo.r_outer_kpc - geo.r_inner_kpc
@@ -399,7 +399,7 @@ def numbers(main, sweep, sens, analyses: dict, exp: dict, timings: dict, args) -
         "paper": dict(fm.PAPER),
         "analysis": dict(a),
         "timings_s": {k: round(v, 1) for k, v in timings.items()},
-        "V0_at_R100": int(__import__("ghz_jax.galaxy", fromlist=["Geometry"]).Geometry(100.0).V0),
+        "V0_at_R100": int(__import__("ghz_jax.model", fromlist=["Geometry"]).Geometry(100.0).V0),
         "main": None, "sweep": None, "sensitivity": None, "resolution_check": None,
     }
     if main is not None and sweep is not None:
@@ -493,7 +493,7 @@ def numbers(main, sweep, sens, analyses: dict, exp: dict, timings: dict, args) -
 
 def _fiducial_tau_col_myr(main, sweep) -> float | None:
     """The main ensemble's timescale of the sweep's first element, Myr."""
-    from ghz_jax.tensor import UNITS
+    from ghz_jax.model import UNITS
 
     tens = main.config.get("tensor", {})
     element = sweep.config.get("sweep", {}).get("elements", [None])[0]
@@ -548,7 +548,7 @@ def table_rows(nb: dict) -> list[dict]:
         rows.append({"id": id_, "claim": claim, "paper": paper, "ours": ours, "how": how,
                      "verdict": verdict, "refresh": refresh})
 
-    row("V0", "GHZ volume V0 at R = 100 cells/kpc", "2 010 660 cells (MODEL.md §1)",
+    row("V0", "GHZ volume V0 at R = 100 cells/kpc", "2 010 660 cells (docs/model.md §1)",
         f"{nb['V0_at_R100']:,} cells", "count of cell centres with 6 ≤ r < 10 kpc on the 2000² box",
         "agrees" if nb["V0_at_R100"] == 2010660 else "differs", refresh=False)
     if m:
@@ -801,7 +801,7 @@ _FIG = None
 def figmod():
     global _FIG
     if _FIG is None:
-        from ghz_jax import figures
+        from ghz_jax import plots as figures
 
         _FIG = figures
     return _FIG
@@ -878,10 +878,10 @@ def main(argv: list[str] | None = None) -> int:
         if given:
             files = [given] if isinstance(given, str) else list(given)
             log(f"stage {name}: reusing {', '.join(files)}")
-            loaded = [results.load(f) for f in files]
+            loaded = [gio.load_results(f) for f in files]
             if len(loaded) == 1:
                 return loaded[0]
-            from ghz_jax.figures import merge_sweeps
+            from ghz_jax.plots import merge_sweeps
 
             return merge_sweeps(loaded)
         if name not in stages or cfg is None:

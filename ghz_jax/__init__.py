@@ -1,19 +1,23 @@
 """ghz_jax: the Vukotić & Ćirković (2012) probabilistic cellular automaton of the Galactic
-Habitable Zone, in JAX. See README.md and docs/model.md; the specification is MODEL.md.
+Habitable Zone, in JAX. The specification is docs/model.md.
 
-The inference layer (optimistix, emcee; the ``inference`` extra) is imported on demand:
-``ghz_jax.inference`` and ``ghz_jax.constraints``."""
+The package is layered; each layer imports only the ones below it:
 
-from .config import ConfigError, Resolved, default_config, resolve
-from .galaxy import Galaxy, Geometry, Habitability, InputCurve, load_curve
-from .params import ParameterSpace
-from .relaxed import make_relaxed_model
-from .resets import Resets
-from .results import load as load_results
-from .results import save as save_results
-from .simulation import Ensemble, RunSpec, memory_estimate, simulate
-from .step import census, make_model
-from .tensor import TransitionTensor, fiducial, stack
+* :mod:`ghz_jax.model`: units, the transition tensor, the Galaxy, resets, the rule;
+* :mod:`ghz_jax.kernels`: the samplers of the rule (exact, clock, relaxed);
+* :mod:`ghz_jax.ensemble`: runs, the scan/vmap/shard driver, memory, checkpoints;
+* :mod:`ghz_jax.analysis`: clusters, the paper's statistics, Fermi constraints;
+* :mod:`ghz_jax.io`: the configuration schema and the results file;
+* :mod:`ghz_jax.plots` and :mod:`ghz_jax.inference` (optimistix, emcee; the ``inference``
+  extra, imported on demand);
+* :mod:`ghz_jax.cli`: the ``ghz-jax`` command.
+
+The names below are the public surface; each is re-exported from its layer."""
+
+from .ensemble import Ensemble, RunSpec, memory_estimate, simulate
+from .io import ConfigError, Resolved, default_config, load_results, resolve, save_results
+from .kernels import make_model, make_relaxed_model
+from .model import Galaxy, Geometry, Habitability, InputCurve, Resets, TransitionTensor, census, fiducial, load_curve, stack
 
 __all__ = [
     "ConfigError",
@@ -40,3 +44,12 @@ __all__ = [
     "simulate",
     "stack",
 ]
+
+
+def __getattr__(name):
+    # ParameterSpace lives in the inference layer; importing it eagerly would load optimistix.
+    if name == "ParameterSpace":
+        from .inference._params import ParameterSpace
+
+        return ParameterSpace
+    raise AttributeError(f"module 'ghz_jax' has no attribute {name!r}")

@@ -1,10 +1,10 @@
-"""The ``ghz-jax`` command line (the model: MODEL.md; the configuration: :mod:`ghz_jax.config`).
+"""The ``ghz-jax`` command line (the model: docs/model.md; the configuration: :mod:`ghz_jax.io`).
 
 * ``ghz-jax config`` prints the complete resolved configuration as documented TOML;
 * ``ghz-jax run`` simulates an ensemble and writes one results file (:mod:`ghz_jax.results`);
 * ``ghz-jax run --distributed`` runs one host's block of a multi-host ensemble, and
   ``ghz-jax merge PARTS --out PATH`` joins the parts;
-* ``ghz-jax plot RESULTS --out DIR`` draws the census and V/V0 figures (MODEL.md §6);
+* ``ghz-jax plot RESULTS --out DIR`` draws the census and V/V0 figures (docs/model.md §6);
 * ``ghz-jax figures RESULTS --out DIR [--sweep SWEEP] [--sensitivity SENS]`` redraws the
   paper's figures 3–11 (:mod:`ghz_jax.figures`).
 
@@ -21,9 +21,9 @@ import os
 import sys
 from pathlib import Path
 
-from . import config as cfgmod
-from . import results
-from .simulation import n_points, process_share, simulate
+from . import io
+from .ensemble import n_points, process_share, simulate
+
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
@@ -37,8 +37,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     layers = argparse.ArgumentParser(add_help=False)
-    layers.add_argument("--preset", choices=list(cfgmod.PRESETS), default=cfgmod.DEFAULT_PRESET,
-                        help="base configuration (default: %(default)s; 'paper' is MODEL.md at "
+    layers.add_argument("--preset", choices=list(io.PRESETS), default=io.DEFAULT_PRESET,
+                        help="base configuration (default: %(default)s; 'paper' is docs/model.md at "
                         "the paper's resolution and run count)")
     layers.add_argument("--config", metavar="FILE.toml",
                         help="TOML configuration layered over the preset (see `ghz-jax config`)")
@@ -106,17 +106,17 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _layered(args) -> dict:
-    cfg = cfgmod.preset_config(args.preset)
+    cfg = io.preset_config(args.preset)
     if args.config:
-        cfg = cfgmod.merge(cfg, cfgmod.load_toml(args.config))
-    return cfgmod.apply_overrides(cfg, args.set)
+        cfg = io.merge(cfg, io.load_toml(args.config))
+    return io.apply_overrides(cfg, args.set)
 
 
 def _config(args) -> int:
-    resolved = cfgmod.resolve(_layered(args))
+    resolved = io.resolve(_layered(args))
     source = f"preset {args.preset!r}" + (f", {args.config}" if args.config else "")
     source += "".join(f", --set {s}" for s in args.set)
-    print(cfgmod.to_toml(resolved.config, header=f"Resolved from: {source}."), end="")
+    print(io.to_toml(resolved.config, header=f"Resolved from: {source}."), end="")
     return 0
 
 
@@ -139,12 +139,12 @@ def _use_cpu_devices(n: int):
 def _run(args) -> int:
     _use_cpu_devices(args.cpu_devices)  # before anything touches a JAX backend
     flags = {"path": args.out, "checkpoint": args.checkpoint, "progress": False if args.no_progress else None}
-    cfg = cfgmod.merge(_layered(args), {"output": {k: v for k, v in flags.items() if v is not None}})
+    cfg = io.merge(_layered(args), {"output": {k: v for k, v in flags.items() if v is not None}})
     if args.distributed:  # before anything touches a JAX backend
         import jax
 
         jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
-    resolved = cfgmod.resolve(cfg)
+    resolved = io.resolve(cfg)
     if args.distributed:
         resolved = _process_share(resolved)
     out, geo = resolved.output, resolved.galaxy.geometry
@@ -170,9 +170,9 @@ def _run(args) -> int:
         print(f"ghz-jax: interrupted; {hint}", file=sys.stderr)
         return EXIT_INTERRUPTED
     ensemble.config = resolved.config  # the record keeps the [output] section too
-    results.save(ensemble, out["path"], cfgmod.to_toml(resolved.config))
+    io.save_results(ensemble, out["path"], io.to_toml(resolved.config))
     print(f"wrote {out['path']}")
-    for label, v in zip(cfgmod.point_labels(resolved.config, points), ensemble.v_over_v0[:, :, -1]):
+    for label, v in zip(io.point_labels(resolved.config, points), ensemble.v_over_v0[:, :, -1]):
         print(f"final V/V0 (t = {resolved.galaxy.t_now}, {label}): {v.mean():.4g} ± {v.std():.2g} "
               f"(mean ± std over {v.size} runs)")
     return 0
@@ -188,30 +188,30 @@ def _process_share(resolved):
     config["run"].update(runs=spec.runs, first_run=spec.first_run)
     path = Path(resolved.output["path"])
     config["output"]["path"] = str(path.with_name(f"{path.stem}.part{index:03d}-of-{count:03d}{path.suffix}"))
-    return cfgmod.resolve(config)
+    return io.resolve(config)
 
 
 def _merge(args) -> int:
-    merged = results.merge(args.parts)
-    results.save(merged, args.out, cfgmod.to_toml(merged.config))
+    merged = io.merge_results(args.parts)
+    io.save_results(merged, args.out, io.to_toml(merged.config))
     print(f"wrote {args.out} ({merged.census.shape[1]} runs from {len(args.parts)} parts)")
     return 0
 
 
 def _plot(args) -> int:
-    from .plotting import write_figures  # matplotlib is loaded only by the command that draws
+    from .plots import write_census_figures as write_figures  # matplotlib is loaded only by the command that draws
 
-    for path in write_figures(results.load(args.results), args.out):
+    for path in write_figures(io.load_results(args.results), args.out):
         print(path)
     return 0
 
 
 def _figures(args) -> int:
-    from .figures import merge_sweeps, write_figures  # matplotlib is loaded only here
+    from .plots import merge_sweeps, write_paper_figures as write_figures  # matplotlib is loaded only here
 
-    main = results.load(args.results)
-    sweep = merge_sweeps([results.load(p) for p in args.sweep]) if args.sweep else None
-    sens = results.load(args.sensitivity) if args.sensitivity else None
+    main = io.load_results(args.results)
+    sweep = merge_sweeps([io.load_results(p) for p in args.sweep]) if args.sweep else None
+    sens = io.load_results(args.sensitivity) if args.sensitivity else None
     for path in write_figures(main, args.out, sweep, sens, epoch=args.epoch, dpi=args.dpi,
                               n_boot=args.n_boot):
         print(path)

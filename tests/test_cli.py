@@ -10,7 +10,10 @@ import h5py
 import numpy as np
 import pytest
 
-from ghz_jax import cli, config, results, simulation
+from ghz_jax import cli
+from ghz_jax.ensemble import _driver as simulation
+from ghz_jax import io as gio
+from ghz_jax import io as config
 
 SETS = ["grid.cells_per_kpc=2", "time.t_now=50", "run.runs=2", "run.snapshot_epochs=[25,50]",
         "run.chunk_steps=25"]
@@ -142,7 +145,7 @@ def test_run_writes_a_complete_results_file(tiny_run, capsys):
         assert f.attrs["seed"] == 0
         assert "jax" in f.attrs["versions_json"]
         assert sorted(f["snapshots"]) == ["t25", "t50"]
-    ens = results.load(path)
+    ens = gio.load_results(path)
     with h5py.File(path, "r") as f:
         np.testing.assert_array_equal(ens.census, f["census"][...])
         np.testing.assert_array_equal(ens.snapshots[50]["lattice"], f["snapshots/t50/lattice"][...])
@@ -193,10 +196,10 @@ def test_interrupted_sweep_resumes_from_its_checkpoint(tiny_run, capsys, tmp_pat
     assert code == 0 and f"resuming from the checkpoint {tmp_path / 'ck.h5'}" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.h5"]
     assert stdout.count("final V/V0") == 2 and "τ(P_010) = 1e+07 yr" in stdout
-    ens = results.load(tmp_path / "sweep.h5")
+    ens = gio.load_results(tmp_path / "sweep.h5")
     assert ens.census.shape == (2, 2, 51, 4)
     # Point 0 is the fiducial tensor: with common random numbers it is the tiny run exactly.
-    np.testing.assert_array_equal(ens.census[0], results.load(tiny_run[1] / "ghz_results.h5").census[0])
+    np.testing.assert_array_equal(ens.census[0], gio.load_results(tiny_run[1] / "ghz_results.h5").census[0])
     assert ens.census[1, :, -1, 0].sum() < ens.census[0, :, -1, 0].sum()  # faster biogenesis
 
 

@@ -7,7 +7,7 @@ import numpy as np
 
 from benchmarks.numpy_reference import NumpyModel, moore_counts
 from ghz_jax import Galaxy, Geometry, Habitability, Resets, RunSpec, TransitionTensor, simulate
-from ghz_jax.galaxy import INERT
+from ghz_jax.model import INERT
 
 N_SE = 5.0
 NO_RESETS = Resets(sn_rate=0.0, grb_rate=0.0)

@@ -1,0 +1,550 @@
+"""Cluster analysis of technological civilizations (docs/model.md §6).
+
+Implements the cluster part of docs/model.md §6 for the σ = 3 cells of a lattice snapshot:
+
+* labelling of 8-connected (default) or 4-connected clusters; mass ``S`` = cell count;
+* the paper's polygonal representation of a cluster, taken as the convex hull of its cell
+  centres **[assumed]**, with the filling factor (S / active cells inside or on the hull), the
+  lengthscale (hull diameter), the radial span and the spanning flag;
+* the cluster mass function ``N(>S) ∝ S^-α``, fitted by least squares on the cumulative in
+  log-log and by the discrete power-law maximum-likelihood estimate of Clauset, Shalizi &
+  Newman (2009, SIAM Review 51, 661), with a KS choice of ``s_min``;
+* ``α`` over a sequence of epochs.
+
+Everything here is plain numpy/scipy: it runs on host copies of the lattice.
+
+Coordinates: the lattice is a box centred on the Galactic Centre (docs/model.md §1); the cell
+``(iy, ix)`` of an ``(ny, nx)`` lattice has its centre at
+``x = (ix + 0.5 - nx/2)·cell_kpc``, ``y = (iy + 0.5 - ny/2)·cell_kpc`` and galactocentric radius
+``r = hypot(x, y)``, all in kpc.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage, optimize, special, stats
+from scipy.spatial import ConvexHull
+from scipy.spatial.distance import pdist
+
+__all__ = [
+    "Cluster",
+    "PowerLawFit",
+    "alpha_over_epochs",
+    "analyse_clusters",
+    "choose_s_min_ks",
+    "cluster_table",
+    "fit_alpha_lsq",
+    "fit_alpha_mle",
+    "label_clusters",
+    "mass_function",
+]
+
+# Bounds of the density exponent γ searched by the MLE (docs/model.md §6).
+_GAMMA_BOUNDS = (1.0001, 6.0)
+
+# Hull tests run in cell units, where distinct lattice points outside a lattice polygon lie at
+# least ~1/diameter ≳ 1e-4 from it, so this only absorbs rounding of the hull equations.
+_HULL_TOL_CELLS = 1e-9
+
+
+def label_clusters(mask: np.ndarray, connectivity: int = 8) -> tuple[np.ndarray, int]:
+    """Label the connected clusters of a boolean lattice (docs/model.md §6).
+
+    Parameters
+    ----------
+    mask : bool array, shape (ny, nx)
+        Occupied cells, e.g. ``(lattice == 3) & active``.
+    connectivity : {8, 4}
+        8: Moore neighbourhood (default, the model's neighbourhood, docs/model.md §1);
+        4: von Neumann neighbourhood.
+
+    Returns
+    -------
+    labels : int32 array, shape (ny, nx)
+        0 for empty cells, ``1..n`` for the clusters (open boundaries, no wrap-around).
+    n : int
+        Number of clusters.
+    """
+    if connectivity not in (4, 8):
+        raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
+    mask = np.asarray(mask, dtype=bool)
+    if mask.ndim != 2:
+        raise ValueError(f"mask must be 2-D, got shape {mask.shape}")
+    structure = ndimage.generate_binary_structure(2, 1 if connectivity == 4 else 2)
+    labels, n = ndimage.label(mask, structure=structure, output=np.int32)
+    return labels, int(n)
+
+
+@dataclass(frozen=True, eq=False)
+class Cluster:
+    """One cluster and its polygonal representation (docs/model.md §6).
+
+    ``eq=False``: clusters compare by identity, since ``hull`` is an array.
+
+    Attributes
+    ----------
+    label : int
+        Its label in :func:`label_clusters` output.
+    mass : int
+        ``S``, the number of cells.
+    hull : float array, shape (k, 2), kpc
+        Columns ``(x, y)``. Vertices of the convex hull of the cell centres, counter-clockwise
+        (k ≥ 3); for collinear cells the two end points of the segment (k = 2); for one cell
+        its centre (k = 1). Read-only.
+    filling : float
+        ``S`` / number of active cells whose centre lies inside or on the hull (≤ 1; 1 for a
+        single cell).
+    lengthscale_kpc : float
+        Largest distance between hull vertices (the hull diameter); 0 for a single cell.
+    r_min_kpc, r_max_kpc : float
+        Smallest and largest galactocentric radius of the cell centres.
+    radial_span_kpc : float
+        ``r_max_kpc - r_min_kpc``.
+    spanning : bool
+        ``radial_span_kpc >= r_outer - r_inner - span_tol_kpc`` (see :func:`analyse_clusters`).
+    """
+
+    label: int
+    mass: int
+    hull: np.ndarray
+    filling: float
+    lengthscale_kpc: float
+    r_min_kpc: float
+    r_max_kpc: float
+    radial_span_kpc: float
+    spanning: bool
+
+
+def _polygon(pts: np.ndarray) -> tuple[np.ndarray, ConvexHull | None]:
+    """Hull of integer points, shape (k, 2) columns (x, y), in cell units.
+
+    Returns the hull vertices (counter-clockwise for a proper polygon; the two end points for
+    collinear points; the point itself for one point) and the scipy hull, or None when the
+    points are collinear.
+    """
+    # Lexicographic order is monotone along any lattice line, so its ends are the extremes.
+    order = np.lexsort((pts[:, 1], pts[:, 0]))
+    first, last = pts[order[0]], pts[order[-1]]
+    d = pts - first
+    far = last - first
+    # Exact integer cross products: collinearity needs no tolerance, and Qhull never sees a
+    # flat input.
+    if not np.any(d[:, 0] * far[1] - d[:, 1] * far[0]):
+        ends = first[None, :] if not far.any() else np.stack([first, last])
+        return ends, None
+    hull = ConvexHull(pts)
+    return pts[hull.vertices], hull
+
+
+def _active_in_polygon(hull: ConvexHull, row_prefix: np.ndarray, x0: int, y0: int) -> int:
+    """Count active cells whose centre is inside or on a hull (docs/model.md §6).
+
+    ``hull`` from :func:`_polygon`, in cell units relative to the lattice cell ``(y0, x0)``.
+    ``row_prefix`` is shape (ny, nx + 1): ``row_prefix[iy, ix]`` = number of active cells in row
+    ``iy`` left of ``ix``. Work is per hull row, not per cell, so a GHZ-spanning hull costs
+    O(rows × edges).
+    """
+    # Inside: a·x + b·y + c ≤ tol for every edge; on row y that is an interval in x.
+    a, b, c = hull.equations.T
+    vertices = hull.points[hull.vertices]
+    ys = np.arange(int(vertices[:, 1].min()), int(vertices[:, 1].max()) + 1)
+    rhs = _HULL_TOL_CELLS - c[None, :] - b[None, :] * ys[:, None]
+    upper = np.min(rhs[:, a > 0] / a[a > 0], axis=1)
+    lower = np.max(rhs[:, a < 0] / a[a < 0], axis=1)
+    row_ok = np.all(rhs[:, a == 0] >= 0, axis=1)
+    lo = np.maximum(np.ceil(lower), vertices[:, 0].min()).astype(np.int64)
+    hi = np.minimum(np.floor(upper), vertices[:, 0].max()).astype(np.int64)
+    row_ok &= hi >= lo
+    iy = ys[row_ok] + y0
+    return int((row_prefix[iy, hi[row_ok] + x0 + 1] - row_prefix[iy, lo[row_ok] + x0]).sum())
+
+
+def analyse_clusters(
+    lattice: np.ndarray,
+    active: np.ndarray,
+    cell_kpc: float,
+    r_inner_kpc: float,
+    r_outer_kpc: float,
+    state: int = 3,
+    connectivity: int = 8,
+    min_mass: int = 1,
+    span_tol_kpc: float | None = None,
+) -> list[Cluster]:
+    """Clusters of ``state`` among the active cells and their polygons (docs/model.md §6).
+
+    Parameters
+    ----------
+    lattice : int array, shape (ny, nx)
+        States σ of one snapshot.
+    active : bool array, shape (ny, nx)
+        The GHZ annulus (docs/model.md §1). Only active cells can belong to a cluster, and only
+        active cells count in the filling factor's denominator.
+    cell_kpc : float
+        Cell side, kpc (``1 / R``).
+    r_inner_kpc, r_outer_kpc : float
+        GHZ radii, kpc; ``r_outer_kpc - r_inner_kpc`` is the width a spanning cluster must cover.
+    state : int
+        The state whose clusters are analysed (σ = 3, technological civilizations).
+    connectivity : {8, 4}
+        See :func:`label_clusters`.
+    min_mass : int
+        Clusters with fewer cells are skipped (their polygons are not built).
+    span_tol_kpc : float or None
+        Slack of the spanning test ``radial_span >= (r_outer - r_inner) - span_tol_kpc``
+        **[assumed]**. The centres of active cells lie in ``[r_inner, r_outer)`` and never on
+        both edges, so with no slack no cluster could ever span: a digital radial bar through
+        the whole default GHZ falls 0.1-1.8 cells short of the width. ``None`` (default) means
+        ``2 * cell_kpc``: one cell at each edge, so a cluster reaching the innermost and the
+        outermost layer of active cells spans. Pass ``1e-9`` for the literal docs/model.md §6 rule.
+
+    Returns
+    -------
+    list of Cluster
+        Ordered by label (raster order of each cluster's first cell).
+
+    Notes
+    -----
+    Per-cluster work is confined to its bounding box (``scipy.ndimage.find_objects``), and the
+    hull's point count is done per row with prefix sums of ``active``: about 40 µs per cluster
+    (2 × 10^4 clusters on the default 2000 × 2000 lattice in ≈ 1 s).
+    """
+    lattice = np.asarray(lattice)
+    active = np.asarray(active, dtype=bool)
+    if lattice.ndim != 2 or lattice.shape != active.shape:
+        raise ValueError(
+            f"lattice and active must be 2-D of one shape, got {lattice.shape} and {active.shape}"
+        )
+    ny, nx = lattice.shape
+    labels, n = label_clusters((lattice == state) & active, connectivity)
+    masses = np.bincount(labels.ravel(), minlength=n + 1)
+    row_prefix = np.zeros((ny, nx + 1), dtype=np.int64)
+    np.cumsum(active, axis=1, out=row_prefix[:, 1:])
+    # Cell centres never reach both GHZ edges, hence the slack (see span_tol_kpc).
+    span_tol = 2.0 * cell_kpc if span_tol_kpc is None else span_tol_kpc
+    min_span = r_outer_kpc - r_inner_kpc - span_tol
+
+    clusters = []
+    for label, box in enumerate(ndimage.find_objects(labels), start=1):
+        if masses[label] < min_mass:
+            continue
+        ly, lx = np.nonzero(labels[box] == label)
+        y0, x0 = box[0].start, box[1].start
+        vertices, hull = _polygon(np.column_stack([lx, ly]))
+        # A connected collinear set holds every lattice point of its segment, so fills it.
+        inside = masses[label] if hull is None else _active_in_polygon(hull, row_prefix, x0, y0)
+        lengthscale = float(pdist(vertices).max()) * cell_kpc if len(vertices) > 1 else 0.0
+        r = np.hypot((lx + x0 + 0.5 - nx / 2) * cell_kpc, (ly + y0 + 0.5 - ny / 2) * cell_kpc)
+        hull_kpc = (vertices + [x0 + 0.5 - nx / 2, y0 + 0.5 - ny / 2]) * cell_kpc
+        hull_kpc.setflags(write=False)
+        span = float(r.max() - r.min())
+        clusters.append(
+            Cluster(
+                label=label,
+                mass=int(masses[label]),
+                hull=hull_kpc,
+                filling=float(masses[label] / inside),
+                lengthscale_kpc=lengthscale,
+                r_min_kpc=float(r.min()),
+                r_max_kpc=float(r.max()),
+                radial_span_kpc=span,
+                spanning=bool(span >= min_span),
+            )
+        )
+    return clusters
+
+
+def cluster_table(clusters: Sequence[Cluster]) -> dict[str, np.ndarray]:
+    """Columns of a cluster list for writing or plotting (docs/model.md §6).
+
+    Returns
+    -------
+    dict of 1-D arrays, each of length ``len(clusters)``
+        ``mass`` (int64, cells), ``filling`` (float), ``lengthscale_kpc`` (float, kpc),
+        ``radial_span_kpc`` (float, kpc), ``spanning`` (bool).
+    """
+    return {
+        "mass": np.array([c.mass for c in clusters], dtype=np.int64),
+        "filling": np.array([c.filling for c in clusters], dtype=float),
+        "lengthscale_kpc": np.array([c.lengthscale_kpc for c in clusters], dtype=float),
+        "radial_span_kpc": np.array([c.radial_span_kpc for c in clusters], dtype=float),
+        "spanning": np.array([c.spanning for c in clusters], dtype=bool),
+    }
+
+
+def _as_masses(masses) -> np.ndarray:
+    """Masses as a 1-D int64 array of positive integers."""
+    arr = np.asarray(masses).ravel()
+    if arr.size and (np.any(arr < 1) or np.any(arr != np.round(arr))):
+        raise ValueError("masses must be positive integers (cell counts)")
+    return arr.astype(np.int64)
+
+
+def mass_function(masses) -> tuple[np.ndarray, np.ndarray]:
+    """Cumulative cluster mass function (docs/model.md §6).
+
+    The paper's ``N(>S)`` ("clusters with more than S cells") is taken as the complementary
+    cumulative count ``N(≥S)``, so that ``N_ge[0]`` is the number of clusters; on a log-log
+    plot the two differ by one step in ``S`` only.
+
+    Parameters
+    ----------
+    masses : array of positive int, shape (n_clusters,)
+
+    Returns
+    -------
+    S : int64 array, shape (m,)
+        The distinct masses, ascending.
+    N_ge : int64 array, shape (m,)
+        Number of clusters with mass ≥ ``S``; non-increasing.
+    """
+    m = np.sort(_as_masses(masses))
+    S = np.unique(m)
+    return S, (m.size - np.searchsorted(m, S, side="left")).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class PowerLawFit:
+    """A fit of the mass exponent ``α`` of ``N(>S) ∝ S^-α`` (docs/model.md §6).
+
+    Attributes
+    ----------
+    alpha : float
+        The cumulative exponent ``α``.
+    alpha_err : float
+        Its standard error (regression error for ``"lsq"``, bootstrap for the MLE).
+    s_min : int
+        Lower end of the fit range (cells).
+    s_max : int
+        Upper end: the ``s_max`` asked for, else the largest mass in the sample.
+    n_used : int
+        ``"lsq"``: number of distinct masses (regression points); MLE: number of clusters.
+    method : str
+        ``"lsq"``, ``"mle"`` (untruncated discrete power law) or ``"mle_truncated"``
+        (normalised on ``[s_min, s_max]``).
+    """
+
+    alpha: float
+    alpha_err: float
+    s_min: int
+    s_max: int
+    n_used: int
+    method: str
+
+
+def fit_alpha_lsq(masses, s_min: int = 1, s_max: int | None = None) -> PowerLawFit:
+    """Least-squares ``α`` from the cumulative mass function in log-log (docs/model.md §6).
+
+    Fits ``log N(≥S) = const - α log S`` over the distinct masses ``s_min ≤ S ≤ s_max``
+    (``N(≥S)`` counts all clusters, in range or not). ``alpha_err`` is the regression's
+    standard error of the slope; the points of a cumulative are correlated, so it
+    underestimates the true uncertainty.
+
+    Parameters
+    ----------
+    masses : array of positive int, shape (n_clusters,)
+    s_min, s_max : int
+        Fit range in cells (inclusive); ``s_max=None`` means no upper limit.
+
+    Raises
+    ------
+    ValueError
+        If fewer than 2 distinct masses lie in the range.
+    """
+    S, N = mass_function(masses)
+    sel = (S >= s_min) & (S <= (np.inf if s_max is None else s_max))
+    if sel.sum() < 2:
+        raise ValueError(
+            f"fit_alpha_lsq needs at least 2 distinct masses in [{s_min}, {s_max}], "
+            f"got {int(sel.sum())}"
+        )
+    reg = stats.linregress(np.log(S[sel]), np.log(N[sel]))
+    return PowerLawFit(
+        alpha=float(-reg.slope),
+        alpha_err=float(reg.stderr),
+        s_min=int(s_min),
+        s_max=int(S[sel].max() if s_max is None else s_max),
+        n_used=int(sel.sum()),
+        method="lsq",
+    )
+
+
+def _zeta_norm(gamma: float, s_min: int, s_max: int | None) -> float:
+    """Σ_{s=s_min}^{s_max} s^-γ (s_max=None: to infinity), via the Hurwitz zeta."""
+    total = special.zeta(gamma, s_min)
+    return total if s_max is None else total - special.zeta(gamma, s_max + 1)
+
+
+def _gamma_mle(mean_log: float, s_min: int, s_max: int | None) -> float:
+    """Discrete power-law MLE of γ; the likelihood depends on the data only via mean ln S."""
+    res = optimize.minimize_scalar(
+        lambda g: g * mean_log + np.log(_zeta_norm(g, s_min, s_max)),
+        bounds=_GAMMA_BOUNDS,
+        method="bounded",
+        options={"xatol": 1e-7},
+    )
+    return float(res.x)
+
+
+def _tail(masses, s_min: int, s_max: int | None, caller: str) -> np.ndarray:
+    """Masses in ``[s_min, s_max]``, at least 2 of them."""
+    m = _as_masses(masses)
+    m = m[(m >= s_min) & (m <= (np.iinfo(np.int64).max if s_max is None else s_max))]
+    if m.size < 2:
+        raise ValueError(f"{caller} needs at least 2 masses in [{s_min}, {s_max}], got {m.size}")
+    return m
+
+
+def fit_alpha_mle(
+    masses, s_min: int = 1, s_max: int | None = None, n_boot: int = 200, seed: int = 0
+) -> PowerLawFit:
+    """Discrete power-law maximum-likelihood ``α`` (Clauset et al. 2009; docs/model.md §6).
+
+    Model: ``p(S) = S^-γ / Σ_{s=s_min}^{s_max} s^-γ`` for ``s_min ≤ S ≤ s_max``, the
+    normalisation by the Hurwitz zeta ``ζ(γ, s_min) - ζ(γ, s_max + 1)`` (exact, no continuum
+    approximation). The exact likelihood is maximised over ``γ ∈ (1.0001, 6)``; an estimate at a
+    bound means the data are not power-law-like there.
+
+    The reported ``alpha = γ - 1`` is the exponent of the cumulative ``N(≥S) ∝ S^-α`` (exact for
+    the untruncated law at large S), so it is comparable with :func:`fit_alpha_lsq` and with the
+    paper's ``α``.
+
+    Parameters
+    ----------
+    masses : array of positive int, shape (n_clusters,)
+    s_min : int
+        Smallest mass fitted (cells); see :func:`choose_s_min_ks`.
+    s_max : int or None
+        Largest mass fitted; ``None`` fits the untruncated law.
+    n_boot : int
+        Bootstrap resamples (with replacement, of the masses in range) for ``alpha_err``;
+        0 gives ``alpha_err = nan``.
+    seed : int
+        Seed of ``np.random.default_rng`` for the bootstrap.
+
+    Raises
+    ------
+    ValueError
+        If fewer than 2 masses lie in range.
+    """
+    m = _tail(masses, s_min, s_max, "fit_alpha_mle")
+    log_m = np.log(m)
+    gamma = _gamma_mle(log_m.mean(), s_min, s_max)
+    rng = np.random.default_rng(seed)
+    boot = [_gamma_mle(rng.choice(log_m, m.size).mean(), s_min, s_max) for _ in range(n_boot)]
+    return PowerLawFit(
+        alpha=gamma - 1.0,
+        alpha_err=float(np.std(boot, ddof=1)) if n_boot > 1 else float("nan"),
+        s_min=int(s_min),
+        s_max=int(m.max() if s_max is None else s_max),
+        n_used=int(m.size),
+        method="mle" if s_max is None else "mle_truncated",
+    )
+
+
+def choose_s_min_ks(masses, candidates=None) -> int:
+    """``s_min`` minimising the KS distance of the MLE fit (Clauset et al. 2009; docs/model.md §6).
+
+    For each candidate, fits the untruncated discrete law to the masses ≥ it and measures the
+    exact supremum distance between the empirical and the model CDFs over the integers.
+
+    Parameters
+    ----------
+    masses : array of positive int, shape (n_clusters,)
+    candidates : iterable of int, optional
+        Candidate ``s_min`` values; default: every distinct mass but the largest. Candidates
+        leaving fewer than 2 masses are skipped.
+
+    Returns
+    -------
+    int
+        The chosen ``s_min``.
+
+    Raises
+    ------
+    ValueError
+        If no candidate leaves at least 2 masses.
+    """
+    m = np.sort(_as_masses(masses))
+    if candidates is None:
+        candidates = np.unique(m)[:-1]
+    best, best_d = None, np.inf
+    for s_min in (int(s) for s in candidates):
+        tail = m[np.searchsorted(m, s_min) :]
+        if tail.size < 2:
+            continue
+        gamma = _gamma_mle(np.log(tail).mean(), s_min, None)
+        u, counts = np.unique(tail, return_counts=True)
+        emp = np.cumsum(counts) / tail.size
+        z0 = special.zeta(gamma, s_min)
+        model_at = 1.0 - special.zeta(gamma, u + 1) / z0
+        # Between data values the empirical CDF is flat while the model's still rises.
+        model_before_next = 1.0 - special.zeta(gamma, u[1:]) / z0
+        d = max(np.abs(emp - model_at).max(), np.abs(emp[:-1] - model_before_next).max(initial=0))
+        if d < best_d:
+            best, best_d = s_min, d
+    if best is None:
+        raise ValueError("choose_s_min_ks: no candidate s_min leaves at least 2 masses")
+    return best
+
+
+def alpha_over_epochs(
+    snapshots: Mapping[int, np.ndarray] | Sequence[tuple[int, np.ndarray]],
+    active: np.ndarray,
+    state: int = 3,
+    connectivity: int = 8,
+    method: str = "mle",
+    s_min: int = 1,
+    s_max: int | None = None,
+    n_boot: int = 200,
+    seed: int = 0,
+) -> list[tuple[int, PowerLawFit]]:
+    """Mass exponent ``α`` of the ``state`` clusters at each epoch (docs/model.md §6).
+
+    docs/model.md §6 asks for α every 100 Myr over the last Gyr. Only masses are needed, so the
+    polygons are not built.
+
+    Parameters
+    ----------
+    snapshots : mapping epoch -> lattice, or sequence of (epoch, lattice)
+        Lattices are int arrays of shape (ny, nx); epochs are steps (Myr).
+    active : bool array, shape (ny, nx)
+        The GHZ annulus.
+    state, connectivity :
+        As in :func:`analyse_clusters`.
+    method : {"mle", "lsq"}
+        :func:`fit_alpha_mle` or :func:`fit_alpha_lsq`.
+    s_min, s_max : int
+        Fit range (cells), the same at every epoch.
+    n_boot, seed :
+        Bootstrap of the MLE (ignored by ``"lsq"``).
+
+    Returns
+    -------
+    list of (epoch, PowerLawFit), ascending in epoch.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``method``, or (naming the epoch) when a snapshot has too few clusters
+        in range to fit.
+    """
+    if method not in ("mle", "lsq"):
+        raise ValueError(f"method must be 'mle' or 'lsq', got {method!r}")
+    items = snapshots.items() if isinstance(snapshots, Mapping) else snapshots
+    active = np.asarray(active, dtype=bool)
+    fits = []
+    for epoch, lattice in sorted(items, key=lambda item: item[0]):
+        labels, n = label_clusters((np.asarray(lattice) == state) & active, connectivity)
+        masses = np.bincount(labels.ravel(), minlength=n + 1)[1:]
+        try:
+            if method == "mle":
+                fit = fit_alpha_mle(masses, s_min, s_max, n_boot=n_boot, seed=seed)
+            else:
+                fit = fit_alpha_lsq(masses, s_min, s_max)
+        except ValueError as err:
+            raise ValueError(f"epoch {epoch}: {err}") from err
+        fits.append((int(epoch), fit))
+    return fits

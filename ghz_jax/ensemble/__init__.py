@@ -1,0 +1,9 @@
+"""Ensembles of histories (docs/model.md §6–7): the run specification, the ``lax.scan`` /
+``vmap`` / ``shard_map`` driver over runs and tensor points, the memory estimate and
+checkpoints."""
+
+from ._devices import resolve_batching, run_mesh
+from ._driver import chunk_bounds, make_ensemble_fns, simulate
+from ._ensemble import Ensemble, versions
+from ._memory import available_memory, memory_estimate
+from ._spec import BATCHING, DEFAULT_EPOCHS, KERNELS, RunSpec, as_batch, n_points, process_share, run_keys

@@ -1,0 +1,70 @@
+"""Checkpoints of a running ensemble: the state after a chunk, written atomically and matched
+against the configuration on resume."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..kernels import CellState, ClockState
+
+
+# ----------------------------------------------------------------------------- checkpoints
+def _fingerprint(galaxy, tensor, resets, spec, config) -> str:
+    """A string that changes whenever anything that determines the result changes."""
+
+    t = jax.tree.map(lambda x: np.asarray(x).tolist(), tensor)
+    return json.dumps(
+        {
+            "galaxy": repr(galaxy.geometry), "t_now": galaxy.t_now,
+            "sfr": galaxy.sfr.value.tolist(), "amr": galaxy.amr.value.tolist(),
+            "habitability": repr(galaxy.habitability), "resets": repr(resets),
+            "tensor": [t.elements, t.tau_myr, t.dtau_myr, t.reset, t.spread, t.conversion],
+            "runs": spec.runs, "seed": spec.seed, "first_run": spec.first_run, "kernel": spec.kernel,
+            "epochs": spec.snapshot_epochs, "config": config,
+        },
+        sort_keys=True,
+        default=str,
+    )
+
+
+def _save_checkpoint(path, fingerprint, states: CellState, t_done, cen, snaps):
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with h5py.File(tmp, "w") as f:
+        f.attrs["fingerprint"] = fingerprint
+        f.attrs["t_done"] = t_done
+        for name, leaf in states._asdict().items():
+            f.create_dataset(f"state/{name}", data=np.asarray(leaf), compression="lzf")
+        f.create_dataset("census", data=cen[:, :, : t_done + 1], compression="lzf")
+        for epoch, d in snaps.items():
+            for name, arr in d.items():
+                f.create_dataset(f"snapshots/{epoch}/{name}", data=arr, compression="lzf")
+    os.replace(tmp, path)
+
+
+def _load_checkpoint(path, fingerprint):
+    with h5py.File(path, "r") as f:
+        if f.attrs["fingerprint"] != fingerprint:
+            raise ValueError(
+                f"checkpoint {path} was written by a different configuration; remove it or "
+                "run with the configuration that wrote it"
+            )
+        t_done = int(f.attrs["t_done"])
+        cls = ClockState if "state/census" in f else CellState
+        states = cls(**{k: jnp.asarray(f[f"state/{k}"][...]) for k in cls._fields})
+        part = f["census"][...]
+        snaps = {
+            int(e): {k: g[k][...] for k in g} for e, g in f.get("snapshots", {}).items()
+        }
+
+    T = json.loads(fingerprint)["t_now"]
+    cen = np.zeros(part.shape[:2] + (T + 1, 4), np.int32)
+    cen[:, :, : t_done + 1] = part
+    return states, t_done, cen, snaps

@@ -1,0 +1,99 @@
+"""How to run an ensemble (not the physics): runs, seeds, chunks, snapshot epochs, batching;
+the per-run keys; the block of runs of one process (docs/model.md §7)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..kernels import make_clock_model, make_model
+from ..model import Galaxy, TransitionTensor, stack
+
+KERNELS = {"clock": make_clock_model, "exact": make_model}
+
+
+DEFAULT_EPOCHS = tuple(range(9000, 10001, 100))
+
+
+BATCHING = ("auto", "map", "vmap")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """How to run an ensemble (not the physics).
+
+    ``runs``: Monte Carlo runs per tensor point (1–100 000). ``seed``: base seed; run ``r``
+    uses ``fold_in(PRNGKey(seed), first_run + r)``. ``first_run``: id of the first run (to
+    split one ensemble over hosts). ``chunk_steps``: steps per compiled ``scan`` chunk (progress,
+    checkpoints and snapshots happen between chunks; the result does not depend on it).
+    ``snapshot_epochs``: steps at which the full lattice and TC ages are kept.
+    ``kernel``: ``"clock"`` (default, the fast hazard-clock kernel of :mod:`ghz_jax.clock`)
+    or ``"exact"`` (the reference step of :mod:`ghz_jax.step`); both are exact in
+    distribution but draw different random numbers.
+    ``batching``: how the members (points × runs) on one device are advanced: ``"map"``
+    one after another, ``"vmap"`` as one vectorised program, ``"auto"`` (default) ``"map"`` on
+    CPU and ``"vmap"`` on accelerators. The result is bitwise the same either way; see
+    :func:`resolve_batching` for why it matters for speed.
+    """
+
+    runs: int = 10
+    seed: int = 0
+    first_run: int = 0
+    chunk_steps: int = 500
+    snapshot_epochs: tuple[int, ...] = DEFAULT_EPOCHS
+    kernel: str = "clock"
+    batching: str = "auto"
+
+    def __post_init__(self):
+        if self.kernel not in KERNELS:
+            raise ValueError(f"run.kernel = {self.kernel!r}: allowed {tuple(KERNELS)}")
+        if self.batching not in BATCHING:
+            raise ValueError(f"run.batching = {self.batching!r}: allowed {BATCHING}")
+        checks = [
+            ("runs", self.runs, 1, 100_000),
+            ("seed", self.seed, 0, 2**31 - 1),
+            ("first_run", self.first_run, 0, 2**31 - 1),
+            ("chunk_steps", self.chunk_steps, 1, 1_000_000),
+        ]
+        for name, v, lo, hi in checks:
+            if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and lo <= v <= hi):
+                raise ValueError(f"run.{name} = {v!r}: must be an integer in [{lo}, {hi}]")
+        object.__setattr__(self, "snapshot_epochs", tuple(sorted(set(int(e) for e in self.snapshot_epochs))))
+
+    def validate_for(self, galaxy: Galaxy):
+        bad = [e for e in self.snapshot_epochs if not 0 <= e <= galaxy.t_now]
+        if bad:
+            raise ValueError(f"run.snapshot_epochs {bad}: must lie in [0, t_now = {galaxy.t_now}]")
+
+
+def n_points(tensor: TransitionTensor) -> int | None:
+    """Points in a batched tensor (leading axis), or ``None`` for a single tensor."""
+    return None if jnp.ndim(tensor.tau_myr) == 1 else int(jnp.shape(tensor.tau_myr)[0])
+
+
+def as_batch(tensor: TransitionTensor) -> TransitionTensor:
+    return stack([tensor]) if n_points(tensor) is None else tensor
+
+
+def process_share(spec: RunSpec, process_index: int, process_count: int) -> RunSpec:
+    """The block of runs of one process of a multi-host ensemble (``jax.distributed``):
+    ``runs / process_count`` consecutive runs starting at ``first_run + index · share``.
+    Runs never interact, so hosts need no collectives; :func:`ghz_jax.results.merge` joins
+    their results files."""
+    if spec.runs % process_count:
+        raise ValueError(
+            f"run.runs = {spec.runs}: must be a multiple of the {process_count} processes"
+        )
+    share = spec.runs // process_count
+    return dataclasses.replace(spec, runs=share, first_run=spec.first_run + process_index * share)
+
+
+def run_keys(spec: RunSpec) -> jax.Array:
+    """``(runs, 2)`` per-run keys ``fold_in(PRNGKey(seed), first_run + r)``."""
+    base = jax.random.PRNGKey(spec.seed)
+    ids = spec.first_run + jnp.arange(spec.runs)
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(ids)

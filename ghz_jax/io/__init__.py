@@ -1,0 +1,22 @@
+"""Input and output (docs/model.md §6, §9): the documented TOML configuration schema and its
+resolution into model objects, and the self-describing results file."""
+
+from ._config import (
+    DEFAULT_PRESET,
+    PRESETS,
+    SCHEMA,
+    ConfigError,
+    Resolved,
+    apply_overrides,
+    default_config,
+    load_toml,
+    merge,
+    point_labels,
+    preset_config,
+    resolve,
+    to_toml,
+)
+from ._results import FORMAT
+from ._results import load as load_results
+from ._results import merge as merge_results
+from ._results import save as save_results

@@ -1,0 +1,635 @@
+"""The user-facing configuration: one documented TOML schema for a whole run.
+
+Sections map onto the model's parts: ``[grid]`` and ``[time]`` (docs/model.md §1), ``[habitability]``
+(§4), ``[resets]`` (§5), ``[tensor]`` and ``[sweep]`` (§2), ``[run]`` and ``[output]`` (how to run
+an ensemble and where its results go, §6). A configuration is layered: the schema defaults (the
+values of docs/model.md, i.e. the ``paper`` preset), then a preset, then a TOML file, then
+``section.key=value`` overrides; :func:`resolve` fills what is missing, checks every value by
+building the model objects, and names the offending TOML key in a one-line :class:`ConfigError`.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import re
+import textwrap
+import tomllib
+from collections.abc import Callable, Iterable, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..ensemble import BATCHING, DEFAULT_EPOCHS, KERNELS, RunSpec
+from ..model import (
+    ONSET_MODES,
+    RADIAL_MODES,
+    Galaxy,
+    Geometry,
+    Habitability,
+    Resets,
+    T_OFFSET_GYR,
+    default_amr,
+    default_sfr,
+    load_curve,
+    CONVERSIONS,
+    PAPER_TABLE2_YR,
+    RESET_KIND,
+    RESET_PRESETS,
+    SPREAD_MODES,
+    UNITS,
+    TransitionTensor,
+    parse_element,
+    stack,
+)
+
+
+#: The presets, as overrides of the schema defaults (which are docs/model.md's values). ``quick`` is
+#: the same physics at a coarse resolution; retune it here and nowhere else.
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {"grid.cells_per_kpc": 100.0, "run.runs": 10, "time.t_now": 10_000},
+    "quick": {"grid.cells_per_kpc": 10.0, "run.runs": 4, "time.t_now": 10_000},
+}
+DEFAULT_PRESET = "quick"
+
+
+class ConfigError(ValueError):
+    """A configuration problem, in one line that starts with the TOML key it concerns."""
+
+
+@dataclass(frozen=True)
+class Key:
+    """One configuration key: its default, its type and the comment written above it."""
+
+    default: Any
+    kind: str  # "int", "float", "bool", "str", "list[<kind>]", "timescales" or "resets"
+    doc: str
+
+
+def _choices(values: Iterable[str]) -> str:
+    return " | ".join(f'"{v}"' for v in values)
+
+
+_GEO, _HAB, _RES, _RUN = Geometry(), Habitability(), Resets(), RunSpec()
+_STATE = ("no life", "simple life", "complex life", "a TC")
+# Short descriptions of the paper's Table 1 elements, for the comments of [tensor.timescales].
+_MEANING = {
+    "P_010": "biogenesis, the 'Copernican' hypothesis",
+    "P_100": "sterilization by intrinsic life hostility",
+    "P_120": "simple to complex life, the 'Cambrian explosion'",
+    "P_200": "sterilization of complex life",
+    "P_210": "extermination of complex life",
+    "P_230": "noogenesis, the rise of a TC",
+    "P_300": "sterilization of a TC's system",
+    "P_310": "destruction of a TC",
+    "P_320": "destruction of a TC, complex life survives",
+    "P_034": "colonization of a lifeless system",
+    "P_134": "colonization of a simple-life system",
+    "P_234": "colonization of a complex-life system",
+    "P_012": "panspermia",
+    "P_013": "panspermia",
+    "P_014": "panspermia",
+}
+
+SCHEMA: dict[str, dict[str, Key]] = {
+    "grid": {
+        "cells_per_kpc": Key(_GEO.cells_per_kpc, "float",
+            "Lattice resolution R (paper: 100, i.e. 10-pc cells); the box has 2*r_outer_kpc*R "
+            "cells a side. Unit: cells per kpc. Allowed: > 0, at least 3 cells a side. docs/model.md §1."),
+        "r_inner_kpc": Key(_GEO.r_inner_kpc, "float",
+            "Inner radius of the GHZ annulus r_inner <= r < r_outer (r of the cell centre). "
+            "Unit: kpc. Allowed: 0 <= r_inner_kpc < r_outer_kpc. docs/model.md §1."),
+        "r_outer_kpc": Key(_GEO.r_outer_kpc, "float",
+            "Outer radius of the GHZ annulus, also half the side of the box. Unit: kpc. "
+            "Allowed: r_inner_kpc < r_outer_kpc < inf. docs/model.md §1."),
+    },
+    "time": {
+        "t_now": Key(Galaxy.__dataclass_fields__["t_now"].default, "int",
+            "Steps from the start to the present (t = 0..t_now; lookback age a = (t_now - t)*dt). "
+            "Unit: steps of dt = 1 Myr. Allowed: integer in [1, 1000000]. docs/model.md §1."),
+        "t_offset_gyr": Key(T_OFFSET_GYR, "float",
+            "Added to t*dt on plot axes: thin-disk age = t*dt/1000 + t_offset_gyr (the first "
+            "3.1 Gyr lack the metallicity for planets). Labels only, no effect on the dynamics. "
+            "Unit: Gyr. Allowed: finite. docs/model.md §1."),
+    },
+    "habitability": {
+        "f_hab": Key(_HAB.f_hab, "float",
+            "Fraction of active cells that ever become habitable. Unitless. Allowed: [0, 1]. "
+            "docs/model.md §4."),
+        "radial": Key(_HAB.radial, "str",
+            "Radial weighting of that fraction: \"uniform\", or \"exponential\" "
+            "(f_hab*exp(-(r - r_inner_kpc)/scale_length_kpc)). Allowed: "
+            f"{_choices(RADIAL_MODES)}. docs/model.md §4."),
+        "scale_length_kpc": Key(_HAB.scale_length_kpc, "float",
+            "Scale length of the exponential disk (used when radial = \"exponential\"). "
+            "Unit: kpc. Allowed: finite, > 0. docs/model.md §4."),
+        "onset": Key(_HAB.onset, "str",
+            "When cells become habitable: \"pfr\" draws each cell's onset step from the planet "
+            "formation rate; \"immediate\" makes every habitable cell so at t = 0 (the exact "
+            f"Markov-chain law of docs/model.md §9). Allowed: {_choices(ONSET_MODES)}. docs/model.md §4."),
+        "sfr_csv": Key("", "str",
+            "Star formation history SFR(lookback age): \"\" = the packaged table, a SCHEMATIC "
+            "shape of Rocha-Pinto et al. (2000), not digitized data; else a CSV path (relative "
+            "to the working directory): '#' provenance lines, a header row 'age_gyr,<name>', "
+            "rows of age [Gyr] and SFR [arbitrary units, >= 0, > 0 at age 0]. Drives the onset "
+            "of habitability and the reset rates. Allowed: \"\" or a readable CSV file. "
+            "docs/model.md §4, §5."),
+        "amr_csv": Key("", "str",
+            "Age-metallicity relation [Fe/H](lookback age): \"\" = the packaged "
+            "[Fe/H] = -0.70 + 0.56*(15 - a)/15; else a CSV path as for sfr_csv, rows of "
+            "age [Gyr] and [Fe/H] [dex]. Allowed: \"\" or a readable CSV file. docs/model.md §4."),
+    },
+    "resets": {
+        "sn_rate": Key(_RES.sn_rate, "float",
+            "Type II supernova hits per cell per Myr today, scaled in time by SFR(a)/SFR(0); "
+            "a calibration knob, not a measurement. Unit: 1/(cell Myr). Allowed: finite, >= 0 "
+            "(0 = no supernovae). docs/model.md §5."),
+        "grb_rate": Key(_RES.grb_rate, "float",
+            "Gamma-ray burst hits per cell per Myr today, scaled like sn_rate; a calibration "
+            "knob. Unit: 1/(cell Myr). Allowed: finite, >= 0 (0 = no GRBs). docs/model.md §5."),
+        "grb_radius_kpc": Key(_RES.grb_radius_kpc, "float",
+            "Radius of the disc of cells one GRB hits (area-equivalent of a beamed burst). "
+            "Unit: kpc. Allowed: finite, >= 0. docs/model.md §5."),
+        "correlated": Key(_RES.correlated, "bool",
+            "true: spatially correlated events (a supernova hits one cell, a GRB a whole disc); "
+            "false: independent per-cell coin flips at the same per-cell rate (an explicit "
+            "approximation). Allowed: true | false. docs/model.md §5."),
+    },
+    "tensor": {
+        "unit": Key("yr", "str",
+            "Unit of the numbers in [tensor.timescales] and sweep.tau; timescales not given are "
+            "the paper's Table 2 converted to it. Allowed: "
+            f"{_choices(UNITS)}. docs/model.md §2."),
+        "spread": Key("entry", "str",
+            "How tau is drawn from [tau - dtau, tau + dtau]: \"entry\" = per cell, each time it "
+            "enters the source state; \"run\" = once per Monte Carlo run; \"none\" = means only. "
+            f"Allowed: {_choices(SPREAD_MODES)}. docs/model.md §2."),
+        "conversion": Key("exp", "str",
+            "Timescale to per-step probability: \"exp\" = 1 - exp(-dt/tau), \"linear\" = "
+            f"dt/tau (needs tau >= dt). Allowed: {_choices(CONVERSIONS)}. docs/model.md §2."),
+        "timescales": Key({k: list(v) for k, v in PAPER_TABLE2_YR.items()}, "timescales",
+            "P_ijk = [tau, dtau] in tensor.unit (or tau alone: dtau = 0) for k = 0 (intrinsic) "
+            "and k = 1..4 (forced by each Moore neighbour in state k - 1). Allowed: tau > 0 "
+            "(inf switches an element off), dtau >= 0. Elements not listed keep the paper's "
+            "Table 2 value (0 when not in Table 2). docs/model.md §2, §3."),
+        "resets": Key("sterilize", "resets",
+            "Response to a reset hit (k = 5): \"sterilize\" (P_105 = P_205 = P_305 = 1) or "
+            "\"simple_life_survives\" (P_215 = P_315 = 1), or a table [tensor.resets] of "
+            "P_ij5 = probability of i -> j given a hit. Allowed: "
+            f"{_choices(RESET_PRESETS)} | table. docs/model.md §5."),
+    },
+    "sweep": {
+        "elements": Key([], "list[str]",
+            "Elements whose tau is swept, e.g. [\"P_134\", \"P_234\"] for the colonization "
+            "timescale. Allowed: names in [tensor.timescales], each once; [] = no sweep. "
+            "docs/model.md §2."),
+        "tau": Key([], "list[float]",
+            "One tensor point per value: every element of sweep.elements gets tau = value "
+            "(dtau kept). Unit: tensor.unit. Allowed: each > 0; [] = no sweep; give both lists "
+            "or neither. docs/model.md §2."),
+    },
+    "run": {
+        "runs": Key(_RUN.runs, "int",
+            "Monte Carlo runs per tensor point. Allowed: integer in [1, 100000]. docs/model.md §6."),
+        "seed": Key(_RUN.seed, "int",
+            "Base random seed: run r uses fold_in(PRNGKey(seed), first_run + r), so every run "
+            "is reproducible. Allowed: integer in [0, 2147483647]."),
+        "first_run": Key(_RUN.first_run, "int",
+            "Id of the first run: split one ensemble over machines by giving each the same seed "
+            "and disjoint run ids. Allowed: integer in [0, 2147483647]."),
+        "chunk_steps": Key(_RUN.chunk_steps, "int",
+            "Steps per compiled chunk; progress, checkpoints and snapshots happen between "
+            "chunks, the results do not depend on it. Allowed: integer in [1, 1000000]."),
+        "snapshot_epochs": Key(list(DEFAULT_EPOCHS), "list[int]",
+            "Steps at which the full lattice and TC ages are stored (paper: t = 9500, and every "
+            "100 Myr over the last Gyr). Allowed: integers in [0, time.t_now]. docs/model.md §6."),
+        "kernel": Key(_RUN.kernel, "str",
+            "Sampler of the update rule: \"clock\" = the fast hazard-clock kernel, \"exact\" = the "
+            "reference step; the same distribution, different random numbers. Allowed: "
+            f"{_choices(KERNELS)}. docs/model.md §3."),
+        "batching": Key(_RUN.batching, "str",
+            "How the runs (and tensor points) on one device are advanced: \"map\" one after "
+            "another, \"vmap\" as one vectorised program, \"auto\" = map on a CPU, vmap on "
+            "an accelerator; the results are bitwise the same. Allowed: "
+            f"{_choices(BATCHING)}."),
+        "memory_limit_gb": Key(0.0, "float",
+            "Refuse a run estimated to need more memory than this. Unit: GiB. Allowed: >= 0 "
+            "(0 = the memory available when the run starts)."),
+    },
+    "output": {
+        "path": Key("ghz_results.h5", "str",
+            "Results file of `ghz-jax run` (HDF5, written atomically; relative to the working "
+            "directory). Allowed: a file path in an existing, writable directory. docs/model.md §6."),
+        "checkpoint": Key("", "str",
+            "\"\" = no checkpoint; else a file the run state is saved to after every chunk: "
+            "rerun the same command to resume; it is removed when the run completes. Allowed: "
+            "\"\" or a file path in an existing, writable directory."),
+        "progress": Key(True, "bool",
+            "Show a progress bar (steps, steps/s, time left) on stderr. Allowed: true | false."),
+    },
+}
+_PATHS = {f"{s}.{k}" for s, keys in SCHEMA.items() for k in keys}
+
+
+def point_labels(cfg: Mapping, points: int) -> list[str]:
+    """One label per tensor point: the swept timescale of ``[sweep]`` (docs/model.md §2)."""
+    sweep = cfg.get("sweep", {})
+    if sweep.get("elements") and len(sweep.get("tau", [])) == points:
+        names = "/".join(sweep["elements"])
+        return [f"τ({names}) = {tau:g} {cfg['tensor']['unit']}" for tau in sweep["tau"]]
+    return ["fiducial tensor"] if points == 1 else [f"point {p}" for p in range(points)]
+
+
+# ----------------------------------------------------------------------------- layering
+def preset_config(name: str = DEFAULT_PRESET) -> dict:
+    """The (partial) configuration of a preset: ``paper`` or ``quick``."""
+    if name not in PRESETS:
+        raise ConfigError(f"preset {name!r}: allowed {', '.join(PRESETS)}")
+    cfg: dict = {}
+    for dotted, value in PRESETS[name].items():
+        _set(cfg, dotted.split("."), value)
+    return cfg
+
+
+def default_config(preset: str = DEFAULT_PRESET) -> dict:
+    """The complete configuration of a preset, every key filled in."""
+    return _fill(preset_config(preset))
+
+
+def merge(base: Mapping, top: Mapping) -> dict:
+    """``top`` layered over ``base``: tables are merged key by key, other values replaced."""
+    out = copy.deepcopy(dict(base))
+    for k, v in top.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def load_toml(path: str | os.PathLike) -> dict:
+    """Read a TOML configuration file (not yet validated: see :func:`resolve`)."""
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except OSError as e:
+        raise ConfigError(f"config file {path}: cannot read it: {e.strerror}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"config file {path}: not valid TOML: {e}") from None
+
+
+def apply_overrides(cfg: Mapping, overrides: Iterable[str]) -> dict:
+    """``cfg`` with ``"section.key=value"`` overrides applied (sub-tables: ``a.b.c=value``).
+
+    ``value`` is read as a TOML value (``3``, ``1e-4``, ``true``, ``[25, 50]``, ``"text"``);
+    anything that is not valid TOML, and any value of a string key, is taken as bare text."""
+    out = copy.deepcopy(dict(cfg))
+    for item in overrides:
+        dotted, sep, text = item.partition("=")
+        dotted = dotted.strip()
+        if not sep or not dotted:
+            raise ConfigError(f"--set {item!r}: expected section.key=value")
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        key = SCHEMA.get(dotted.split(".")[0], {}).get(dotted.partition(".")[2])
+        if key is not None and key.kind == "str" and not isinstance(value, str):
+            value = text.strip()
+        _set(out, dotted.split("."), value)
+    return out
+
+
+def _set(cfg: dict, path: list[str], value) -> None:
+    node = cfg
+    for depth, part in enumerate(path[:-1]):
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"{'.'.join(path[:depth + 1])}: is a value, not a table")
+    node[path[-1]] = value
+
+
+# ----------------------------------------------------------------------------- checking
+_WORDS = {"int": "an integer", "float": "a number", "bool": "true or false", "str": "a string"}
+_PLURAL = {"int": "integers", "float": "numbers", "str": "strings"}
+
+
+def _coerce(path: str, kind: str, value):
+    """``value`` checked against ``kind`` (ints are accepted for floats), or ConfigError."""
+    ok = {
+        "int": isinstance(value, int) and not isinstance(value, bool),
+        "float": isinstance(value, (int, float)) and not isinstance(value, bool),
+        "bool": isinstance(value, bool),
+        "str": isinstance(value, str),
+    }
+    if kind.startswith("list["):
+        if not isinstance(value, list):
+            raise ConfigError(f"{path} = {value!r}: expected a list of {_PLURAL[kind[5:-1]]}")
+        return [_coerce(f"{path}[{a}]", kind[5:-1], v) for a, v in enumerate(value)]
+    if not ok[kind]:
+        raise ConfigError(f"{path} = {value!r}: expected {_WORDS[kind]}")
+    return float(value) if kind == "float" else value
+
+
+def _fill(cfg: Mapping) -> dict:
+    """Every key of the schema, from ``cfg`` or the defaults, type-checked; unknown keys are
+    errors. Timescales not given are Table 2 in the configured unit."""
+    if not isinstance(cfg, Mapping):
+        raise ConfigError(f"configuration: expected a table of sections, got {cfg!r}")
+    unknown = [s for s in cfg if s not in SCHEMA]
+    if unknown:
+        raise ConfigError(f"unknown section [{unknown[0]}]; allowed sections: {', '.join(SCHEMA)}")
+    out: dict = {}
+    for section, keys in SCHEMA.items():
+        given = cfg.get(section, {})
+        if not isinstance(given, Mapping):
+            raise ConfigError(f"{section} = {given!r}: expected a table [{section}]")
+        bad = [k for k in given if k not in keys]
+        if bad:
+            raise ConfigError(
+                f"unknown key {section}.{bad[0]}; allowed keys in [{section}]: {', '.join(keys)}"
+            )
+        out[section] = {}
+        for name, key in keys.items():
+            if key.kind in ("timescales", "resets"):
+                continue
+            value = given.get(name, copy.deepcopy(key.default))
+            out[section][name] = _coerce(f"{section}.{name}", key.kind, value)
+    tensor, given = out["tensor"], cfg.get("tensor", {})
+    tensor["resets"] = _fill_resets(given.get("resets", SCHEMA["tensor"]["resets"].default))
+    tensor["timescales"] = _fill_timescales(given.get("timescales", {}), tensor["unit"])
+    return out
+
+
+def _fill_timescales(given, unit: str) -> dict:
+    if not isinstance(given, Mapping):
+        raise ConfigError(f"tensor.timescales = {given!r}: expected a table [tensor.timescales]")
+    if unit not in UNITS:
+        raise ConfigError(f"tensor.unit = {unit!r}: allowed {', '.join(UNITS)}")
+    scale = UNITS["yr"] / UNITS[unit]
+    # 12 significant digits undo the rounding of the unit conversion (1e9 yr -> 1000.0 Myr).
+    out = {n: [float(f"{v * scale:.12g}") for v in tv] for n, tv in PAPER_TABLE2_YR.items()}
+    for name, value in given.items():
+        path = f"tensor.timescales.{name}"
+        if _k_of(path, name) == RESET_KIND:
+            raise ConfigError(f"{path}: k = 5 elements are reset probabilities, set them in [tensor.resets]")
+        pair = value if isinstance(value, list) else [value, 0.0]
+        if len(pair) != 2:
+            raise ConfigError(f"{path} = {value!r}: expected [tau, dtau] in tensor.unit, or tau")
+        out[name] = [_coerce(path, "float", v) for v in pair]
+    return out
+
+
+def _fill_resets(given):
+    if isinstance(given, str):
+        return given
+    if not isinstance(given, Mapping):
+        raise ConfigError(
+            f"tensor.resets = {given!r}: expected {_choices(RESET_PRESETS)} or a "
+            "table of P_ij5 probabilities"
+        )
+    for name in given:
+        if _k_of(f"tensor.resets.{name}", name) != RESET_KIND:
+            raise ConfigError(f"tensor.resets.{name}: only k = 5 elements (P_ij5) are reset probabilities")
+    return {name: _coerce(f"tensor.resets.{name}", "float", p) for name, p in given.items()}
+
+
+def _k_of(path: str, name: str) -> int:
+    """The ``k`` of an element name, or a ConfigError at ``path``."""
+    try:
+        return parse_element(name)[2]
+    except ValueError as e:
+        raise ConfigError(f"{path}: {e}") from None
+
+
+_LEAD = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]*")
+
+
+def _relabel(msg: str, locate: Callable[[str], str | None], fallback: str) -> str:
+    """One line from a constructor's error, each part led by the TOML key it concerns."""
+    lines = [ln.strip() for ln in msg.splitlines() if ln.strip()]
+    if len(lines) > 1 and lines[0].endswith(":"):
+        lines = lines[1:]  # drop a summary header such as "invalid transition tensor:"
+    parts = []
+    for ln in lines:
+        m = _LEAD.match(ln)
+        path = locate(m[0]) if m else None
+        parts.append(f"{fallback}: {ln}" if path is None else path + ln[m.end():])
+    return "; ".join(parts)
+
+
+def _locator(section: str, extra: Callable[[str], str | None] = lambda word: None):
+    """Maps the first word of an error line to its TOML key: a key path as it is, a key of
+    ``section``, or whatever ``extra`` says."""
+
+    def locate(word: str) -> str | None:
+        if word in _PATHS:
+            return word
+        if f"{section}.{word}" in _PATHS:
+            return f"{section}.{word}"
+        return extra(word)
+
+    return locate
+
+
+def _element_path(word: str) -> str | None:
+    try:
+        k = parse_element(word)[2]
+    except ValueError:
+        return None
+    return f"tensor.{'resets' if k == RESET_KIND else 'timescales'}.{word}"
+
+
+@contextmanager
+def _building(locate, fallback: str):
+    """Building the model objects is the validation: their ValueErrors become ConfigErrors."""
+    try:
+        yield
+    except ConfigError:
+        raise
+    except ValueError as e:
+        raise ConfigError(_relabel(str(e), locate, fallback)) from None
+
+
+# ----------------------------------------------------------------------------- resolving
+@dataclass(frozen=True, eq=False)
+class Resolved:
+    """A validated configuration and the objects it describes.
+
+    ``tensor`` is batched (:func:`ghz_jax.tensor.stack`, one point per ``sweep.tau``) when a
+    sweep is given, a single tensor otherwise. ``output``: ``path``, ``checkpoint`` (``None``
+    for none), ``progress``. ``config``: the complete configuration, every key filled in."""
+
+    galaxy: Galaxy
+    tensor: TransitionTensor
+    resets: Resets
+    spec: RunSpec
+    output: dict
+    config: dict
+    memory_limit_bytes: int | None
+
+    @property
+    def result_config(self) -> dict:
+        """The configuration less what cannot change a result (where it is written, progress,
+        the memory limit): what a checkpoint is matched against, so a resumed run may change
+        those."""
+        cfg = copy.deepcopy(self.config)
+        del cfg["output"]
+        del cfg["run"]["memory_limit_gb"]
+        return cfg
+
+
+def resolve(cfg: Mapping) -> Resolved:
+    """Validate a (possibly partial) configuration and build the model objects (all sections,
+    docs/model.md §1–6). Raises :class:`ConfigError`, one line naming the TOML key."""
+    cfg = _fill(cfg)
+    g, tm, hb = cfg["grid"], cfg["time"], cfg["habitability"]
+
+    with _building(_locator("grid"), "grid"):
+        geometry = Geometry(g["cells_per_kpc"], g["r_inner_kpc"], g["r_outer_kpc"])
+    if not math.isfinite(tm["t_offset_gyr"]):
+        raise ConfigError(f"time.t_offset_gyr = {tm['t_offset_gyr']}: must be finite")
+    curves = {"sfr": "habitability.sfr_csv", "feh": "habitability.amr_csv", "amr": "habitability.amr_csv"}
+    with _building(_locator("habitability", curves.get), "habitability"):
+        habitability = Habitability(hb["f_hab"], hb["radial"], hb["scale_length_kpc"], hb["onset"])
+        sfr = load_curve(hb["sfr_csv"], "sfr") if hb["sfr_csv"] else default_sfr()
+        amr = load_curve(hb["amr_csv"], "feh", nonnegative=False) if hb["amr_csv"] else default_amr()
+    with _building(_locator("time", curves.get), "habitability"):
+        galaxy = Galaxy(geometry, tm["t_now"], sfr, amr, habitability)
+        galaxy.pfr()  # a PFR that vanishes on [0, t_now] is a configuration error
+    with _building(_locator("resets"), "resets"):
+        resets = Resets(**cfg["resets"])
+
+    tensor = _build_tensor(cfg["tensor"], cfg["sweep"])
+
+    run = cfg["run"]
+    with _building(_locator("run"), "run"):
+        spec = RunSpec(
+            runs=run["runs"], seed=run["seed"], first_run=run["first_run"],
+            chunk_steps=run["chunk_steps"], snapshot_epochs=tuple(run["snapshot_epochs"]),
+            kernel=run["kernel"], batching=run["batching"],
+        )
+        spec.validate_for(galaxy)
+    run["snapshot_epochs"] = list(spec.snapshot_epochs)
+    if not (0.0 <= run["memory_limit_gb"] < math.inf):
+        raise ConfigError(f"run.memory_limit_gb = {run['memory_limit_gb']}: must be finite and >= 0")
+    memory = None if run["memory_limit_gb"] == 0 else max(1, int(run["memory_limit_gb"] * 2**30))
+
+    out = cfg["output"]
+    _check_target("output.path", out["path"])
+    if out["checkpoint"]:
+        _check_target("output.checkpoint", out["checkpoint"])
+        if Path(out["checkpoint"]).resolve() == Path(out["path"]).resolve():
+            raise ConfigError(f"output.checkpoint = {out['checkpoint']!r}: must differ from output.path")
+    output = {"path": out["path"], "checkpoint": out["checkpoint"] or None, "progress": out["progress"]}
+    return Resolved(galaxy, tensor, resets, spec, output, cfg, memory)
+
+
+def _build_tensor(t: dict, sweep: dict) -> TransitionTensor:
+    """The tensor of ``[tensor]``, or the stacked points of ``[sweep]`` (docs/model.md §2)."""
+    with _building(_locator("tensor", _element_path), "tensor"):
+        base = TransitionTensor.from_dict(t)
+    elements, taus = sweep["elements"], sweep["tau"]
+    if not elements and not taus:
+        return base
+    if not (elements and taus):
+        raise ConfigError("sweep.elements and sweep.tau: give both lists (or neither)")
+    for name in elements:
+        if name not in t["timescales"]:
+            raise ConfigError(
+                f"sweep.elements: {name!r} is not in [tensor.timescales] "
+                f"({', '.join(t['timescales'])})"
+            )
+    if len(set(elements)) != len(elements):
+        raise ConfigError(f"sweep.elements = {elements}: an element is listed twice")
+    bad = [v for v in taus if not v > 0]
+    if bad:
+        raise ConfigError(f"sweep.tau: {bad[0]} {t['unit']}, every value must be > 0")
+    points = []
+    for tau in taus:
+        scales = {**t["timescales"], **{n: [tau, t["timescales"][n][1]] for n in elements}}
+        with _building(lambda word: None, f"sweep.tau = {tau:g}"):
+            points.append(TransitionTensor.from_dict({**t, "timescales": scales}))
+    return stack(points)
+
+
+def _check_target(key: str, path: str) -> None:
+    """Fail before running, not after, on a results or checkpoint path that cannot be written."""
+    p = Path(path)
+    if not path:
+        raise ConfigError(f"{key}: must not be empty")
+    if p.is_dir():
+        raise ConfigError(f"{key} = {path!r}: is a directory")
+    parent = p.parent
+    if not parent.is_dir():
+        raise ConfigError(f"{key} = {path!r}: directory {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise ConfigError(f"{key} = {path!r}: directory {str(parent)!r} is not writable")
+
+
+# ----------------------------------------------------------------------------- TOML output
+def to_toml(cfg: Mapping, header: str = "") -> str:
+    """The complete configuration as TOML, a comment above every key (meaning, unit, allowed
+    values, docs/model.md section), loadable with :func:`load_toml`."""
+    cfg = _fill(cfg)
+    lines = [f"# {ln}" if ln else "#" for ln in header.splitlines()]
+    lines += [
+        "# ghz_jax configuration: the Vukotic & Cirkovic (2012) GHZ automaton (see docs/model.md).",
+        "# Every key is documented above it: meaning, unit, allowed values, docs/model.md section.",
+        "# Run it with `ghz-jax run --config FILE.toml`; override one key with",
+        "# `--set section.key=value`.",
+    ]
+    for section, keys in SCHEMA.items():
+        lines += ["", f"[{section}]"]
+        tables = []  # sub-tables follow the section's plain keys, as TOML requires
+        for name, key in keys.items():
+            value = cfg[section][name]
+            if isinstance(value, dict):
+                tables.append((f"{section}.{name}", key.doc, value))
+                continue
+            lines += _comment(key.doc) + [f"{name} = {_value(value)}"]
+        for table, doc, entries in tables:
+            lines += ["", *_comment(doc), f"[{table}]"]
+            for element, value in entries.items():
+                lines += _comment(_element_doc(element, cfg["tensor"]["unit"]))
+                lines.append(f"{element} = {_value(value)}")
+    return "\n".join(lines) + "\n"
+
+
+def _comment(doc: str) -> list[str]:
+    return ["# " + ln for ln in textwrap.wrap(doc, 96)]
+
+
+def _element_doc(name: str, unit: str) -> str:
+    i, j, k = parse_element(name)
+    how = ("intrinsic" if k == 0 else "given a reset hit" if k == RESET_KIND
+           else f"forced by each neighbour with {_STATE[k - 1]}")
+    doc = f"{name}: {_STATE[i]} -> {_STATE[j]}, {how}"
+    if name in _MEANING:
+        doc += f" ({_MEANING[name]})"
+    if k == RESET_KIND:
+        return doc + ". Probability in [0, 1]. docs/model.md §5."
+    if name in PAPER_TABLE2_YR:
+        tau, dtau = PAPER_TABLE2_YR[name]
+        doc += f"; paper Table 2: [{tau:g}, {dtau:g}] yr"
+    return doc + f". [tau, dtau] in {unit}. docs/model.md §2."
+
+
+def _value(v) -> str:
+    """A TOML value; large and small floats in exponent form (1e+09, not 1000000000.0)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        if math.isfinite(v) and v != 0 and not 1e-4 <= abs(v) < 1e5:
+            return np.format_float_scientific(v, unique=True, trim="-")
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)  # a JSON string (ASCII-escaped) is a valid TOML basic string
+    if isinstance(v, list):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    return repr(v)

@@ -1,0 +1,264 @@
+"""The Galaxy the automaton lives in: annulus geometry, input curves and planet formation.
+
+docs/model.md §1 (lattice and annulus), §4 (habitability onset from the planet formation rate
+``PFR(t) ∝ SFR(a) · P_HE([Fe/H](a))``). Ages ``a`` are lookback ages in Gyr; times ``t`` are
+automaton steps of ``dt = 1 Myr`` with ``a = (t_now − t)·dt``.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._time import DT_MYR
+
+RADIAL_MODES = ("uniform", "exponential")
+ONSET_MODES = ("pfr", "immediate")
+#: Lattice value of an inert cell (outside the annulus): never changes, never a neighbour.
+INERT = 4
+
+
+# --------------------------------------------------------------------------- input curves
+@dataclass(frozen=True, eq=False)
+class InputCurve:
+    """A tabulated curve ``value(age_gyr)``, linearly interpolated (docs/model.md §4).
+
+    Attributes: ``name``; ``age_gyr`` strictly increasing lookback ages; ``value`` finite;
+    ``source`` (file it came from); ``provenance`` (the file's ``#`` header, verbatim).
+    """
+
+    name: str
+    age_gyr: np.ndarray
+    value: np.ndarray
+    source: str = ""
+    provenance: str = ""
+    nonnegative: bool = True
+
+    def __post_init__(self):
+        where = f"{self.name} ({self.source or 'in memory'})"
+        a, v = np.asarray(self.age_gyr, float), np.asarray(self.value, float)
+        if a.ndim != 1 or a.shape != v.shape or a.size < 2:
+            raise ValueError(f"{where}: need two equal 1-D columns of >= 2 rows, got {a.shape}, {v.shape}")
+        for col, x in (("age_gyr", a), (self.name, v)):
+            bad = np.flatnonzero(~np.isfinite(x))
+            if bad.size:
+                raise ValueError(f"{where}: column {col} not finite at row {bad[0] + 1}")
+        if np.any(a < 0):
+            raise ValueError(f"{where}: ages must be >= 0 (row {np.flatnonzero(a < 0)[0] + 1})")
+        bad = np.flatnonzero(np.diff(a) <= 0)
+        if bad.size:
+            raise ValueError(f"{where}: ages must be strictly increasing (row {bad[0] + 2})")
+        if self.nonnegative and np.any(v < 0):
+            raise ValueError(f"{where}: values must be >= 0 (row {np.flatnonzero(v < 0)[0] + 1})")
+        object.__setattr__(self, "age_gyr", a)
+        object.__setattr__(self, "value", v)
+
+    def __call__(self, age_gyr):
+        """Interpolated value; outside the table the end values are held."""
+        return np.interp(age_gyr, self.age_gyr, self.value)
+
+
+def load_curve(path: str | Path, name: str, *, nonnegative: bool = True) -> InputCurve:
+    """Read a two-column CSV ``age_gyr,<value>`` with ``#`` provenance lines and one header row.
+
+    Raises ``ValueError`` naming the file and row on anything malformed."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ValueError(f"{name}: cannot read {path}: {e.strerror}") from None
+    header = [ln[1:].strip() for ln in text.splitlines() if ln.startswith("#")]
+    rows = [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
+    if not rows or not rows[0].lower().startswith("age_gyr"):
+        raise ValueError(f"{name} ({path}): first non-comment row must be the header 'age_gyr,<column>'")
+    ages, vals = [], []
+    for n, ln in enumerate(rows[1:], 2):
+        parts = ln.split(",")
+        try:
+            a, v = (float(x) for x in parts)
+        except ValueError:
+            raise ValueError(f"{name} ({path}): data row {n - 1} is not two numbers: {ln!r}") from None
+        ages.append(a)
+        vals.append(v)
+    return InputCurve(name, np.array(ages), np.array(vals), str(path), "\n".join(header), nonnegative)
+
+
+def _packaged(filename: str) -> Path:
+    return Path(str(resources.files("ghz_jax") / "data" / filename))
+
+
+def default_sfr() -> InputCurve:
+    """The shipped SFR: a schematic shape of Rocha-Pinto et al. (2000), NOT digitized data."""
+    return load_curve(_packaged("sfr_schematic.csv"), "sfr")
+
+
+def default_amr() -> InputCurve:
+    """The shipped age–metallicity relation ``[Fe/H](a) = −0.70 + 0.56 (15 − a)/15``."""
+    return load_curve(_packaged("amr_default.csv"), "feh", nonnegative=False)
+
+
+# --------------------------------------------------------------------------- geometry
+@dataclass(frozen=True)
+class Geometry:
+    """The GHZ annulus ``r_inner ≤ r < r_outer`` (kpc) on a square box of side
+    ``2·r_outer`` centred on the Galactic Centre, ``cells_per_kpc`` cells per kpc
+    (docs/model.md §1). ``r`` is the radius of the cell centre."""
+
+    cells_per_kpc: float = 100.0
+    r_inner_kpc: float = 6.0
+    r_outer_kpc: float = 10.0
+
+    def __post_init__(self):
+        if not (np.isfinite(self.cells_per_kpc) and self.cells_per_kpc > 0):
+            raise ValueError(f"cells_per_kpc = {self.cells_per_kpc}: must be finite and > 0")
+        if not (0 <= self.r_inner_kpc < self.r_outer_kpc < np.inf):
+            raise ValueError(
+                f"r_inner_kpc = {self.r_inner_kpc}, r_outer_kpc = {self.r_outer_kpc}: "
+                "need 0 <= r_inner_kpc < r_outer_kpc < inf"
+            )
+        if self.n < 3:
+            raise ValueError(f"cells_per_kpc = {self.cells_per_kpc}: box of {self.n} cells is too small")
+
+    @property
+    def n(self) -> int:
+        """Cells along each side of the box."""
+        return int(round(2 * self.r_outer_kpc * self.cells_per_kpc))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.n, self.n)
+
+    @property
+    def cell_kpc(self) -> float:
+        return 1.0 / self.cells_per_kpc
+
+    @functools.cached_property
+    def radius_kpc(self) -> np.ndarray:
+        """``(n, n)`` galactocentric radius of each cell centre, kpc."""
+        c = (np.arange(self.n) + 0.5 - self.n / 2) * self.cell_kpc
+        return np.hypot(c[None, :], c[:, None])
+
+    @functools.cached_property
+    def active(self) -> np.ndarray:
+        """``(n, n)`` bool mask of the annulus (the active cells)."""
+        r = self.radius_kpc
+        return (r >= self.r_inner_kpc) & (r < self.r_outer_kpc)
+
+    @functools.cached_property
+    def active_index(self) -> np.ndarray:
+        """Flat indices (into the ``n·n`` box) of the active cells, int32."""
+        return np.flatnonzero(self.active.ravel()).astype(np.int32)
+
+    @property
+    def V0(self) -> int:
+        """Number of active cells (the GHZ volume of the paper's ``V/V0``)."""
+        return int(self.active_index.size)
+
+    def extent_kpc(self) -> tuple[float, float, float, float]:
+        """``(x_min, x_max, y_min, y_max)`` of the box, kpc (for ``imshow``)."""
+        h = self.n / 2 * self.cell_kpc
+        return (-h, h, -h, h)
+
+
+# --------------------------------------------------------------------------- planet formation
+@dataclass(frozen=True)
+class Habitability:
+    """Which cells ever become habitable, docs/model.md §4.
+
+    ``f_hab``: fraction of cells that ever become habitable (default 1). ``radial``:
+    ``"uniform"`` or ``"exponential"``; with the latter a cell's chance is
+    ``f_hab · exp(−(r − r_inner)/scale_length_kpc)`` (exponential disk, [assumed]).
+    ``onset``: ``"pfr"`` (default: onset steps drawn from the planet formation rate) or
+    ``"immediate"`` (every habitable cell from t = 0, as in the exact laws of docs/model.md §9)."""
+
+    f_hab: float = 1.0
+    radial: str = "uniform"
+    scale_length_kpc: float = 2.6
+    onset: str = "pfr"
+
+    def __post_init__(self):
+        if self.onset not in ONSET_MODES:
+            raise ValueError(f"onset = {self.onset!r}: allowed {ONSET_MODES}")
+        if not (0.0 <= self.f_hab <= 1.0):
+            raise ValueError(f"f_hab = {self.f_hab}: must lie in [0, 1]")
+        if self.radial not in RADIAL_MODES:
+            raise ValueError(f"radial = {self.radial!r}: allowed {RADIAL_MODES}")
+        if not (self.scale_length_kpc > 0 and np.isfinite(self.scale_length_kpc)):
+            raise ValueError(f"scale_length_kpc = {self.scale_length_kpc}: must be finite and > 0")
+
+
+def p_habitable_earth(feh):
+    """``P_HE = P_FE · (1 − P_DE)`` of docs/model.md §4 (Lineweaver 2001 structure)."""
+    feh = np.asarray(feh, float)
+    p_fe = np.clip(feh + 1.0, 0.0, 1.0)
+    p_de = np.minimum(1.0, 0.03 * 10.0 ** (2.0 * feh))
+    return p_fe * (1.0 - p_de)
+
+
+@dataclass(frozen=True)
+class Galaxy:
+    """Geometry, time span and astrophysical inputs (docs/model.md §1, §4).
+
+    ``t_now``: number of 1-Myr steps from the start to the present (default 10 000)."""
+
+    geometry: Geometry = field(default_factory=Geometry)
+    t_now: int = 10_000
+    sfr: InputCurve = field(default_factory=default_sfr)
+    amr: InputCurve = field(default_factory=default_amr)
+    habitability: Habitability = field(default_factory=Habitability)
+
+    def __post_init__(self):
+        if not (isinstance(self.t_now, (int, np.integer)) and 1 <= self.t_now <= 1_000_000):
+            raise ValueError(f"t_now = {self.t_now!r}: must be an integer number of steps in [1, 10^6]")
+        if self.sfr(0.0) <= 0:
+            raise ValueError(f"sfr ({self.sfr.source}): SFR at lookback age 0 must be > 0 (rates scale by it)")
+
+    def lookback_gyr(self, t):
+        """Lookback age ``a = (t_now − t)·dt`` in Gyr of step ``t``."""
+        return (self.t_now - np.asarray(t, float)) * DT_MYR / 1000.0
+
+    def sfr_ratio(self) -> np.ndarray:
+        """``(t_now + 1,)`` ``SFR(a(t)) / SFR(0)`` at every step (scales reset rates, §5)."""
+        return self.sfr(self.lookback_gyr(np.arange(self.t_now + 1))) / self.sfr(0.0)
+
+    def pfr(self) -> np.ndarray:
+        """``(t_now + 1,)`` planet formation pmf over onset steps ``t = 0..t_now``, sum 1."""
+        a = self.lookback_gyr(np.arange(self.t_now + 1))
+        w = self.sfr(a) * p_habitable_earth(self.amr(a))
+        if not (w.sum() > 0):
+            raise ValueError("planet formation rate is zero over [0, t_now]: check the SFR/AMR tables")
+        return w / w.sum()
+
+    def p_ever_habitable(self) -> np.ndarray:
+        """``(n, n)`` probability that a cell ever becomes habitable (0 outside the annulus)."""
+        h = self.habitability
+        p = np.full(self.geometry.shape, h.f_hab)
+        if h.radial == "exponential":
+            p = p * np.exp(-(self.geometry.radius_kpc - self.geometry.r_inner_kpc) / h.scale_length_kpc)
+        return np.where(self.geometry.active, p, 0.0)
+
+    def onset_sampler(self):
+        """A pure function ``key → t_hab`` (``(n, n)`` int32) drawing each cell's onset step from
+        the PFR by inverse CDF (or 0 with ``onset = "immediate"``); cells that never become
+        habitable get ``t_now + 1``."""
+        cdf = jnp.asarray(np.cumsum(self.pfr()), jnp.float32)
+        p_ever = jnp.asarray(self.p_ever_habitable(), jnp.float32)
+        never = self.t_now + 1
+        shape = self.geometry.shape
+
+        immediate = self.habitability.onset == "immediate"
+
+        def sample(key):
+            u_time, u_ever = jax.random.uniform(key, (2,) + shape)
+            t_hab = jnp.minimum(jnp.searchsorted(cdf, u_time * cdf[-1], side="right"), self.t_now)
+            if immediate:
+                t_hab = jnp.zeros_like(t_hab)
+            return jnp.where(u_ever < p_ever, t_hab, never).astype(jnp.int32)
+
+        return sample

@@ -1,0 +1,126 @@
+"""Reset events (k = 5): type II supernovae and gamma-ray bursts, docs/model.md §5.
+
+Each class is a Poisson process on the annulus whose per-cell hit rate follows the star
+formation history, ``Γ_X(t) = Γ_X,0 · SFR(a(t)) / SFR(0)``. An event's centre is uniform over
+the active cells; a supernova hits that one cell, a GRB every cell whose centre lies within
+``grb_radius_kpc`` of it. The expected number of events in a step is therefore
+``Γ_X(t) · V0 / A_X`` with ``A_X`` the footprint in cells, so the per-cell hit rate is ``Γ_X``
+away from the annulus edges (a disc centred near an edge loses its outside part).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._galaxy import Galaxy
+
+
+@dataclass(frozen=True)
+class Resets:
+    """Reset-event configuration (docs/model.md §5; rates are calibration knobs, not measurements).
+
+    ``sn_rate``, ``grb_rate``: per-cell hit rates today, per Myr (default 1e-4 each).
+    ``grb_radius_kpc``: GRB footprint radius (default 0.093 kpc, area-equivalent of a beamed
+    burst). ``correlated``: ``True`` (default) draws spatially correlated events;
+    ``False`` replaces them by independent per-cell coin flips at the same per-cell rate
+    (an explicit approximation, docs/model.md §5).
+    """
+
+    sn_rate: float = 1e-4
+    grb_rate: float = 1e-4
+    grb_radius_kpc: float = 0.093
+    correlated: bool = True
+
+    def __post_init__(self):
+        for name in ("sn_rate", "grb_rate"):
+            v = getattr(self, name)
+            if not (0.0 <= v < np.inf):
+                raise ValueError(f"resets.{name} = {v}: must be finite and >= 0 (per cell per Myr)")
+        if not (0.0 <= self.grb_radius_kpc < np.inf):
+            raise ValueError(f"resets.grb_radius_kpc = {self.grb_radius_kpc}: must be finite and >= 0")
+
+
+def disc_offsets(radius_cells: float) -> np.ndarray:
+    """``(2m+1, 2m+1)`` bool footprint of cells whose centre is within ``radius_cells``."""
+    m = int(np.floor(radius_cells))
+    d = np.arange(-m, m + 1)
+    return (d[None, :] ** 2 + d[:, None] ** 2) <= radius_cells**2 + 1e-9
+
+
+def _capacity(mean_max: float) -> int:
+    # Poisson(λ) exceeds λ + 10√λ + 10 with probability < 1e-15 for every λ: a fixed buffer
+    # that never truncates in practice keeps shapes static under jit.
+    return int(np.ceil(mean_max + 10.0 * np.sqrt(mean_max) + 10.0))
+
+
+def make_hit_indices(resets: Resets, galaxy: Galaxy):
+    """Factory: a pure ``hit_indices(key, t) → (capacity,)`` int32 flat box indices of the
+    cells hit in step ``t`` (correlated events only). Unused entries and footprint cells off
+    the annulus hold the sentinel ``n·n``; a cell may appear more than once (hit twice)."""
+    if not resets.correlated:
+        raise ValueError("make_hit_indices: resets.correlated is False (hits are per-cell coin flips)")
+    geo = galaxy.geometry
+    n, V0 = geo.n, geo.V0
+    active_flat = jnp.asarray(np.append(geo.active.ravel(), False))
+    ratio = jnp.asarray(galaxy.sfr_ratio(), jnp.float32)
+    disc = disc_offsets(resets.grb_radius_kpc * geo.cells_per_kpc)
+    dy, dx = (jnp.asarray(a - disc.shape[0] // 2) for a in np.nonzero(disc))
+    lam_sn = resets.sn_rate * V0  # expected SN per step today
+    lam_grb = resets.grb_rate * V0 / disc.sum()
+    top = float(galaxy.sfr_ratio().max())
+    cap_sn = _capacity(lam_sn * top) if lam_sn > 0 else 0
+    cap_grb = _capacity(lam_grb * top) if lam_grb > 0 else 0
+    active_index = jnp.asarray(geo.active_index)
+
+    def centres(key, lam, cap):
+        k_n, k_c = jax.random.split(key)
+        count = jax.random.poisson(k_n, lam)
+        idx = active_index[jax.random.randint(k_c, (cap,), 0, V0)]
+        return idx, jnp.arange(cap) < count
+
+    def hit_indices(key, t):
+        k_sn, k_grb = jax.random.split(key)
+        out = []
+        if cap_sn:
+            idx, valid = centres(k_sn, lam_sn * ratio[t], cap_sn)
+            out.append(jnp.where(valid, idx, n * n))
+        if cap_grb:
+            idx, valid = centres(k_grb, lam_grb * ratio[t], cap_grb)
+            y = idx[:, None] // n + dy[None, :]
+            x = idx[:, None] % n + dx[None, :]
+            inside = valid[:, None] & (y >= 0) & (y < n) & (x >= 0) & (x < n)
+            flat = jnp.where(inside, y * n + x, n * n)
+            out.append(jnp.where(active_flat[flat], flat, n * n).ravel())
+        return jnp.concatenate(out) if out else jnp.full((0,), n * n, jnp.int32)
+
+    hit_indices.capacity = cap_sn + cap_grb * int(disc.sum())
+    return hit_indices
+
+
+def make_hit_fn(resets: Resets, galaxy: Galaxy):
+    """Factory: a pure ``hit_fn(key, t) → (n, n)`` bool mask of cells hit in step ``t``.
+
+    ``t`` may be traced. Inactive cells are never hit."""
+    geo = galaxy.geometry
+    n = geo.n
+    active = jnp.asarray(geo.active)
+    ratio = jnp.asarray(galaxy.sfr_ratio(), jnp.float32)
+
+    if not resets.correlated:
+
+        def independent_hits(key, t):
+            p = -jnp.expm1(-(resets.sn_rate + resets.grb_rate) * ratio[t])
+            return (jax.random.uniform(key, (n, n)) < p) & active
+
+        return independent_hits
+
+    hit_indices = make_hit_indices(resets, galaxy)
+
+    def hit_fn(key, t):
+        return jnp.zeros(n * n, bool).at[hit_indices(key, t)].set(True, mode="drop").reshape(n, n)
+
+    return hit_fn

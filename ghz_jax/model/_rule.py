@@ -1,0 +1,175 @@
+"""One synchronous step of the GHZ automaton, exact in distribution (docs/model.md §3).
+
+The step is split, CAX-style, into *perceive* (Moore neighbour counts of the states that force
+a transition) and *update* (the competing-hazards rule). :func:`slot_hazards` is the single
+statement of the rule's hazards; :func:`sample_exact` draws from it here and the relaxed
+sampler of the inference layer reuses it.
+
+Per cell, the channels leaving its current state ``i`` are laid out in *slots* (see
+:class:`Layout`): slot ``s`` of state ``i`` is one element ``P_ijk`` with ``k`` in 0..4. Its
+per-step hazard is ``h = hz`` (intrinsic, k = 0) or ``h = n_{k−1} · hz`` (forced, with
+``n_{k−1}`` the number of Moore neighbours in state ``k − 1``), since
+``−ln(1 − (1 − (1 − p)^n)) = n · (−ln(1 − p))``. ``hz`` is the per-cell hazard drawn from
+``τ ± δτ`` when the cell entered ``i`` (spread ``"entry"``), or one value per run / the mean.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._galaxy import INERT
+from ._tensor import N_STATES, TransitionTensor, draw_tau, hazard_from_tau, parse_element
+
+#: Rows of the slot tables: states 0..3 and the inert value.
+_ROWS = N_STATES + 1
+
+
+class Layout(NamedTuple):
+    """Static channel layout derived from a tensor's elements (numpy, not traced).
+
+    ``element[i, s]``: index into ``tensor.elements`` of slot ``s`` of state ``i`` (−1: none);
+    ``target[i, s]``: the state it leads to; ``source[i, s]``: 0 for intrinsic, ``1 + c`` for
+    forcing by neighbours in state ``counted[c]``; ``counted``: the neighbour states counted."""
+
+    element: np.ndarray
+    target: np.ndarray
+    source: np.ndarray
+    counted: tuple[int, ...]
+
+    @property
+    def n_slots(self) -> int:
+        return self.element.shape[1]
+
+
+def layout(tensor: TransitionTensor) -> Layout:
+    ijk = [parse_element(n) for n in tensor.elements]
+    counted = tuple(sorted({k - 1 for _, _, k in ijk if k > 0}))
+    per_state = [[a for a, (i, _, _) in enumerate(ijk) if i == s] for s in range(N_STATES)]
+    n_slots = max([len(p) for p in per_state] + [1])
+    element = -np.ones((_ROWS, n_slots), np.int32)
+    target = np.tile(np.arange(_ROWS, dtype=np.int32)[:, None], (1, n_slots))
+    source = np.zeros((_ROWS, n_slots), np.int32)
+    for s, elems in enumerate(per_state):
+        for slot, a in enumerate(elems):
+            _, j, k = ijk[a]
+            element[s, slot], target[s, slot] = a, j
+            source[s, slot] = 0 if k == 0 else 1 + counted.index(k - 1)
+    return Layout(element, target, source, counted)
+
+
+# ----------------------------------------------------------------------------- perceive
+def perceive(lattice: jax.Array, counted: tuple[int, ...]) -> jax.Array:
+    """``(len(counted), n, n)`` uint8 Moore-neighbour counts of each state in ``counted``.
+
+    Inert cells never equal a live state and the box edge contributes zeros, so cells outside
+    the annulus never count as neighbours (docs/model.md §1). The 3 × 3 box sum is taken
+    separably (rows, then columns) minus the centre, with zero-filled shifts rather than a
+    padded copy (about twice as fast on CPU)."""
+    out = [_box_sum((lattice == state).astype(jnp.uint8)) for state in counted]
+    return jnp.stack(out) if out else jnp.zeros((0,) + lattice.shape, jnp.uint8)
+
+
+def perceive_onehot(onehot: jax.Array, counted: tuple[int, ...]) -> jax.Array:
+    """``(len(counted), n, n)`` float neighbour counts from a one-hot (or relaxed) lattice
+    ``onehot`` of shape ``(4, n, n)``, zero on inert cells: :func:`perceive` by the same box
+    sum, differentiable, for the relaxed sampler of :mod:`ghz_jax.relaxed`."""
+    out = [_box_sum(onehot[state]) for state in counted]
+    return jnp.stack(out) if out else jnp.zeros((0,) + onehot.shape[1:], onehot.dtype)
+
+
+def _box_sum(eq):
+    z_col = jnp.zeros((eq.shape[0], 1), eq.dtype)
+    rows = eq + jnp.concatenate([eq[:, 1:], z_col], 1) + jnp.concatenate([z_col, eq[:, :-1]], 1)
+    z_row = jnp.zeros((1, eq.shape[1]), eq.dtype)
+    box = rows + jnp.concatenate([rows[1:], z_row], 0) + jnp.concatenate([z_row, rows[:-1]], 0)
+    return box - eq
+
+
+# ----------------------------------------------------------------------------- update rule
+def slot_multipliers(lattice, counts, source, base: float = 1.0) -> jax.Array:
+    """``(S, n, n)`` float32 multiplier of each slot's per-unit hazard: ``base`` (1) for
+    intrinsic slots, the neighbour count ``n_{k−1}`` for forced ones. ``source``: a static
+    ``(5, S)`` table (0: intrinsic, ``1 + c``: count ``c`` of ``counts``). Built from static
+    selects on the state rather than per-cell gathers, which are slow on CPU."""
+    out = []
+    for col in np.asarray(source).T:
+        m = jnp.full(lattice.shape, base, jnp.float32)
+        for state, c in enumerate(col[:N_STATES]):
+            if c > 0:
+                m = jnp.where(lattice == state, counts[c - 1].astype(jnp.float32), m)
+        out.append(m)
+    return jnp.stack(out)
+
+
+def slot_hazards(lattice, hz, counts, lay: Layout, habitable) -> jax.Array:
+    """``(S, n, n)`` per-step hazards of each cell's channels (docs/model.md §3 steps 2–4).
+
+    ``hz``: ``(S, n, n)`` per-unit hazards of the current state's slots; ``counts`` from
+    :func:`perceive`; ``habitable``: ``(n, n)`` bool, False before a cell's onset (§4)."""
+    mult = slot_multipliers(lattice, counts, lay.source)
+    # where, not a product: a certain transition has hz = inf, and inf * 0 would be NaN.
+    return jnp.where((mult > 0) & habitable, hz * mult, 0.0)
+
+
+def sample_exact(u, h):
+    """Competing hazards with one uniform per cell (docs/model.md §3 step 3).
+
+    The cell leaves with probability ``1 − e^{−H}``, ``H = Σ h``, to slot ``s`` with
+    probability ``h_s / H``: ``u < 1 − e^{−H}`` decides, and ``u`` rescaled to ``[0, H)``
+    picks the slot. Returns ``(moved, slot)``, both ``(n, n)``."""
+    cum = jnp.cumsum(h, axis=0)
+    H = cum[-1]
+    q = -jnp.expm1(-H)
+    moved = u < q
+    # Clamp below H so rounding never lands on a trailing zero-hazard slot.
+    w = jnp.minimum(u / jnp.where(q > 0, q, 1.0) * H, jnp.nextafter(H, 0.0))
+    slot = jnp.sum(cum[:-1] <= w, axis=0)
+    return moved, slot
+
+
+def categorical_from_rows(u, rows, index):
+    """Draw ``j ~ rows[index]`` with uniforms ``u`` (inverse CDF, last column absorbs rounding)."""
+    cum = jnp.cumsum(rows, axis=-1)[index]  # (n, n, m)
+    return jnp.sum(cum[..., :-1] <= u[..., None], axis=-1)
+
+
+def reset_rows(tensor: TransitionTensor) -> jax.Array:
+    """``(5, 5)`` response to a hit, ``P[i, :, 5]`` with "stay" filled in; inert stays inert."""
+    rows = jnp.zeros((_ROWS, _ROWS)).at[:N_STATES, :N_STATES].set(tensor.reset_matrix())
+    return rows.at[INERT, INERT].set(1.0)
+
+
+# ----------------------------------------------------------------------------- spreads
+def entry_hazards(tensor: TransitionTensor, lay: Layout, lattice, u) -> jax.Array:
+    """``(S, n, n)`` per-unit hazards freshly drawn for cells entering their current state
+    (spread ``"entry"``, docs/model.md §2), from uniforms ``u`` of shape ``(S, n, n)``."""
+    elem = jnp.moveaxis(jnp.asarray(lay.element)[lattice.astype(jnp.int32)], -1, 0)
+    safe = jnp.maximum(elem, 0)
+    tau = draw_tau(tensor.tau_myr[safe], tensor.dtau_myr[safe], u)
+    return jnp.where(elem >= 0, hazard_from_tau(tau, tensor.conversion), 0.0)
+
+
+def table_hazards(tensor: TransitionTensor, lay: Layout, u_elements) -> jax.Array:
+    """``(5, S)`` per-unit hazard of each state's slots, one value per run (spread ``"run"``,
+    from ``u_elements`` of shape ``(n_elements,)``) or the means (``"none"``)."""
+    if tensor.spread == "run":
+        tau = draw_tau(tensor.tau_myr, tensor.dtau_myr, u_elements)
+    else:
+        tau = tensor.tau_myr
+    h = hazard_from_tau(tau, tensor.conversion)
+    elem = jnp.asarray(lay.element)
+    return jnp.where(elem >= 0, h[jnp.maximum(elem, 0)], 0.0)
+
+
+def census(lattice) -> jax.Array:
+    """``(4,)`` int32 counts ``M_σ`` of active cells in each state (docs/model.md §6)."""
+    return jnp.stack([jnp.sum(lattice == s, dtype=jnp.int32) for s in range(N_STATES)])
+
+
+def tc_age(state, t) -> jax.Array:
+    """``(n, n)`` int32 TC age at step ``t`` (steps since entering σ = 3), −1 elsewhere."""
+    return jnp.where(state.lattice == 3, t - state.entered, -1)

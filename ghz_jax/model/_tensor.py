@@ -1,0 +1,382 @@
+"""The transition tensor ``P[i, j, k]`` of the GHZ automaton (docs/model.md §2; paper Tables 1–2).
+
+States are σ = 0 (no life), 1 (simple), 2 (complex), 3 (technological civilization).
+``k = 0`` is intrinsic evolution, ``k = 1..4`` is forcing by *each* surrounding cell in state
+``k − 1`` and ``k = 5`` is the response to an external reset event (docs/model.md §5).
+
+The k = 0..4 elements are given as timescales ``τ ± δτ`` (held here in Myr; constructors demand
+an explicit unit) and turned into per-step probabilities by a documented conversion. The k = 5
+elements are probabilities given a hit. The set of elements in use is static (part of the
+pytree structure), so tensors with the same elements can be stacked and ``vmap``-ed over.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Mapping
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._time import DT_MYR, UNITS
+
+N_STATES = 4
+N_KINDS = 6
+RESET_KIND = 5
+SPREAD_MODES = ("entry", "run", "none")
+CONVERSIONS = ("exp", "linear")
+RESET_PRESETS = {
+    # docs/model.md §5: a hit sterilizes every living cell (paper, discussion) ...
+    "sterilize": {"P_105": 1.0, "P_205": 1.0, "P_305": 1.0},
+    # ... or, as an option, simple life survives the event.
+    "simple_life_survives": {"P_105": 0.0, "P_215": 1.0, "P_315": 1.0},
+}
+
+#: The paper's Table 2 (τ, δτ in years).
+PAPER_TABLE2_YR: dict[str, tuple[float, float]] = {
+    "P_010": (1.0e9, 1.0e9),
+    "P_120": (3.0e9, 1.0e8),
+    "P_230": (6.0e8, 1.0e8),
+    "P_234": (1.1e8, 1.0e7),
+    "P_134": (1.1e8, 1.0e7),
+    "P_310": (2.0e7, 1.0e7),
+}
+
+_NAME = re.compile(r"^P_([0-3])([0-3])([0-5])$")
+
+
+def parse_element(name: str) -> tuple[int, int, int]:
+    """``"P_134"`` → ``(1, 3, 4)``; raises ``ValueError`` on a malformed name."""
+    m = _NAME.match(name)
+    if m is None:
+        raise ValueError(
+            f"element {name!r}: expected 'P_ijk' with i, j in 0..3 and k in 0..5 (docs/model.md §2)"
+        )
+    return int(m[1]), int(m[2]), int(m[3])
+
+
+def element_name(i: int, j: int, k: int) -> str:
+    return f"P_{i}{j}{k}"
+
+
+def hazard_from_tau(tau_myr, conversion: str = "exp"):
+    """Per-step hazard ``h = −ln(1 − p)`` of a timescale τ (Myr), docs/model.md §2–3.
+
+    ``exp``: ``p = 1 − exp(−dt/τ)`` so ``h = dt/τ`` exactly; ``linear``: ``p = dt/τ`` so
+    ``h = −log1p(−dt/τ)`` (τ ≥ dt). ``τ = inf`` gives 0.
+    """
+    x = DT_MYR / tau_myr
+    if conversion == "exp":
+        return x
+    return -jnp.log1p(-jnp.minimum(x, 1.0))
+
+
+def probability_from_tau(tau_myr, conversion: str = "exp"):
+    """Per-step probability of a timescale τ (Myr); see :func:`hazard_from_tau`."""
+    return -jnp.expm1(-hazard_from_tau(tau_myr, conversion))
+
+
+def tau_from_probability(p, conversion: str = "exp"):
+    """Inverse of :func:`probability_from_tau` (Myr); ``p = 0`` gives ``inf``."""
+    p = np.asarray(p, dtype=np.float64)
+    with np.errstate(divide="ignore"):
+        if conversion == "exp":
+            return -DT_MYR / np.log1p(-p)
+        return DT_MYR / p
+
+
+class TransitionTensor(eqx.Module):
+    """Immutable ``P[i, j, k]`` (4 × 4 × 6) of docs/model.md §2, held as timescales.
+
+    Attributes:
+        elements: names of the k = 0..4 elements in use, e.g. ``("P_010", ...)`` (static).
+        tau_myr: ``(n_elements,)`` mean timescales τ, Myr (``inf`` switches an element off).
+        dtau_myr: ``(n_elements,)`` spreads δτ, Myr.
+        reset: ``(4, 4)`` ``P[i, j, 5]``, probability of ``i → j`` given a reset hit
+            (diagonal unused: "stay" is what is left).
+        spread: ``"entry"`` (default: each cell draws τ ~ U[τ − δτ, τ + δτ], clipped below at
+            dt, whenever it enters the source state), ``"run"`` (one draw per Monte Carlo run)
+            or ``"none"`` (means only). docs/model.md §2.
+        conversion: ``"exp"`` (default, ``p = 1 − exp(−dt/τ)``) or ``"linear"`` (``p = dt/τ``).
+
+    Build one with :meth:`from_timescales`, :meth:`from_probabilities` or :func:`fiducial`;
+    those validate every value and name each bad element in one error.
+    """
+
+    elements: tuple[str, ...] = eqx.field(static=True)
+    tau_myr: jax.Array
+    dtau_myr: jax.Array
+    reset: jax.Array
+    spread: str = eqx.field(static=True, default="entry")
+    conversion: str = eqx.field(static=True, default="exp")
+
+    def __check_init__(self):
+        # Only structural checks here: values may be tracers under jit/vmap.
+        if self.spread not in SPREAD_MODES:
+            raise ValueError(f"spread={self.spread!r}: allowed {SPREAD_MODES}")
+        if self.conversion not in CONVERSIONS:
+            raise ValueError(f"conversion={self.conversion!r}: allowed {CONVERSIONS}")
+        n = len(self.elements)
+        for field, want in (("tau_myr", (n,)), ("dtau_myr", (n,)), ("reset", (4, 4))):
+            shape = tuple(jnp.shape(getattr(self, field)))
+            if shape[-len(want):] != want:
+                raise ValueError(f"{field}: shape {shape}, expected (..., {want})")
+
+    # ----------------------------------------------------------------- constructors
+    @classmethod
+    def from_timescales(
+        cls,
+        timescales: Mapping[str, float | tuple[float, float]],
+        *,
+        unit: str,
+        resets: str | Mapping[str, float] = "sterilize",
+        spread: str = "entry",
+        conversion: str = "exp",
+    ) -> TransitionTensor:
+        """Tensor from ``{"P_ijk": τ or (τ, δτ)}`` for k = 0..4, in ``unit`` ("yr", "Myr",
+        "Gyr"; required, never guessed). ``resets``: a preset name (``"sterilize"``,
+        ``"simple_life_survives"``) or ``{"P_ij5": probability}``."""
+        if unit not in UNITS:
+            raise ValueError(f"unit={unit!r}: allowed {tuple(UNITS)}")
+        scale = UNITS[unit]
+        errors: list[str] = []
+        names, taus, dtaus = [], [], []
+        for name, value in timescales.items():
+            try:
+                i, j, k = parse_element(name)
+            except ValueError as e:
+                errors.append(str(e))
+                continue
+            if k == RESET_KIND:
+                errors.append(f"{name}: k = 5 elements are reset probabilities, pass them in resets")
+                continue
+            if i == j:
+                errors.append(f"{name}: diagonal elements are not inputs ('stay' is what is left)")
+                continue
+            tau, dtau = (value, 0.0) if np.isscalar(value) else tuple(value)
+            tau, dtau = float(tau), float(dtau)
+            if not (tau > 0):  # also catches NaN
+                errors.append(f"{name}: tau = {tau} {unit}, must be > 0 (inf switches it off)")
+            if not (0 <= dtau < np.inf):
+                errors.append(f"{name}: dtau = {dtau} {unit}, must be finite and >= 0")
+            names.append(name)
+            taus.append(tau * scale)
+            dtaus.append(dtau * scale)
+        reset = _reset_matrix(resets, errors)
+        if len(set(names)) != len(names):
+            errors.append("an element is given twice")
+        if spread not in SPREAD_MODES:
+            errors.append(f"spread={spread!r}: allowed {SPREAD_MODES}")
+        if conversion not in CONVERSIONS:
+            errors.append(f"conversion={conversion!r}: allowed {CONVERSIONS}")
+        if conversion == "linear":
+            for name, tau in zip(names, taus):
+                if tau < DT_MYR:
+                    errors.append(f"{name}: tau = {tau} Myr < dt = {DT_MYR} Myr, p = dt/tau > 1")
+        if errors:
+            raise ValueError("invalid transition tensor:\n  " + "\n  ".join(errors))
+        order = sorted(range(len(names)), key=lambda a: parse_element(names[a]))
+        return cls(
+            elements=tuple(names[a] for a in order),
+            tau_myr=jnp.asarray([taus[a] for a in order], dtype=jnp.float32),
+            dtau_myr=jnp.asarray([dtaus[a] for a in order], dtype=jnp.float32),
+            reset=jnp.asarray(reset, dtype=jnp.float32),
+            spread=spread,
+            conversion=conversion,
+        )
+
+    @classmethod
+    def from_probabilities(
+        cls, P, *, spread: str = "none", conversion: str = "exp"
+    ) -> TransitionTensor:
+        """Tensor from a dense ``(4, 4, 6)`` per-step probability array (no spreads).
+
+        Nonzero off-diagonal k = 0..4 entries become elements; ``P[..., 5]`` is the reset
+        response. Diagonal entries must be 0 (they are not inputs)."""
+        P = np.asarray(P, dtype=np.float64)
+        if P.shape != (N_STATES, N_STATES, N_KINDS):
+            raise ValueError(f"P: shape {P.shape}, expected (4, 4, 6)")
+        errors = []
+        for i, j, k in np.ndindex(P.shape):
+            p, name = P[i, j, k], element_name(i, j, k)
+            if not (0.0 <= p <= 1.0):
+                errors.append(f"{name}: p = {p}, must lie in [0, 1]")
+            elif i == j and p != 0:
+                errors.append(f"{name}: diagonal elements are not inputs ('stay' is what is left)")
+        if errors:
+            raise ValueError("invalid transition tensor:\n  " + "\n  ".join(errors))
+        scales = {}
+        for i, j, k in zip(*np.nonzero(P[:, :, :RESET_KIND])):
+            tau = float(tau_from_probability(P[i, j, k], conversion))
+            # p = 1 under "exp" needs tau = 0; the smallest positive float32 gives h = inf -> p = 1.
+            scales[element_name(i, j, k)] = max(tau, float(np.finfo(np.float32).tiny))
+        resets = {element_name(i, j, 5): float(P[i, j, 5]) for i, j in zip(*np.nonzero(P[..., 5]))}
+        return cls.from_timescales(
+            scales, unit="Myr", resets=resets, spread=spread, conversion=conversion
+        )
+
+    # ----------------------------------------------------------------- access
+    def index(self, name: str) -> int:
+        """Position of a k = 0..4 element in ``elements``; ``KeyError`` if not in use."""
+        parse_element(name)
+        try:
+            return self.elements.index(name)
+        except ValueError:
+            raise KeyError(f"{name} is not an element of this tensor (elements: {self.elements})")
+
+    def timescale(self, name: str) -> tuple[jax.Array, jax.Array]:
+        """``(τ, δτ)`` of an element, Myr."""
+        a = self.index(name)
+        return self.tau_myr[..., a], self.dtau_myr[..., a]
+
+    def __getitem__(self, name: str) -> jax.Array:
+        """Mean per-step probability of an element by name, e.g. ``tensor["P_134"]``.
+
+        Elements not in use are 0; k = 5 elements come from :attr:`reset`."""
+        i, j, k = parse_element(name)
+        if k == RESET_KIND:
+            return self.reset[..., i, j]
+        if name not in self.elements:
+            return jnp.zeros(jnp.shape(self.tau_myr)[:-1])
+        return probability_from_tau(self.timescale(name)[0], self.conversion)
+
+    def probabilities(self) -> jax.Array:
+        """Dense ``(..., 4, 4, 6)`` array of mean per-step probabilities (diagonal 0)."""
+        batch = jnp.shape(self.tau_myr)[:-1]
+        P = jnp.zeros(batch + (N_STATES, N_STATES, N_KINDS))
+        if self.elements:
+            i, j, k = np.array([parse_element(n) for n in self.elements]).T
+            P = P.at[..., i, j, k].set(probability_from_tau(self.tau_myr, self.conversion))
+        return P.at[..., RESET_KIND].set(self.reset)
+
+    def reset_matrix(self) -> jax.Array:
+        """``(..., 4, 4)`` row-stochastic response to a hit: ``P[i, :, 5]`` with the diagonal
+        filled by what is left (docs/model.md §3 step 1)."""
+        off = self.reset * (1.0 - jnp.eye(N_STATES))
+        return off + jnp.eye(N_STATES) * (1.0 - off.sum(-1, keepdims=True))
+
+    def replace(self, **timescales_myr: float | tuple[float, float]) -> TransitionTensor:
+        """A copy with some elements' ``τ`` or ``(τ, δτ)`` replaced, in Myr (validated)."""
+        current = {
+            n: (float(t), float(d)) for n, t, d in zip(self.elements, self.tau_myr, self.dtau_myr)
+        }
+        for name, value in timescales_myr.items():
+            current[name] = value
+        resets = {
+            element_name(i, j, 5): float(self.reset[i, j])
+            for i in range(N_STATES) for j in range(N_STATES) if i != j and self.reset[i, j] != 0
+        }
+        return TransitionTensor.from_timescales(
+            current, unit="Myr", resets=resets, spread=self.spread, conversion=self.conversion
+        )
+
+    def mean_hazards(self, n_grid: int = 200_001) -> jax.Array:
+        """``(n_elements,)`` mean per-step hazard each element actually applies, given the
+        spread (docs/model.md §2: with δτ = τ the mean rate is several times 1/τ; reported,
+        not hidden). For ``spread="none"`` this is ``h(τ)``."""
+        h0 = hazard_from_tau(self.tau_myr, self.conversion)
+        if self.spread == "none":
+            return h0
+        u = (jnp.arange(n_grid) + 0.5) / n_grid
+        tau = draw_tau(self.tau_myr[..., None], self.dtau_myr[..., None], u)
+        return hazard_from_tau(tau, self.conversion).mean(-1)
+
+    def to_dict(self) -> dict:
+        """Plain, TOML-ready description (timescales in yr), inverse of :meth:`from_dict`."""
+        return {
+            "unit": "yr",
+            "spread": self.spread,
+            "conversion": self.conversion,
+            "timescales": {
+                n: [float(t) / UNITS["yr"], float(d) / UNITS["yr"]]
+                for n, t, d in zip(self.elements, np.asarray(self.tau_myr), np.asarray(self.dtau_myr))
+            },
+            "resets": {
+                element_name(i, j, 5): float(self.reset[i, j])
+                for i in range(N_STATES) for j in range(N_STATES) if i != j
+                and float(self.reset[i, j]) != 0.0
+            },
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> TransitionTensor:
+        """Inverse of :meth:`to_dict`; keys ``unit, spread, conversion, timescales, resets``."""
+        allowed = {"unit", "spread", "conversion", "timescales", "resets"}
+        unknown = set(d) - allowed
+        if unknown:
+            raise ValueError(f"tensor: unknown keys {sorted(unknown)}; allowed {sorted(allowed)}")
+        if "unit" not in d:
+            raise ValueError("tensor.unit: required ('yr', 'Myr' or 'Gyr'), never guessed")
+        return cls.from_timescales(
+            d.get("timescales", {}),
+            unit=d["unit"],
+            resets=d.get("resets", "sterilize"),
+            spread=d.get("spread", "entry"),
+            conversion=d.get("conversion", "exp"),
+        )
+
+
+def draw_tau(tau_myr, dtau_myr, u):
+    """τ drawn uniformly on ``[τ − δτ, τ + δτ]`` from ``u ∈ [0, 1)``, clipped below at dt
+    (docs/model.md §2)."""
+    return jnp.maximum(tau_myr + dtau_myr * (2.0 * u - 1.0), DT_MYR)
+
+
+def _reset_matrix(resets, errors: list[str]) -> np.ndarray:
+    if isinstance(resets, str):
+        if resets not in RESET_PRESETS:
+            errors.append(f"resets={resets!r}: allowed presets {tuple(RESET_PRESETS)} or a mapping")
+            return np.zeros((4, 4))
+        resets = RESET_PRESETS[resets]
+    m = np.zeros((N_STATES, N_STATES))
+    for name, p in resets.items():
+        try:
+            i, j, k = parse_element(name)
+        except ValueError as e:
+            errors.append(str(e))
+            continue
+        p = float(p)
+        if k != RESET_KIND:
+            errors.append(f"{name}: resets take k = 5 elements only")
+        elif i == j:
+            errors.append(f"{name}: diagonal elements are not inputs ('stay' is what is left)")
+        elif not (0.0 <= p <= 1.0):
+            errors.append(f"{name}: p = {p}, must lie in [0, 1]")
+        else:
+            m[i, j] = p
+    for i in range(N_STATES):
+        if m[i].sum() > 1.0 + 1e-9:
+            errors.append(f"resets from state {i}: probabilities sum to {m[i].sum()} > 1")
+    return m
+
+
+def fiducial(
+    *, spread: str = "entry", conversion: str = "exp", resets: str = "sterilize",
+    p034: bool = False,
+) -> TransitionTensor:
+    """The paper's Table 2 (docs/model.md §2). ``p034=True`` adds ``P_034 = P_134`` (paper,
+    discussion)."""
+    table = dict(PAPER_TABLE2_YR)
+    if p034:
+        table["P_034"] = table["P_134"]
+    return TransitionTensor.from_timescales(
+        table, unit="yr", resets=resets, spread=spread, conversion=conversion
+    )
+
+
+def stack(tensors: Iterable[TransitionTensor]) -> TransitionTensor:
+    """Stack tensors with the same elements and options into one batched tensor (leading
+    "points" axis), for ``vmap`` over transition-tensor space."""
+    tensors = list(tensors)
+    if not tensors:
+        raise ValueError("tensors: need at least one")
+    first = tensors[0]
+    for a, t in enumerate(tensors[1:], 1):
+        if (t.elements, t.spread, t.conversion) != (first.elements, first.spread, first.conversion):
+            raise ValueError(
+                f"tensors[{a}]: elements/spread/conversion differ from tensors[0]; a batch must "
+                "share them (switch an element off with tau = inf instead)"
+            )
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *tensors)

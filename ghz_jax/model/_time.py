@@ -1,0 +1,20 @@
+"""Units and the time axis (docs/model.md §1): the step ``dt``, the time units a timescale may
+be given in, and the thin-disk age that plots put on their time axes."""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Time step of the automaton, Myr (paper §2: "the time step is 1 Myr").
+DT_MYR = 1.0
+#: Myr per unit, for timescales given with an explicit unit.
+UNITS = {"yr": 1e-6, "Myr": 1.0, "Gyr": 1e3}
+
+
+#: docs/model.md §1: the paper's time axis is the thin-disk age less its first 3.1 Gyr.
+T_OFFSET_GYR = 3.1
+
+
+def disk_age_gyr(t, t_offset_gyr: float = T_OFFSET_GYR) -> np.ndarray:
+    """Thin-disk age in Gyr of step ``t``, ``t·dt/1000 + t_offset`` (docs/model.md §1, plot axes)."""
+    return np.asarray(t, float) * DT_MYR / 1000.0 + t_offset_gyr

@@ -1,0 +1,112 @@
+"""Figures of an ensemble: the census ``M_σ(t)`` and ``V/V0(t)`` (docs/model.md §6).
+
+Time axes are the thin-disk age ``t·dt/1000 + t_offset_gyr`` in Gyr (docs/model.md §1), with
+``t_offset_gyr`` from the ensemble's configuration (3.1 Gyr by default). Figures are built
+with :class:`matplotlib.figure.Figure`, not pyplot, so no global backend or figure state is
+touched (the files are rendered by Agg).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+
+from ..ensemble import Ensemble
+from ..io import point_labels
+from ..model import DT_MYR, T_OFFSET_GYR, disk_age_gyr
+
+STATE_LABELS = ("σ = 0, no life", "σ = 1, simple life", "σ = 2, complex life", "σ = 3, TC")
+STATE_COLORS = ("0.5", "tab:green", "tab:blue", "tab:red")
+
+
+def _new_axes(ax: Axes | None) -> Axes:
+    return Figure(figsize=(7.5, 4.5), layout="constrained").subplots() if ax is None else ax
+
+
+def _age_axis(ens: Ensemble, t_offset_gyr: float | None) -> tuple[np.ndarray, str]:
+    if t_offset_gyr is None:
+        t_offset_gyr = ens.config.get("time", {}).get("t_offset_gyr", T_OFFSET_GYR)
+    label = f"thin-disk age [Gyr]  (t·dt + {t_offset_gyr:g} Gyr)"
+    return disk_age_gyr(ens.t, t_offset_gyr), label
+
+
+def _setting(ens: Ensemble) -> str:
+    """Resolution, volume and run count, for titles."""
+    points, runs = ens.census.shape[:2]
+    grid = ens.config.get("grid")
+    parts = [f"{grid['cells_per_kpc']:g} cells/kpc"] if grid else []
+    parts += [f"V0 = {ens.V0} cells", f"{runs} run{'s' if runs != 1 else ''}"]
+    if points > 1:
+        parts.append(f"{points} tensor points")
+    return ", ".join(parts)
+
+
+def plot_census(ensemble: Ensemble, ax: Axes | None = None, t_offset_gyr: float | None = None,
+                point: int = 0) -> Axes:
+    """``M_σ(t)`` of one tensor point: the mean over runs and its min–max band, per state."""
+    ax = _new_axes(ax)
+    age, xlabel = _age_axis(ensemble, t_offset_gyr)
+    counts = ensemble.census[point]  # (runs, t, 4)
+    for s in range(4):
+        c = counts[..., s]
+        ax.plot(age, c.mean(0), color=STATE_COLORS[s], lw=1.5, label=STATE_LABELS[s])
+        if c.shape[0] > 1:
+            ax.fill_between(age, c.min(0), c.max(0), color=STATE_COLORS[s], alpha=0.25, lw=0)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("cells in state σ,  M_σ")
+    ax.set_xlim(age[0], age[-1])
+    ax.set_ylim(0, None)
+    ax.legend(title="mean over runs (band: min–max)", fontsize="small", loc="best")
+    title = f"Census M_σ(t): {_setting(ensemble)}"
+    if ensemble.census.shape[0] > 1:
+        title += f"\n{point_labels(ensemble.config, ensemble.census.shape[0])[point]}"
+    ax.set_title(title, fontsize="medium")
+    return ax
+
+
+def plot_v_over_v0(ensemble: Ensemble, ax: Axes | None = None, last_gyr: float | None = None,
+                   labels: list[str] | None = None, t_offset_gyr: float | None = None) -> Axes:
+    """``V/V0(t)``: the mean over runs and a ±1σ band, one line per tensor point;
+    ``last_gyr`` restricts the axis to the last Gyr (the paper shows the last 2)."""
+    ax = _new_axes(ax)
+    age, xlabel = _age_axis(ensemble, t_offset_gyr)
+    keep = slice(None)
+    if last_gyr is not None:
+        keep = ensemble.t >= ensemble.t[-1] - last_gyr * 1000.0 / DT_MYR
+    labels = point_labels(ensemble.config, ensemble.census.shape[0]) if labels is None else labels
+    v = ensemble.v_over_v0
+    for p in range(v.shape[0]):
+        mean, sd = v[p].mean(0)[keep], v[p].std(0)[keep]
+        (line,) = ax.plot(age[keep], mean, lw=1.5, label=labels[p])
+        if v.shape[1] > 1:
+            ax.fill_between(age[keep], mean - sd, mean + sd, color=line.get_color(), alpha=0.25, lw=0)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("V/V0  (TC cells / GHZ cells)")
+    ax.set_xlim(age[keep][0], age[keep][-1])
+    ax.legend(title="mean over runs (band: ±1σ)", fontsize="small", loc="best")
+    span = f", last {last_gyr:g} Gyr" if last_gyr is not None else ""
+    ax.set_title(f"V/V0(t){span}: {_setting(ensemble)}", fontsize="medium")
+    return ax
+
+
+def write_figures(ensemble: Ensemble, out_dir: str | os.PathLike) -> list[Path]:
+    """Write the census (one figure per tensor point) and V/V0 figures to ``out_dir`` as PNG
+    and PDF; returns the files written."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    points = ensemble.census.shape[0]
+    figures = {
+        ("census" if points == 1 else f"census_point{p}"): plot_census(ensemble, point=p).figure
+        for p in range(points)
+    }
+    figures["v_over_v0"] = plot_v_over_v0(ensemble).figure
+    paths = []
+    for name, fig in figures.items():
+        for ext in ("png", "pdf"):
+            paths.append(out / f"{name}.{ext}")
+            fig.savefig(paths[-1], dpi=150)
+    return paths

@@ -1,0 +1,226 @@
+"""The configuration schema, layering, validation and TOML output (ghz_jax.config)."""
+
+import re
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ghz_jax
+from ghz_jax import io as config
+from ghz_jax.io import ConfigError
+from ghz_jax.model import PAPER_TABLE2_YR, fiducial
+
+TINY = ["grid.cells_per_kpc=2", "time.t_now=50", "run.runs=2", "run.snapshot_epochs=[25, 50]"]
+KEY_LINE = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*) = ")
+
+
+def resolve(*overrides, base=None):
+    return config.resolve(config.apply_overrides(base or config.preset_config(), [*TINY, *overrides]))
+
+
+def test_presets_differ_only_in_resolution_and_runs():
+    paper, quick = config.default_config("paper"), config.default_config("quick")
+    assert (paper["grid"]["cells_per_kpc"], paper["run"]["runs"], paper["time"]["t_now"]) == (100, 10, 10_000)
+    assert (quick["grid"]["cells_per_kpc"], quick["run"]["runs"], quick["time"]["t_now"]) == (10, 4, 10_000)
+    assert config.default_config() == quick
+    for cfg in (paper, quick):
+        del cfg["grid"]["cells_per_kpc"], cfg["run"]["runs"]
+    assert paper == quick
+    # The paper preset is docs/model.md: Table 2, 6-10 kpc, default resets, 9000..10000 epochs.
+    assert paper["tensor"]["timescales"] == {k: list(v) for k, v in PAPER_TABLE2_YR.items()}
+    assert (paper["grid"]["r_inner_kpc"], paper["grid"]["r_outer_kpc"]) == (6.0, 10.0)
+    assert paper["run"]["snapshot_epochs"] == list(range(9000, 10001, 100))
+
+
+def test_unknown_preset():
+    with pytest.raises(ConfigError, match="preset 'nope'.*paper, quick"):
+        config.default_config("nope")
+
+
+@pytest.mark.parametrize("extra", [
+    [],
+    ["tensor.unit=Myr", "tensor.timescales.P_034=[110, 10]", "tensor.timescales.P_310=[inf, 0]",
+     "tensor.resets.P_105=1.0", "tensor.resets.P_215=0.5", "sweep.elements=['P_134', 'P_234']",
+     "sweep.tau=[80, 110.5]", "output.checkpoint=ck.h5", "tensor.spread=run", "resets.correlated=false"],
+])
+@pytest.mark.parametrize("preset", list(config.PRESETS))
+def test_toml_round_trips_to_the_same_config(preset, extra):
+    cfg = config.resolve(config.apply_overrides(config.preset_config(preset), extra)).config
+    text = config.to_toml(cfg)
+    again = config.resolve(tomllib.loads(text)).config
+    assert again == cfg
+    assert config.to_toml(again) == text
+
+
+def test_every_key_has_a_comment_above_it():
+    cfg = config.resolve(config.apply_overrides({}, ["tensor.resets.P_105=1"])).config
+    lines = config.to_toml(cfg).splitlines()
+    keys, tables = [], []
+    for a, line in enumerate(lines):
+        if KEY_LINE.match(line) or line.startswith("[tensor."):
+            assert lines[a - 1].startswith("# "), f"no comment above {line!r}"
+            (tables if line.startswith("[") else keys).append(line.split(" = ")[0])
+    expected = []
+    for section, entries in config.SCHEMA.items():
+        values = cfg[section]
+        expected += [k for k in entries if not isinstance(values[k], dict)]
+        expected += [e for k in entries if isinstance(values[k], dict) for e in values[k]]
+    assert keys == expected
+    assert tables == ["[tensor.timescales]", "[tensor.resets]"]
+    # Every documented key names its docs/model.md section, or (run/output) says what it is for.
+    for section, entries in config.SCHEMA.items():
+        for name, key in entries.items():
+            assert "Allowed" in key.doc, f"{section}.{name}"
+            assert "docs/model.md §" in key.doc or section in ("run", "output"), f"{section}.{name}"
+
+
+def test_overrides_parse_toml_values_with_bare_string_fallback():
+    cfg = config.apply_overrides({}, [
+        "run.snapshot_epochs=[25,50]", "resets.correlated=false", "tensor.spread=run",
+        "output.path=2024", 'output.checkpoint="a b.h5"', "resets.sn_rate=1e-5",
+        "tensor.timescales.P_034=[1.1e8, 1e7]",
+    ])
+    assert cfg["run"]["snapshot_epochs"] == [25, 50]
+    assert cfg["resets"]["correlated"] is False
+    assert cfg["tensor"]["spread"] == "run"
+    assert cfg["output"] == {"path": "2024", "checkpoint": "a b.h5"}  # string keys stay text
+    assert cfg["resets"]["sn_rate"] == 1e-5
+    assert cfg["tensor"]["timescales"] == {"P_034": [1.1e8, 1e7]}
+    with pytest.raises(ConfigError, match="expected section.key=value"):
+        config.apply_overrides({}, ["run.runs"])
+
+
+def test_layers_merge_tables():
+    cfg = config.merge(config.preset_config("paper"), {"grid": {"r_inner_kpc": 7}, "run": {"seed": 3}})
+    assert cfg == {"grid": {"cells_per_kpc": 100.0, "r_inner_kpc": 7}, "run": {"runs": 10, "seed": 3},
+                   "time": {"t_now": 10_000}}
+
+
+def test_resolve_builds_the_objects():
+    r = resolve("resets.sn_rate=2e-4", "habitability.radial=exponential", "run.seed=5", "run.memory_limit_gb=1.5")
+    assert r.galaxy.geometry.n == 40 and r.galaxy.t_now == 50
+    assert r.galaxy.habitability.radial == "exponential"
+    assert r.resets.sn_rate == 2e-4
+    assert (r.spec.runs, r.spec.seed, r.spec.snapshot_epochs) == (2, 5, (25, 50))
+    assert r.memory_limit_bytes == int(1.5 * 2**30)
+    assert r.output == {"path": "ghz_results.h5", "checkpoint": None, "progress": True}
+    np.testing.assert_allclose(r.tensor.tau_myr, fiducial().tau_myr)
+    assert r.tensor.elements == fiducial().elements
+    assert "output" not in r.result_config and "memory_limit_gb" not in r.result_config["run"]
+
+
+def test_timescales_not_given_are_table_2_in_the_configured_unit():
+    r = resolve("tensor.unit=Myr", "tensor.timescales.P_134=[50, 5]")
+    t = r.config["tensor"]["timescales"]
+    assert t["P_010"] == [1000.0, 1000.0] and t["P_310"] == [20.0, 10.0]
+    assert t["P_134"] == [50.0, 5.0]
+    assert float(r.tensor.timescale("P_134")[0]) == 50.0
+    assert float(r.tensor.timescale("P_230")[0]) == pytest.approx(600.0)
+
+
+def test_sweep_gives_one_tensor_point_per_tau():
+    r = resolve("sweep.elements=['P_134','P_234']", "sweep.tau=[5e7, 1.1e8, 2e8]")
+    assert r.tensor.tau_myr.shape == (3, len(fiducial().elements))
+    for name in ("P_134", "P_234"):
+        tau, dtau = r.tensor.timescale(name)
+        np.testing.assert_allclose(tau, [50.0, 110.0, 200.0])
+        np.testing.assert_allclose(dtau, [10.0] * 3)  # δτ kept
+    np.testing.assert_allclose(r.tensor.timescale("P_230")[0], [600.0] * 3)
+    assert config.point_labels(r.config, 3)[0] == "τ(P_134/P_234) = 5e+07 yr"
+
+
+@pytest.mark.parametrize("override, message", [
+    ("grid.nope=1", "unknown key grid.nope; allowed keys in [grid]: cells_per_kpc, r_inner_kpc, r_outer_kpc"),
+    ("nope.key=1", "unknown section [nope]; allowed sections: grid, time"),
+    ("run.runs=0", "run.runs = 0: must be an integer in [1, 100000]"),
+    ("run.runs=2.5", "run.runs = 2.5: expected an integer"),
+    ("run.runs=true", "run.runs = True: expected an integer"),
+    ("grid.cells_per_kpc=-1", "grid.cells_per_kpc = -1.0: must be finite and > 0"),
+    ("grid.r_inner_kpc=11", "grid.r_inner_kpc = 11.0, r_outer_kpc = 10.0: need"),
+    ("time.t_now=0", "time.t_now = 0: must be an integer"),
+    ("time.t_offset_gyr=nan", "time.t_offset_gyr = nan: must be finite"),
+    ("habitability.f_hab=2", "habitability.f_hab = 2.0: must lie in [0, 1]"),
+    ("habitability.radial=disk", "habitability.radial = 'disk': allowed"),
+    ("habitability.sfr_csv=/no/such.csv", "habitability.sfr_csv: cannot read /no/such.csv"),
+    ("resets.grb_rate=-1", "resets.grb_rate = -1.0: must be finite and >= 0"),
+    ("tensor.timescales.P_120=[-1,0]", "tensor.timescales.P_120: tau = -1.0 yr, must be > 0"),
+    ("tensor.timescales.P_120=[1e9,-1]", "tensor.timescales.P_120: dtau = -1.0 yr"),
+    ("tensor.timescales.P_120=[1,2,3]", "tensor.timescales.P_120 = [1, 2, 3]: expected [tau, dtau]"),
+    ("tensor.timescales.P_110=1e9", "tensor.timescales.P_110: diagonal elements are not inputs"),
+    ("tensor.timescales.P_9=1", "tensor.timescales.P_9: element 'P_9': expected 'P_ijk'"),
+    ("tensor.timescales.P_105=1", "tensor.timescales.P_105: k = 5 elements are reset probabilities"),
+    ("tensor.timescales=3", "tensor.timescales = 3: expected a table"),
+    ("tensor.spread=bogus", "tensor.spread='bogus': allowed ('entry', 'run', 'none')"),
+    ("tensor.conversion=log", "tensor.conversion='log': allowed"),
+    ("tensor.unit=s", "tensor.unit = 's': allowed yr, Myr, Gyr"),
+    ("tensor.resets=all", "tensor.resets='all': allowed presets"),
+    ("tensor.resets.P_105=2", "tensor.resets.P_105: p = 2.0, must lie in [0, 1]"),
+    ("tensor.resets.P_120=1", "tensor.resets.P_120: only k = 5 elements"),
+    ("sweep.tau=[1e8]", "sweep.elements and sweep.tau: give both lists"),
+    ("sweep.elements=['P_034']", "sweep.elements and sweep.tau: give both lists"),
+    ("run.kernel=fast", "run.kernel = 'fast': allowed"),
+    ("run.snapshot_epochs=[25, 60]", "run.snapshot_epochs [60]: must lie in [0, t_now = 50]"),
+    ("run.snapshot_epochs=25", "run.snapshot_epochs = 25: expected a list of integers"),
+    ("run.memory_limit_gb=-1", "run.memory_limit_gb = -1.0: must be finite and >= 0"),
+    ("output.path=/no/such/dir/r.h5", "output.path = '/no/such/dir/r.h5': directory '/no/such/dir' does not exist"),
+    ("output.checkpoint=ghz_results.h5", "output.checkpoint = 'ghz_results.h5': must differ from output.path"),
+    ("output.progress=1", "output.progress = 1: expected true or false"),
+])
+def test_bad_values_name_their_key_in_one_line(override, message):
+    with pytest.raises(ConfigError) as err:
+        resolve(override)
+    assert message in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("sweep, message", [
+    (["sweep.elements=['P_034']", "sweep.tau=[1e8]"], "sweep.elements: 'P_034' is not in [tensor.timescales]"),
+    (["sweep.elements=['P_134','P_134']", "sweep.tau=[1e8]"], "an element is listed twice"),
+    (["sweep.elements=['P_134']", "sweep.tau=[1e8, 0]"], "sweep.tau: 0.0 yr, every value must be > 0"),
+    (["sweep.elements=['P_134']", "sweep.tau=[0.5]", "tensor.unit=Myr", "tensor.conversion=linear"],
+     "sweep.tau = 0.5: P_134: tau = 0.5 Myr < dt"),
+])
+def test_bad_sweeps(sweep, message):
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        resolve(*sweep)
+
+
+def test_several_tensor_errors_stay_on_one_line():
+    with pytest.raises(ConfigError) as err:
+        resolve("tensor.timescales.P_120=[-1, 0]", "tensor.spread=bogus")
+    assert str(err.value) == ("tensor.timescales.P_120: tau = -1.0 yr, must be > 0 (inf switches it off); "
+                              "tensor.spread='bogus': allowed ('entry', 'run', 'none')")
+
+
+def test_load_toml_reports_unreadable_and_invalid_files(tmp_path):
+    with pytest.raises(ConfigError, match="config file .*missing.toml: cannot read it"):
+        config.load_toml(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[grid\ncells_per_kpc = 3\n")
+    with pytest.raises(ConfigError, match="bad.toml: not valid TOML"):
+        config.load_toml(bad)
+
+
+def _packaged_sfr() -> str:
+    return (Path(ghz_jax.__file__).parent / "data" / "sfr_schematic.csv").read_text()
+
+
+def test_user_csv_tables(tmp_path):
+    good = tmp_path / "sfr.csv"
+    good.write_text(_packaged_sfr().replace("1.36052", "2.5"))
+    r = resolve(f"habitability.sfr_csv={good}")
+    assert r.galaxy.sfr(0.0) == 2.5 and r.galaxy.sfr.source == str(good)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("age_gyr,sfr\n0.0,1.0\n1.0,oops\n")
+    with pytest.raises(ConfigError, match=r"^habitability.sfr_csv \(.*bad.csv\): data row 2 is not two numbers"):
+        resolve(f"habitability.sfr_csv={bad}")
+    zero = tmp_path / "zero.csv"
+    zero.write_text("age_gyr,sfr\n0.0,0.0\n20.0,0.0\n")
+    with pytest.raises(ConfigError, match=r"^habitability.sfr_csv \(.*\): SFR at lookback age 0 must be > 0"):
+        resolve(f"habitability.sfr_csv={zero}")
+
+
+def test_disk_age_axis():
+    np.testing.assert_allclose(config.disk_age_gyr([0, 7000, 10_000]), [3.1, 10.1, 13.1])

@@ -1,0 +1,119 @@
+"""The hazard-clock kernel is exact: same distribution as the reference step (docs/model.md §3, §9).
+
+Statistical comparisons use fixed seeds and 5-standard-error bounds on z-scores of the run-mean
+census (two-sided false-alarm chance ~6e-7 per comparison), plus two-sample Kolmogorov–Smirnov
+tests (p > 1e-4) of the per-run final counts. Structural tests check the event compaction and that the result does not
+depend on the event-buffer size (the per-cell keys make it independent of how events are
+grouped into rounds).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+import ghz_jax.kernels._clock as clock
+from ghz_jax import Galaxy, Geometry, Habitability, Resets, RunSpec, TransitionTensor, simulate
+
+FAST = dict(P_010=(30, 30), P_120=(60, 10), P_230=(40, 10), P_310=(10, 5), P_134=(5, 1), P_234=(3, 1))
+
+
+def _census(kernel, tensor, resets, runs, t_now=240, cells_per_kpc=5, seed=0, **hab):
+    galaxy = Galaxy(Geometry(cells_per_kpc=cells_per_kpc), t_now=t_now, habitability=Habitability(**hab))
+    spec = RunSpec(runs=runs, seed=seed, chunk_steps=t_now, snapshot_epochs=(), kernel=kernel)
+    return simulate(galaxy, tensor, resets, spec, progress=False).census[0]
+
+
+def _z(a, b):
+    se = np.sqrt(a.var(0, ddof=1) / len(a) + b.var(0, ddof=1) / len(b))
+    return (a.mean(0) - b.mean(0)) / np.where(se > 0, se, 1.0)
+
+
+@pytest.mark.parametrize(
+    "name, timescales, resets, spread",
+    [
+        ("forced+resets+entry", FAST, Resets(3e-3, 3e-3, 0.5), "entry"),
+        ("forced, run spread, no resets", FAST, Resets(0.0, 0.0), "run"),
+        # P_034 alone: forcing of σ = 0 cells, gated by their onset, on the sparse forced path.
+        ("onset-gated sparse forcing", dict(FAST, P_034=(20, 5)), Resets(2e-3, 0.0), "entry"),
+        # P_034 and panspermia P_012: several forced slots per state -> the general clock path.
+        ("general forced path", dict(FAST, P_034=(20, 5), P_012=(40, 5)), Resets(2e-3, 0.0), "entry"),
+    ],
+)
+def test_clock_matches_exact_step_in_distribution(name, timescales, resets, spread):
+    tensor = TransitionTensor.from_timescales(timescales, unit="Myr", spread=spread)
+    runs = 64
+    clock_c = _census("clock", tensor, resets, runs, seed=1)
+    exact_c = _census("exact", tensor, resets, runs, seed=2)
+    for t in (20, 60, 120, 240):
+        z = _z(clock_c[:, t].astype(float), exact_c[:, t].astype(float))
+        assert np.all(np.abs(z) < 5), (name, t, z)
+    # Runs are independent (cells within a run are not): the distribution of the per-run
+    # final counts must agree too (two-sample Kolmogorov-Smirnov, each state).
+    for state in range(4):
+        p = stats.ks_2samp(clock_c[:, -1, state], exact_c[:, -1, state]).pvalue
+        assert p > 1e-4, (name, state, p)
+
+
+def test_clock_reproduces_markov_chain_with_onset_gating():
+    """Intrinsic only, all habitable at t = 0: census = N e0 Q^t exactly in expectation."""
+    tensor = TransitionTensor.from_timescales(
+        dict(P_010=50.0, P_120=150.0, P_230=30.0, P_310=10.0), unit="Myr", spread="none"
+    )
+    c = _census("clock", tensor, Resets(0.0, 0.0), runs=64, t_now=200, onset="immediate")
+    h = np.zeros((4, 4))
+    for name, tau in zip(tensor.elements, np.asarray(tensor.tau_myr)):
+        h[int(name[2]), int(name[3])] = 1.0 / tau
+    Q = np.zeros((4, 4))
+    for i in range(4):
+        H = h[i].sum()
+        Q[i] = (1 - np.exp(-H)) * h[i] / H if H > 0 else 0
+        Q[i, i] = np.exp(-H)
+    V0 = c[0, 0].sum()
+    for t in (10, 50, 200):
+        p = np.linalg.matrix_power(Q, t)[0]
+        mean = c[:, t].mean(0)
+        se = np.sqrt(V0 * p * (1 - p) / c.shape[0])
+        assert np.all(np.abs(mean - V0 * p) < 5 * se + 1e-9), (t, mean, V0 * p)
+
+
+@pytest.mark.parametrize("density", [0.0, 0.003, 0.3, 1.0])
+def test_pack_select_is_flatnonzero(density):
+    flags = jax.random.uniform(jax.random.PRNGKey(3), (4097,)) < density
+    packed = clock.pack(flags)
+    ref = np.flatnonzero(np.asarray(flags))
+    got = np.concatenate([np.asarray(clock.select(packed, r * 256, 256, flags.size)) for r in range(17)])
+    assert np.array_equal(got[: ref.size], ref)
+    assert np.all(got[ref.size:] == flags.size)
+    assert int(packed[2][-1]) == ref.size
+
+
+def test_result_does_not_depend_on_event_buffer_size(monkeypatch):
+    """Tiny buffers force many rounds per step for events and for forcing cells."""
+    tensor = TransitionTensor.from_timescales(FAST, unit="Myr")
+    galaxy = Galaxy(Geometry(cells_per_kpc=4), t_now=120)
+    spec = RunSpec(runs=2, chunk_steps=120, snapshot_epochs=(120,), kernel="clock")
+    ref = simulate(galaxy, tensor, Resets(3e-3, 3e-3, 0.5), spec, progress=False)
+    monkeypatch.setattr(clock, "event_capacity", lambda V0: 8)
+    jax.clear_caches()
+    import ghz_jax.ensemble as sim
+
+    sim._ensemble_fns.cache_clear()
+    small = simulate(galaxy, tensor, Resets(3e-3, 3e-3, 0.5), spec, progress=False)
+    sim._ensemble_fns.cache_clear()
+    assert np.array_equal(ref.census, small.census)
+    assert np.array_equal(ref.snapshots[120]["lattice"], small.snapshots[120]["lattice"])
+    assert np.array_equal(ref.snapshots[120]["tc_age"], small.snapshots[120]["tc_age"])
+
+
+def test_clock_census_matches_its_lattice():
+    tensor = TransitionTensor.from_timescales(FAST, unit="Myr")
+    galaxy = Galaxy(Geometry(cells_per_kpc=5), t_now=150)
+    ens = simulate(galaxy, tensor, Resets(3e-3, 3e-3, 0.5),
+                   RunSpec(runs=3, chunk_steps=50, snapshot_epochs=(50, 150)), progress=False)
+    for epoch in (50, 150):
+        lat = ens.snapshots[epoch]["lattice"][0]
+        counted = np.stack([(lat == s).sum((1, 2)) for s in range(4)], -1)
+        assert np.array_equal(counted, ens.census[0, :, epoch])
+    assert jnp.all(ens.census.sum(-1) == galaxy.geometry.V0)
