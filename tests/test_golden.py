@@ -24,6 +24,9 @@ GOLDEN = {
     "exact_small": "d1752e9c5effef99c488f49fe4fd7d5c",
     "clock_small": "09a41433c8eecd7d52658dcd2c0ba292",
     "clock_general_forcing": "399d8f6e8cd9bc18007bd8d90555e14d",
+    "exact_run_spread": "ee555954e96f7165e9f90ac49925a34d",
+    "clock_run_spread": "9bfe6fd4d61c451938d4450d08502a83",
+    "clock_none_linear": "2fea8ea0ea5b363ad9e3d024811af739",
     "relaxed_st": "1e27dc8e380ffac4315cb95e0417515f",
     "relaxed_soft": "775cff1d6d117673dddb965c29439a6d",
 }
@@ -89,6 +92,13 @@ def case(name: str) -> str:
         return _small("clock", _small_tensor())
     if name == "clock_general_forcing":  # two forced slots per state: the dense forced path
         return _small("clock", _small_tensor(P_012=(30.0, 5.0), P_034=(6.0, 1.0)))
+    if name in ("exact_run_spread", "clock_run_spread"):
+        t = gj.TransitionTensor.from_dict({**_small_tensor().to_dict(), "spread": "run"})
+        return _small(name.split("_")[0], t)
+    if name == "clock_none_linear":
+        t = gj.TransitionTensor.from_dict({**_small_tensor().to_dict(), "spread": "none",
+                                           "conversion": "linear"})
+        return _small("clock", t)
     if name == "relaxed_st":
         return _relaxed("st")
     if name == "relaxed_soft":
