@@ -12,7 +12,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..kernels import CellState, ClockState
 
 
 # ----------------------------------------------------------------------------- checkpoints
@@ -26,7 +25,7 @@ def _fingerprint(galaxy, tensor, resets, spec, config) -> str:
             "sfr": galaxy.sfr.value.tolist(), "amr": galaxy.amr.value.tolist(),
             "habitability": repr(galaxy.habitability), "resets": repr(resets),
             "tensor": [t.elements, t.tau_myr, t.dtau_myr, t.reset, t.spread, t.conversion],
-            "runs": spec.runs, "seed": spec.seed, "first_run": spec.first_run, "kernel": spec.kernel,
+            "runs": spec.runs, "seed": spec.seed, "first_run": spec.first_run, "kernel": spec.kernel.result_key(),
             "epochs": spec.snapshot_epochs, "config": config,
         },
         sort_keys=True,
@@ -34,14 +33,20 @@ def _fingerprint(galaxy, tensor, resets, spec, config) -> str:
     )
 
 
-def _save_checkpoint(path, fingerprint, states: CellState, t_done, cen, snaps):
+def _leaf_names(tree) -> list[str]:
+    """``state/<field>[/<field>…]`` dataset name of every leaf of a state pytree."""
+    paths = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return ["state/" + "/".join(str(getattr(k, "name", k)) for k in path) for path, _ in paths]
+
+
+def _save_checkpoint(path, fingerprint, states, t_done, cen, snaps):
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     with h5py.File(tmp, "w") as f:
         f.attrs["fingerprint"] = fingerprint
         f.attrs["t_done"] = t_done
-        for name, leaf in states._asdict().items():
-            f.create_dataset(f"state/{name}", data=np.asarray(leaf), compression="lzf")
+        for name, leaf in zip(_leaf_names(states), jax.tree.leaves(states)):
+            f.create_dataset(name, data=np.asarray(leaf), compression="lzf")
         f.create_dataset("census", data=cen[:, :, : t_done + 1], compression="lzf")
         for epoch, d in snaps.items():
             for name, arr in d.items():
@@ -49,7 +54,9 @@ def _save_checkpoint(path, fingerprint, states: CellState, t_done, cen, snaps):
     os.replace(tmp, path)
 
 
-def _load_checkpoint(path, fingerprint):
+def _load_checkpoint(path, fingerprint, template):
+    """``(states, t_done, census, snapshots)`` from a checkpoint; ``template``: a pytree of the
+    kernel's state (e.g. from ``jax.eval_shape``) whose structure the stored leaves fill."""
     with h5py.File(path, "r") as f:
         if f.attrs["fingerprint"] != fingerprint:
             raise ValueError(
@@ -57,8 +64,8 @@ def _load_checkpoint(path, fingerprint):
                 "run with the configuration that wrote it"
             )
         t_done = int(f.attrs["t_done"])
-        cls = ClockState if "state/census" in f else CellState
-        states = cls(**{k: jnp.asarray(f[f"state/{k}"][...]) for k in cls._fields})
+        leaves = [jnp.asarray(f[name][...]) for name in _leaf_names(template)]
+        states = jax.tree.unflatten(jax.tree.structure(template), leaves)
         part = f["census"][...]
         snaps = {
             int(e): {k: g[k][...] for k in g} for e, g in f.get("snapshots", {}).items()

@@ -18,13 +18,14 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from ..kernels import CellState
-from ..model import Galaxy, Resets, TransitionTensor, census, tc_age
+from ..kernels import ClockKernel, Kernel, Model
+from ..model import Galaxy, Resets, TensorStructure, TransitionTensor, census, tc_age
 from ._checkpoint import _fingerprint, _load_checkpoint, _save_checkpoint
 from ._devices import _run_axis, resolve_batching, run_mesh
 from ._ensemble import Ensemble, versions
 from ._memory import _check_memory, memory_estimate
-from ._spec import KERNELS, RunSpec, as_batch, n_points, run_keys
+from ._programs import DEFAULT_PROGRAMS, ProgramCache, Programs
+from ._spec import RunSpec, as_batch, n_points, run_keys
 
 
 def chunk_bounds(t_now: int, chunk: int, epochs) -> list[tuple[int, int]]:
@@ -33,40 +34,25 @@ def chunk_bounds(t_now: int, chunk: int, epochs) -> list[tuple[int, int]]:
     return list(zip(cuts[:-1], cuts[1:]))
 
 
-def make_ensemble_fns(galaxy: Galaxy, resets: Resets, tensor: TransitionTensor, kernel: str = "clock",
-                      batching: str = "auto", mesh: jax.sharding.Mesh | None = None):
-    """``(init, advance)``: jitted over (points, runs).
+def _vectorised(model: Model):
+    """The members of a batch advanced as one vectorised program."""
 
-    ``init(keys, tensors) → states``; ``advance(states, keys, tensors, t0, length) →
-    (states, census (P, R, length, 4))``; ``length`` is static. ``batching``: see
-    :class:`RunSpec`. ``mesh`` (:func:`run_mesh`): the run axis of keys and states is split
-    over its devices with ``shard_map``, each device advancing its own runs (a per-device loop
-    over members cannot be expressed by sharding annotations alone). Cached on the setting,
-    the tensor's static structure, the batching and the mesh, so repeated ensembles reuse
-    their compiled code."""
-    return _ensemble_fns(galaxy, resets, tensor.elements, tensor.spread, tensor.conversion,
-                         kernel, resolve_batching(batching), mesh)
-
-
-@functools.lru_cache(maxsize=16)
-def _ensemble_fns(galaxy, resets, elements, spread, conversion, kernel, batching, mesh):
-    template = TransitionTensor(
-        elements, jnp.ones(len(elements)), jnp.zeros(len(elements)), jnp.zeros((4, 4)),
-        spread, conversion,
-    )
-    model = KERNELS[kernel](galaxy, resets, template)
-
-    def vectorised(flat, keys, tensors, ts):
+    def advance(flat, keys, tensors, ts):
         def body(s, t):
             s = model.batch_step_fn(s, t, keys, tensors)
-            return s, jax.vmap(model.census_fn)(s)
+            return s, jax.vmap(model.counts_fn)(s)
 
         flat, cen = jax.lax.scan(body, flat, ts)
         return flat, jnp.moveaxis(cen, 0, 1)
 
-    def one_by_one(flat, keys, tensors, ts):
-        # A loop over members updating the stacked state in place (lax.map would keep a second
-        # copy of every member's state).
+    return advance
+
+
+def _one_by_one(model: Model):
+    """The members of a batch advanced one after another, updating the stacked state in place
+    (``lax.map`` would keep a second copy of every member's state)."""
+
+    def advance(flat, keys, tensors, ts):
         def member(m, carry):
             flat, cen = carry
             pick = lambda x: jax.lax.dynamic_index_in_dim(x, m, keepdims=False)  # noqa: E731
@@ -74,7 +60,7 @@ def _ensemble_fns(galaxy, resets, elements, spread, conversion, kernel, batching
 
             def body(s, t):
                 s = model.step_fn(s, t, key, tens)
-                return s, model.census_fn(s)
+                return s, model.counts_fn(s)
 
             s, c = jax.lax.scan(body, jax.tree.map(pick, flat), ts)
             put = lambda x, y: jax.lax.dynamic_update_index_in_dim(x, y, m, 0)  # noqa: E731
@@ -83,7 +69,40 @@ def _ensemble_fns(galaxy, resets, elements, spread, conversion, kernel, batching
         cen = jnp.zeros((keys.shape[0], ts.shape[0], 4), jnp.int32)
         return jax.lax.fori_loop(0, keys.shape[0], member, (flat, cen))
 
-    advance_members = vectorised if batching == "vmap" else one_by_one
+    return advance
+
+
+def _sharded(init_all, advance_all, mesh: jax.sharding.Mesh):
+    """``init_all`` and ``advance_all`` with the run axis split over ``mesh`` by ``shard_map``."""
+    from jax.sharding import PartitionSpec as Spec
+
+    runs, states, whole = Spec("runs"), Spec(None, "runs"), Spec()
+    # No collectives anywhere, so the per-device programs need no varying-axis typing
+    # (which the kernels' fresh loop carries would otherwise have to declare).
+    smap = functools.partial(jax.shard_map, mesh=mesh, check_vma=False)
+
+    def advance(states_, keys, tensors, t0, length):
+        return smap(functools.partial(advance_all, length=length),
+                    in_specs=(states, runs, whole, whole), out_specs=(states, states),
+                    )(states_, keys, tensors, t0)
+
+    return smap(init_all, in_specs=(runs, whole), out_specs=states), advance
+
+
+def make_ensemble_fns(galaxy: Galaxy, resets: Resets, structure: TensorStructure,
+                      kernel: Kernel = ClockKernel(), batching: str = "auto",
+                      mesh: jax.sharding.Mesh | None = None):
+    """``(init, advance)``: the jitted programs of an ensemble over (points, runs).
+
+    ``init(keys, tensors) → states``; ``advance(states, keys, tensors, t0, length) →
+    (states, census (P, R, length, 4) int32)``; ``length`` is static. ``structure``: a tensor
+    or its :class:`~ghz_jax.model.TensorStructure`. ``batching``: see :class:`RunSpec`.
+    ``mesh`` (:func:`run_mesh`): the run axis of keys and states is split over its devices
+    with ``shard_map``, each device advancing its own runs (a per-device loop over members
+    cannot be expressed by sharding annotations alone). Each call builds new programs; a
+    :class:`ProgramCache` keeps them for reuse."""
+    model = kernel.model(galaxy, resets, structure)
+    advance_members = (_vectorised if resolve_batching(batching) == "vmap" else _one_by_one)(model)
 
     def advance_all(states, keys, tensors, t0, length):
         # (points, runs) flattened into one batch: every point reuses the run keys (common
@@ -101,30 +120,48 @@ def _ensemble_fns(galaxy, resets, elements, spread, conversion, kernel, batching
         return jax.lax.map(lambda tens: jax.lax.map(lambda k: model.init_fn(k, tens), keys), tensors)
 
     if mesh is not None:
-        from jax.sharding import PartitionSpec as Spec
-
-        runs, states, whole = Spec("runs"), Spec(None, "runs"), Spec()
-        # No collectives anywhere, so the per-device programs need no varying-axis typing
-        # (which the kernels' fresh loop carries would otherwise have to declare).
-        smap = functools.partial(jax.shard_map, mesh=mesh, check_vma=False)
-        init_all = smap(init_all, in_specs=(runs, whole), out_specs=states)
-        local_advance = advance_all
-
-        def advance_all(states_, keys, tensors, t0, length):
-            return smap(functools.partial(local_advance, length=length),
-                        in_specs=(states, runs, whole, whole), out_specs=(states, states),
-                        )(states_, keys, tensors, t0)
-
-    init = jax.jit(init_all)
-    advance = jax.jit(advance_all, static_argnums=4, donate_argnums=0)
-    return init, advance
+        init_all, advance_all = _sharded(init_all, advance_all, mesh)
+    return jax.jit(init_all), jax.jit(advance_all, static_argnums=4, donate_argnums=0)
 
 
-def _snapshot(states: CellState, t: int, age_dtype) -> dict[str, np.ndarray]:
-    return {
-        "lattice": np.asarray(states.lattice),
-        "tc_age": np.asarray(jax.vmap(jax.vmap(tc_age, (0, None)), (0, None))(states, t)).astype(age_dtype),
-    }
+def _snapshot(model: Model, states, t: int, age_dtype) -> dict[str, np.ndarray]:
+    cells = model.cells_fn(states)  # attribute access: applies to the (P, R) batch as it is
+    return {"lattice": np.asarray(cells.lattice),
+            "tc_age": np.asarray(tc_age(cells, t)).astype(age_dtype)}
+
+
+def _programs(galaxy, resets, batch, spec: RunSpec, mesh, cache: ProgramCache) -> Programs:
+    batching = resolve_batching(spec.batching)
+    key = (galaxy, resets, batch.structure, spec.kernel, batching, mesh)
+
+    def build():
+        init, advance = make_ensemble_fns(galaxy, resets, batch.structure, spec.kernel, batching, mesh)
+        return Programs(init, advance, spec.kernel.model(galaxy, resets, batch.structure))
+
+    return cache.get(key, build)
+
+
+def _start(progs: Programs, keys, batch, spec: RunSpec, T: int, mesh, checkpoint, fingerprint):
+    """``(states, t_done, census, snapshots)`` at the start: a checkpoint's, or t = 0's."""
+    if checkpoint is not None and Path(checkpoint).exists():
+        template = jax.eval_shape(progs.init, keys, batch)
+        states, t_done, cen, snaps = _load_checkpoint(checkpoint, fingerprint, template)
+    else:
+        states, t_done, snaps = progs.init(keys, batch), 0, {}
+        cen = np.zeros((n_points(batch), spec.runs, T + 1, 4), np.int32)
+    if mesh is not None:
+        # Every leaf is (points, runs, ...): split the run axis (a resumed state arrives whole).
+        states = jax.tree.map(lambda x: jax.device_put(x, _run_axis(mesh, x.ndim, 1)), states)
+    if t_done == 0:
+        lattice = progs.model.cells_fn(states).lattice
+        cen[:, :, 0] = np.asarray(jax.vmap(jax.vmap(census))(lattice))
+        if 0 in spec.snapshot_epochs:
+            snaps[0] = _snapshot(progs.model, states, 0, _age_dtype(T))
+    return states, t_done, cen, snaps
+
+
+def _age_dtype(t_now: int):
+    return np.int16 if t_now < 2**15 else np.int32
 
 
 def simulate(
@@ -137,21 +174,23 @@ def simulate(
     progress: bool = True,
     memory_limit_bytes: int | None = None,
     config: dict | None = None,
+    programs: ProgramCache | None = None,
 ) -> Ensemble:
-    """Run an ensemble of histories (docs/model.md §1–6).
+    """Run an ensemble of histories (docs/model.md §1–6, §11–12).
 
     Args:
         galaxy, resets: the astrophysical setting.
-        tensor: one :class:`TransitionTensor` or a batch from :func:`ghz_jax.tensor.stack`
-            (leading "points" axis); every point uses the same run keys (common random
-            numbers across points).
-        spec: runs, seed, chunking and snapshot epochs.
+        tensor: one :class:`~ghz_jax.model.TransitionTensor` or a batch from
+            :func:`~ghz_jax.model.stack` (leading "points" axis); every point uses the same
+            run keys (common random numbers across points).
+        spec: runs, seed, chunking, snapshot epochs and the kernel.
         checkpoint: optional path; the state is saved there atomically after every chunk,
             and an existing checkpoint of the same configuration is resumed (bitwise equal to
             an uninterrupted run). It is removed when the run completes.
         progress: show a progress bar (steps, steps/s, ETA) between chunks.
         memory_limit_bytes: refuse runs estimated to need more (default: available memory).
         config: the resolved configuration to record (and to match a checkpoint against).
+        programs: the cache of compiled programs (default :data:`DEFAULT_PROGRAMS`).
 
     Returns:
         :class:`Ensemble` with census ``(points, runs, t_now + 1, 4)``.
@@ -162,41 +201,24 @@ def simulate(
     _check_memory(est, memory_limit_bytes)
     config = dict(config or {})
     fingerprint = _fingerprint(galaxy, batch, resets, spec, config)
-    age_dtype = np.int16 if galaxy.t_now < 2**15 else np.int32
-
     mesh = run_mesh(spec.runs)
-    init, advance = make_ensemble_fns(galaxy, resets, batch, spec.kernel, spec.batching, mesh)
+    progs = _programs(galaxy, resets, batch, spec, mesh, DEFAULT_PROGRAMS if programs is None else programs)
     keys = run_keys(spec)
     if mesh is not None:
         keys = jax.device_put(keys, _run_axis(mesh, keys.ndim, 0))
-    P = n_points(batch)
     T = galaxy.t_now
-    cen = np.zeros((P, spec.runs, T + 1, 4), np.int32)
-    snaps: dict[int, dict[str, np.ndarray]] = {}
-    t_done = 0
     t_start = time.perf_counter()
-    if checkpoint is not None and Path(checkpoint).exists():
-        states, t_done, cen, snaps = _load_checkpoint(checkpoint, fingerprint)
-    else:
-        states = init(keys, batch)
-    if mesh is not None:
-        # Every leaf is (points, runs, ...): split the run axis (a resumed state arrives whole).
-        states = jax.tree.map(lambda x: jax.device_put(x, _run_axis(mesh, x.ndim, 1)), states)
-    if t_done == 0:
-        cen[:, :, 0] = np.asarray(jax.vmap(jax.vmap(census))(states.lattice))
-        if 0 in spec.snapshot_epochs:
-            snaps[0] = _snapshot(states, 0, age_dtype)
-
+    states, t_done, cen, snaps = _start(progs, keys, batch, spec, T, mesh, checkpoint, fingerprint)
     bar = tqdm(total=T, initial=t_done, unit="step", disable=not progress, desc="ghz-jax", smoothing=0.3)
     try:
         for a, b in chunk_bounds(T, spec.chunk_steps, spec.snapshot_epochs):
             if b <= t_done:
                 continue
             a = max(a, t_done)  # a checkpoint may sit inside a chunk of another size
-            states, c = advance(states, keys, batch, a, b - a)
+            states, c = progs.advance(states, keys, batch, a, b - a)
             cen[:, :, a + 1:b + 1] = np.asarray(c)
             if b in spec.snapshot_epochs:
-                snaps[b] = _snapshot(states, b, age_dtype)
+                snaps[b] = _snapshot(progs.model, states, b, _age_dtype(T))
             t_done = b
             if checkpoint is not None and b < T:
                 _save_checkpoint(checkpoint, fingerprint, states, t_done, cen, snaps)
@@ -205,15 +227,7 @@ def simulate(
         bar.close()
     if checkpoint is not None:
         Path(checkpoint).unlink(missing_ok=True)
-    metadata = {
-        "seed": spec.seed,
-        "versions": versions(),
-        "wall_s": time.perf_counter() - t_start,
-        "memory_estimate_bytes": est,
-        "points": P,
-        "runs": spec.runs,
-        "first_run": spec.first_run,
-    }
+    metadata = {"seed": spec.seed, "versions": versions(), "wall_s": time.perf_counter() - t_start,
+                "memory_estimate_bytes": est, "points": n_points(batch), "runs": spec.runs,
+                "first_run": spec.first_run}
     return Ensemble(cen, snaps, galaxy.geometry.V0, config, metadata)
-
-

@@ -21,13 +21,7 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec) -> 
     devices = 1 if mesh is None else mesh.devices.size
     vectorised = resolve_batching(spec.batching) == "vmap"
     at_once = P * R if vectorised else devices
-    if spec.kernel == "clock":
-        # lattice, t_int, j_int, r_f, (hz_f), entered, t_hab; step temporaries: flags, words.
-        per_cell, temp_cell = 1 + 4 + 1 + 4 + 4 + 4 + 4, 8
-    else:
-        per_cell = 1 + 4 + 4 + (4 * S if tensor.spread == "entry" else 0)
-        # Step temporaries: uniforms, hazards, cumulative hazards, counts (unfused bound).
-        temp_cell = 4 * (1 + S) + 8 * S + 16
+    per_cell, temp_cell = spec.kernel.bytes_per_cell(S, tensor.spread)
     # Initialisation runs one run at a time; its draws and hazards (measured ≈ 150 B/cell).
     init_cell = 40 * (3 + S)
     age_bytes = 2 if galaxy.t_now < 2**15 else 4

@@ -10,11 +10,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..kernels import make_clock_model, make_model
-from ..model import Galaxy, TransitionTensor, stack
-
-KERNELS = {"clock": make_clock_model, "exact": make_model}
-
+from ..kernels import KERNELS, ClockKernel, Kernel, as_kernel
+from ..model import Galaxy, ParameterError, Problem, TransitionTensor, stack
+from ..model import run_keys as keys_for_runs
 
 DEFAULT_EPOCHS = tuple(range(9000, 10001, 100))
 
@@ -31,9 +29,11 @@ class RunSpec:
     split one ensemble over hosts). ``chunk_steps``: steps per compiled ``scan`` chunk (progress,
     checkpoints and snapshots happen between chunks; the result does not depend on it).
     ``snapshot_epochs``: steps at which the full lattice and TC ages are kept.
-    ``kernel``: ``"clock"`` (default, the fast hazard-clock kernel of :mod:`ghz_jax.clock`)
-    or ``"exact"`` (the reference step of :mod:`ghz_jax.step`); both are exact in
-    distribution but draw different random numbers.
+    ``kernel``: the sampler, a :class:`~ghz_jax.kernels.Kernel` object (default
+    :class:`~ghz_jax.kernels.ClockKernel`, the fast hazard-clock kernel; also
+    :class:`~ghz_jax.kernels.ExactKernel`, the reference step, and
+    :class:`~ghz_jax.kernels.RelaxedKernel`) or its name, turned into the object here; all
+    are exact in distribution but draw different random numbers.
     ``batching``: how the members (points × runs) on one device are advanced: ``"map"``
     one after another, ``"vmap"`` as one vectorised program, ``"auto"`` (default) ``"map"`` on
     CPU and ``"vmap"`` on accelerators. The result is bitwise the same either way; see
@@ -45,14 +45,21 @@ class RunSpec:
     first_run: int = 0
     chunk_steps: int = 500
     snapshot_epochs: tuple[int, ...] = DEFAULT_EPOCHS
-    kernel: str = "clock"
+    kernel: Kernel | str = ClockKernel()
     batching: str = "auto"
 
     def __post_init__(self):
-        if self.kernel not in KERNELS:
-            raise ValueError(f"run.kernel = {self.kernel!r}: allowed {tuple(KERNELS)}")
+        if not isinstance(self.kernel, Kernel) and self.kernel not in KERNELS:
+            raise ValueError(f"run.kernel = {self.kernel!r}: allowed {tuple(KERNELS)} or a Kernel object")
+        object.__setattr__(self, "kernel", as_kernel(self.kernel))
+        def _is_int(v) -> bool:  # Python or NumPy, not a bool
+            return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+        # Every problem at once, named by field (ParameterError kind "RunSpec"); the fields are
+        # the [run] keys of the configuration, hence the "run." in the messages.
+        problems = []
         if self.batching not in BATCHING:
-            raise ValueError(f"run.batching = {self.batching!r}: allowed {BATCHING}")
+            problems.append(Problem("batching", f"allowed {BATCHING}", self.batching, str(BATCHING)))
         checks = [
             ("runs", self.runs, 1, 100_000),
             ("seed", self.seed, 0, 2**31 - 1),
@@ -60,14 +67,30 @@ class RunSpec:
             ("chunk_steps", self.chunk_steps, 1, 1_000_000),
         ]
         for name, v, lo, hi in checks:
-            if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and lo <= v <= hi):
-                raise ValueError(f"run.{name} = {v!r}: must be an integer in [{lo}, {hi}]")
-        object.__setattr__(self, "snapshot_epochs", tuple(sorted(set(int(e) for e in self.snapshot_epochs))))
+            if not (_is_int(v) and lo <= v <= hi):
+                problems.append(Problem(name, f"must be an integer in [{lo}, {hi}]", v,
+                                        f"integer in [{lo}, {hi}]"))
+        try:
+            epochs = list(self.snapshot_epochs)
+        except TypeError:
+            epochs = None
+        if epochs is None or not all(_is_int(e) for e in epochs):
+            problems.append(Problem("snapshot_epochs", "must be a sequence of integers (steps)",
+                                    self.snapshot_epochs, "integers in [0, t_now]"))
+        if problems:
+            raise ParameterError("RunSpec", problems, namespace="run.")
+        object.__setattr__(self, "snapshot_epochs", tuple(sorted(set(int(e) for e in epochs))))
 
     def validate_for(self, galaxy: Galaxy):
+        """Check the spec against a Galaxy: every snapshot epoch in ``[0, t_now]`` (steps).
+
+        Raises :class:`~ghz_jax.model.ParameterError` (kind ``"RunSpec"``, param
+        ``"snapshot_epochs"``) naming the epochs outside."""
         bad = [e for e in self.snapshot_epochs if not 0 <= e <= galaxy.t_now]
         if bad:
-            raise ValueError(f"run.snapshot_epochs {bad}: must lie in [0, t_now = {galaxy.t_now}]")
+            raise ParameterError("RunSpec", Problem(
+                "snapshot_epochs", f"{bad} must lie in [0, t_now = {galaxy.t_now}]", bad,
+                f"integers in [0, {galaxy.t_now}]", show_value=False), namespace="run.")
 
 
 def n_points(tensor: TransitionTensor) -> int | None:
@@ -93,7 +116,5 @@ def process_share(spec: RunSpec, process_index: int, process_count: int) -> RunS
 
 
 def run_keys(spec: RunSpec) -> jax.Array:
-    """``(runs, 2)`` per-run keys ``fold_in(PRNGKey(seed), first_run + r)``."""
-    base = jax.random.PRNGKey(spec.seed)
-    ids = spec.first_run + jnp.arange(spec.runs)
-    return jax.vmap(lambda i: jax.random.fold_in(base, i))(ids)
+    """``(runs, 2)`` per-run keys ``fold_in(PRNGKey(seed), first_run + r)`` (docs/model.md §11)."""
+    return keys_for_runs(spec.seed, spec.first_run, spec.runs)

@@ -3,7 +3,6 @@ functions of θ for any kernel, boundaries by optimistix, census fits, and emcee
 under Fermi constraints. Needs the ``inference`` extra (optimistix, emcee, corner)."""
 
 from ._drivers import (
-    KERNELS,
     BoundaryResult,
     FermiConstraint,
     Root,

@@ -40,12 +40,9 @@ import optimistix as optx
 
 from ..analysis import constraints
 from ..ensemble import RunSpec, run_keys
-from ..kernels import DEFAULT_TEMPERATURE, CellState, make_model, make_relaxed_model, rollout, unit_hazards
+from ..kernels import DEFAULT_TEMPERATURE, CellState, Kernel, RelaxedKernel, as_kernel, rollout, unit_hazards
 from ..model import INERT, Galaxy, Resets, layout, perceive, slot_hazards, table_hazards, tc_age
 from ._params import ParameterSpace
-
-KERNELS = ("relaxed", "exact")
-
 
 def keys_for(seed: int, runs: int, first_run: int = 0) -> jax.Array:
     """``(runs, 2)`` run keys, as :func:`ghz_jax.simulate` would use them."""
@@ -53,32 +50,38 @@ def keys_for(seed: int, runs: int, first_run: int = 0) -> jax.Array:
 
 
 # ----------------------------------------------------------------------------- ensembles
-def history_fn(galaxy: Galaxy, resets: Resets, space: ParameterSpace, *, kernel: str = "relaxed",
-               mode: str = "st", temperature: float = DEFAULT_TEMPERATURE,
-               chunk: int | None = None) -> Callable:
-    """``f(theta (d,), keys (R, 2), temperature=temperature) → (final states, census
-    (R, t_now + 1, 4) float32)``.
+def history_fn(galaxy: Galaxy, resets: Resets, space: ParameterSpace, *,
+               kernel: Kernel | str = "relaxed", mode: str = "st",
+               temperature: float = DEFAULT_TEMPERATURE, chunk: int | None = None) -> Callable:
+    """``f(theta (d,), keys (R, 2), temperature=None) → (final states, census
+    (R, t_now + 1, 4) float32)``: the histories of the runs of ``keys`` at θ.
 
-    ``kernel="relaxed"``: :func:`ghz_jax.relaxed.make_relaxed_model` (differentiable; ``mode``
-    and the temperature, which may be traced, apply); ``"exact"``: :func:`ghz_jax.step.make_model`
-    (the temperature is ignored). ``chunk``: steps per ``jax.checkpoint`` chunk for reverse mode
-    (see :func:`ghz_jax.relaxed.rollout`)."""
-    if kernel not in KERNELS:
-        raise ValueError(f"kernel={kernel!r}: allowed {KERNELS}")
-    relaxed = kernel == "relaxed"
-    if relaxed:
-        model = make_relaxed_model(galaxy, resets, space.base, mode=mode, temperature=temperature)
-    else:
-        model = make_model(galaxy, resets, space.base)
+    Args:
+        galaxy, resets, space: the setting and the parameter space of θ.
+        kernel: the forward model, any :class:`~ghz_jax.kernels.Kernel` or its name. With
+            :class:`~ghz_jax.kernels.RelaxedKernel` ``f`` is differentiable in θ; the name
+            ``"relaxed"`` means ``RelaxedKernel(mode, temperature)``. The clock kernel is the
+            fast choice for forward-only work; the exact kernel is the reference.
+        mode, temperature: the relaxed kernel's options when ``kernel`` is a name.
+        chunk: steps per ``jax.checkpoint`` chunk for reverse mode (see
+            :func:`~ghz_jax.kernels.rollout`).
+
+    Returns:
+        ``f``; its ``temperature``, if given, replaces a relaxed kernel's (it may be traced)
+        and is ignored by the other kernels."""
+    if kernel == "relaxed":
+        kernel = RelaxedKernel(mode, temperature)
+    kernel = as_kernel(kernel)
 
     def one(theta, key, temp):
-        kwargs = {"temperature": temp} if relaxed else {}
-        return rollout(model, space.to_tensor(theta), key, galaxy.t_now, chunk=chunk, **kwargs)
+        k = kernel
+        if temp is not None and isinstance(k, RelaxedKernel):
+            k = RelaxedKernel(k.mode, temp)
+        model = k.model(galaxy, resets, space.base)
+        return rollout(model, space.to_tensor(theta), key, galaxy.t_now, chunk=chunk)
 
-    batched = jax.vmap(one, (None, 0, None))
-
-    def f(theta, keys, temperature=temperature):
-        return batched(theta, keys, temperature)
+    def f(theta, keys, temperature=None):
+        return jax.vmap(one, (None, 0, None))(theta, keys, temperature)
 
     return f
 

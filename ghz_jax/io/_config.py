@@ -5,7 +5,9 @@ Sections map onto the model's parts: ``[grid]`` and ``[time]`` (docs/model.md §
 an ensemble and where its results go, §6). A configuration is layered: the schema defaults (the
 values of docs/model.md, i.e. the ``paper`` preset), then a preset, then a TOML file, then
 ``section.key=value`` overrides; :func:`resolve` fills what is missing, checks every value by
-building the model objects, and names the offending TOML key in a one-line :class:`ConfigError`.
+building the model objects, and names the offending TOML key in a one-line :class:`ConfigError`:
+a model object's :class:`~ghz_jax.model.ParameterError` names the parameter as the object does,
+and :data:`PARAMETER_KEYS` says which key sets it.
 """
 
 from __future__ import annotations
@@ -14,10 +16,9 @@ import copy
 import json
 import math
 import os
-import re
 import textwrap
 import tomllib
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,13 +26,15 @@ from typing import Any
 
 import numpy as np
 
-from ..ensemble import BATCHING, DEFAULT_EPOCHS, KERNELS, RunSpec
+from ..ensemble import BATCHING, DEFAULT_EPOCHS, RunSpec
+from ..kernels import KERNELS
 from ..model import (
     ONSET_MODES,
     RADIAL_MODES,
     Galaxy,
     Geometry,
     Habitability,
+    ParameterError,
     Resets,
     T_OFFSET_GYR,
     default_amr,
@@ -59,7 +62,28 @@ DEFAULT_PRESET = "quick"
 
 
 class ConfigError(ValueError):
-    """A configuration problem, in one line that starts with the TOML key it concerns."""
+    """A configuration problem, in one line that starts with the TOML key it concerns.
+
+    A ``ValueError``. A problem found by a model object (a
+    :class:`~ghz_jax.model.ParameterError`) is its ``__cause__``.
+
+    Attributes:
+        key: the dotted TOML key, e.g. ``"grid.cells_per_kpc"`` or ``"tensor.timescales.P_134"``
+            (a section's name for a problem of a whole section), or ``None`` for a problem
+            that is no one key's: an unreadable file, a malformed ``--set``, an unknown preset.
+        keys: every key the message names, ``key`` first (several where one object found
+            several bad values).
+    """
+
+    def __init__(self, key: str | None, message: str, keys: Iterable[str] = ()):
+        if key and not message.startswith(key):
+            message = f"{key}: {message}"
+        super().__init__(message)
+        self.key = key
+        self.keys: tuple[str, ...] = tuple(keys) or ((key,) if key else ())
+
+    def __reduce__(self):
+        return (type(self), (self.key, str(self), self.keys))
 
 
 @dataclass(frozen=True)
@@ -208,7 +232,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "snapshot_epochs": Key(list(DEFAULT_EPOCHS), "list[int]",
             "Steps at which the full lattice and TC ages are stored (paper: t = 9500, and every "
             "100 Myr over the last Gyr). Allowed: integers in [0, time.t_now]. docs/model.md §6."),
-        "kernel": Key(_RUN.kernel, "str",
+        "kernel": Key(_RUN.kernel.name, "str",
             "Sampler of the update rule: \"clock\" = the fast hazard-clock kernel, \"exact\" = the "
             "reference step; the same distribution, different random numbers. Allowed: "
             f"{_choices(KERNELS)}. docs/model.md §3."),
@@ -233,7 +257,40 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "Show a progress bar (steps, steps/s, time left) on stderr. Allowed: true | false."),
     },
 }
-_PATHS = {f"{s}.{k}" for s, keys in SCHEMA.items() for k in keys}
+
+#: The TOML key each model parameter is set by: ``(kind, param)`` of a
+#: :class:`~ghz_jax.model.ParameterError`'s problem → key. Tensor elements ``P_ijk`` follow a
+#: rule instead (:func:`toml_key`). The curves are named by the quantity they hold.
+PARAMETER_KEYS: dict[tuple[str, str], str] = {
+    **{("Geometry", k): f"grid.{k}" for k in ("cells_per_kpc", "r_inner_kpc", "r_outer_kpc")},
+    ("Galaxy", "t_now"): "time.t_now",
+    ("Galaxy", "sfr"): "habitability.sfr_csv",
+    ("Galaxy", "amr"): "habitability.amr_csv",
+    ("InputCurve", "sfr"): "habitability.sfr_csv",
+    ("InputCurve", "feh"): "habitability.amr_csv",
+    **{("Habitability", k): f"habitability.{k}" for k in ("f_hab", "radial", "scale_length_kpc", "onset")},
+    **{("Resets", k): f"resets.{k}" for k in ("sn_rate", "grb_rate", "grb_radius_kpc", "correlated")},
+    **{("TransitionTensor", k): f"tensor.{k}"
+       for k in ("unit", "spread", "conversion", "timescales", "resets")},
+    **{("RunSpec", k): f"run.{k}"
+       for k in ("runs", "seed", "first_run", "chunk_steps", "snapshot_epochs", "kernel", "batching")},
+}
+
+
+def toml_key(kind: str, param: str) -> str | None:
+    """The TOML key that sets a model parameter, or ``None`` where no key does.
+
+    ``kind`` and ``param`` as a :class:`~ghz_jax.model.ParameterError` names them
+    (:data:`PARAMETER_KEYS`); a tensor element ``"P_ijk"`` is ``tensor.timescales.P_ijk`` for
+    k = 0..4 and ``tensor.resets.P_ij5`` for k = 5 (docs/model.md §2, §5)."""
+    key = PARAMETER_KEYS.get((kind, param))
+    if key is None and kind == "TransitionTensor":
+        try:
+            k = parse_element(param)[2]
+        except ValueError:
+            return None
+        key = f"tensor.{'resets' if k == RESET_KIND else 'timescales'}.{param}"
+    return key
 
 
 def point_labels(cfg: Mapping, points: int) -> list[str]:
@@ -249,7 +306,7 @@ def point_labels(cfg: Mapping, points: int) -> list[str]:
 def preset_config(name: str = DEFAULT_PRESET) -> dict:
     """The (partial) configuration of a preset: ``paper`` or ``quick``."""
     if name not in PRESETS:
-        raise ConfigError(f"preset {name!r}: allowed {', '.join(PRESETS)}")
+        raise ConfigError(None, f"preset {name!r}: allowed {', '.join(PRESETS)}")
     cfg: dict = {}
     for dotted, value in PRESETS[name].items():
         _set(cfg, dotted.split("."), value)
@@ -278,9 +335,9 @@ def load_toml(path: str | os.PathLike) -> dict:
         with open(path, "rb") as f:
             return tomllib.load(f)
     except OSError as e:
-        raise ConfigError(f"config file {path}: cannot read it: {e.strerror}") from None
+        raise ConfigError(None, f"config file {path}: cannot read it: {e.strerror or e}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ConfigError(f"config file {path}: not valid TOML: {e}") from None
+        raise ConfigError(None, f"config file {path}: not valid TOML: {e}") from None
 
 
 def apply_overrides(cfg: Mapping, overrides: Iterable[str]) -> dict:
@@ -293,7 +350,7 @@ def apply_overrides(cfg: Mapping, overrides: Iterable[str]) -> dict:
         dotted, sep, text = item.partition("=")
         dotted = dotted.strip()
         if not sep or not dotted:
-            raise ConfigError(f"--set {item!r}: expected section.key=value")
+            raise ConfigError(None, f"--set {item!r}: expected section.key=value")
         try:
             value = tomllib.loads(f"v = {text}")["v"]
         except tomllib.TOMLDecodeError:
@@ -310,7 +367,7 @@ def _set(cfg: dict, path: list[str], value) -> None:
     for depth, part in enumerate(path[:-1]):
         node = node.setdefault(part, {})
         if not isinstance(node, dict):
-            raise ConfigError(f"{'.'.join(path[:depth + 1])}: is a value, not a table")
+            raise ConfigError(".".join(path[:depth + 1]), "is a value, not a table")
     node[path[-1]] = value
 
 
@@ -329,10 +386,10 @@ def _coerce(path: str, kind: str, value):
     }
     if kind.startswith("list["):
         if not isinstance(value, list):
-            raise ConfigError(f"{path} = {value!r}: expected a list of {_PLURAL[kind[5:-1]]}")
+            raise ConfigError(path, f"{path} = {value!r}: expected a list of {_PLURAL[kind[5:-1]]}")
         return [_coerce(f"{path}[{a}]", kind[5:-1], v) for a, v in enumerate(value)]
     if not ok[kind]:
-        raise ConfigError(f"{path} = {value!r}: expected {_WORDS[kind]}")
+        raise ConfigError(path, f"{path} = {value!r}: expected {_WORDS[kind]}")
     return float(value) if kind == "float" else value
 
 
@@ -340,19 +397,19 @@ def _fill(cfg: Mapping) -> dict:
     """Every key of the schema, from ``cfg`` or the defaults, type-checked; unknown keys are
     errors. Timescales not given are Table 2 in the configured unit."""
     if not isinstance(cfg, Mapping):
-        raise ConfigError(f"configuration: expected a table of sections, got {cfg!r}")
+        raise ConfigError(None, f"configuration: expected a table of sections, got {cfg!r}")
     unknown = [s for s in cfg if s not in SCHEMA]
     if unknown:
-        raise ConfigError(f"unknown section [{unknown[0]}]; allowed sections: {', '.join(SCHEMA)}")
+        raise ConfigError(unknown[0], f"unknown section; allowed sections: {', '.join(SCHEMA)}")
     out: dict = {}
     for section, keys in SCHEMA.items():
         given = cfg.get(section, {})
         if not isinstance(given, Mapping):
-            raise ConfigError(f"{section} = {given!r}: expected a table [{section}]")
+            raise ConfigError(section, f"{section} = {given!r}: expected a table [{section}]")
         bad = [k for k in given if k not in keys]
         if bad:
             raise ConfigError(
-                f"unknown key {section}.{bad[0]}; allowed keys in [{section}]: {', '.join(keys)}"
+                f"{section}.{bad[0]}", f"unknown key; allowed keys in [{section}]: {', '.join(keys)}"
             )
         out[section] = {}
         for name, key in keys.items():
@@ -368,19 +425,20 @@ def _fill(cfg: Mapping) -> dict:
 
 def _fill_timescales(given, unit: str) -> dict:
     if not isinstance(given, Mapping):
-        raise ConfigError(f"tensor.timescales = {given!r}: expected a table [tensor.timescales]")
+        raise ConfigError("tensor.timescales",
+                          f"tensor.timescales = {given!r}: expected a table [tensor.timescales]")
     if unit not in UNITS:
-        raise ConfigError(f"tensor.unit = {unit!r}: allowed {', '.join(UNITS)}")
+        raise ConfigError("tensor.unit", f"tensor.unit = {unit!r}: allowed {', '.join(UNITS)}")
     scale = UNITS["yr"] / UNITS[unit]
     # 12 significant digits undo the rounding of the unit conversion (1e9 yr -> 1000.0 Myr).
     out = {n: [float(f"{v * scale:.12g}") for v in tv] for n, tv in PAPER_TABLE2_YR.items()}
     for name, value in given.items():
         path = f"tensor.timescales.{name}"
         if _k_of(path, name) == RESET_KIND:
-            raise ConfigError(f"{path}: k = 5 elements are reset probabilities, set them in [tensor.resets]")
+            raise ConfigError(path, "k = 5 elements are reset probabilities, set them in [tensor.resets]")
         pair = value if isinstance(value, list) else [value, 0.0]
         if len(pair) != 2:
-            raise ConfigError(f"{path} = {value!r}: expected [tau, dtau] in tensor.unit, or tau")
+            raise ConfigError(path, f"{path} = {value!r}: expected [tau, dtau] in tensor.unit, or tau")
         out[name] = [_coerce(path, "float", v) for v in pair]
     return out
 
@@ -390,12 +448,12 @@ def _fill_resets(given):
         return given
     if not isinstance(given, Mapping):
         raise ConfigError(
-            f"tensor.resets = {given!r}: expected {_choices(RESET_PRESETS)} or a "
+            "tensor.resets", f"tensor.resets = {given!r}: expected {_choices(RESET_PRESETS)} or a "
             "table of P_ij5 probabilities"
         )
     for name in given:
         if _k_of(f"tensor.resets.{name}", name) != RESET_KIND:
-            raise ConfigError(f"tensor.resets.{name}: only k = 5 elements (P_ij5) are reset probabilities")
+            raise ConfigError(f"tensor.resets.{name}", "only k = 5 elements (P_ij5) are reset probabilities")
     return {name: _coerce(f"tensor.resets.{name}", "float", p) for name, p in given.items()}
 
 
@@ -404,56 +462,44 @@ def _k_of(path: str, name: str) -> int:
     try:
         return parse_element(name)[2]
     except ValueError as e:
-        raise ConfigError(f"{path}: {e}") from None
+        raise ConfigError(path, str(e)) from None
 
 
-_LEAD = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]*")
+def _config_error(err: ParameterError, fallback: str, lead: str | None = None) -> ConfigError:
+    """A model object's :class:`~ghz_jax.model.ParameterError` in the configuration's terms.
 
+    Each problem becomes its line led by its TOML key (:func:`toml_key`), the lines joined by
+    ``"; "`` into one.
 
-def _relabel(msg: str, locate: Callable[[str], str | None], fallback: str) -> str:
-    """One line from a constructor's error, each part led by the TOML key it concerns."""
-    lines = [ln.strip() for ln in msg.splitlines() if ln.strip()]
-    if len(lines) > 1 and lines[0].endswith(":"):
-        lines = lines[1:]  # drop a summary header such as "invalid transition tensor:"
-    parts = []
-    for ln in lines:
-        m = _LEAD.match(ln)
-        path = locate(m[0]) if m else None
-        parts.append(f"{fallback}: {ln}" if path is None else path + ln[m.end():])
-    return "; ".join(parts)
+    Args:
+        err: the error a constructor raised.
+        fallback: the key of a problem no key sets (e.g. the section, ``"tensor"``).
+        lead: if given, every problem is reported under ``fallback``, its own line led by
+            ``lead`` (a sweep point: ``"sweep.tau = 50"``).
 
-
-def _locator(section: str, extra: Callable[[str], str | None] = lambda word: None):
-    """Maps the first word of an error line to its TOML key: a key path as it is, a key of
-    ``section``, or whatever ``extra`` says."""
-
-    def locate(word: str) -> str | None:
-        if word in _PATHS:
-            return word
-        if f"{section}.{word}" in _PATHS:
-            return f"{section}.{word}"
-        return extra(word)
-
-    return locate
-
-
-def _element_path(word: str) -> str | None:
-    try:
-        k = parse_element(word)[2]
-    except ValueError:
-        return None
-    return f"tensor.{'resets' if k == RESET_KIND else 'timescales'}.{word}"
+    Returns:
+        The :class:`ConfigError`, ``key`` the first problem's key, ``keys`` all of them.
+    """
+    keys, parts = [], []
+    for problem in err.problems:
+        key = toml_key(err.kind, problem.param) if lead is None else None
+        if key is None:
+            key = fallback
+            parts.append(f"{lead or fallback}: {problem.line()}")
+        else:
+            parts.append(problem.line(key))
+        keys.append(key)
+    return ConfigError(keys[0], "; ".join(parts), dict.fromkeys(keys))
 
 
 @contextmanager
-def _building(locate, fallback: str):
-    """Building the model objects is the validation: their ValueErrors become ConfigErrors."""
+def _building(fallback: str, lead: str | None = None):
+    """Building the model objects is the validation: a ParameterError becomes a ConfigError
+    (:func:`_config_error`); any other exception is a bug and passes through."""
     try:
         yield
-    except ConfigError:
-        raise
-    except ValueError as e:
-        raise ConfigError(_relabel(str(e), locate, fallback)) from None
+    except ParameterError as e:
+        raise _config_error(e, fallback, lead) from e
 
 
 # ----------------------------------------------------------------------------- resolving
@@ -490,25 +536,25 @@ def resolve(cfg: Mapping) -> Resolved:
     cfg = _fill(cfg)
     g, tm, hb = cfg["grid"], cfg["time"], cfg["habitability"]
 
-    with _building(_locator("grid"), "grid"):
+    with _building("grid"):
         geometry = Geometry(g["cells_per_kpc"], g["r_inner_kpc"], g["r_outer_kpc"])
     if not math.isfinite(tm["t_offset_gyr"]):
-        raise ConfigError(f"time.t_offset_gyr = {tm['t_offset_gyr']}: must be finite")
-    curves = {"sfr": "habitability.sfr_csv", "feh": "habitability.amr_csv", "amr": "habitability.amr_csv"}
-    with _building(_locator("habitability", curves.get), "habitability"):
+        raise ConfigError("time.t_offset_gyr", f"time.t_offset_gyr = {tm['t_offset_gyr']}: must be finite")
+    with _building("habitability"):
         habitability = Habitability(hb["f_hab"], hb["radial"], hb["scale_length_kpc"], hb["onset"])
         sfr = load_curve(hb["sfr_csv"], "sfr") if hb["sfr_csv"] else default_sfr()
         amr = load_curve(hb["amr_csv"], "feh", nonnegative=False) if hb["amr_csv"] else default_amr()
-    with _building(_locator("time", curves.get), "habitability"):
+    with _building("time"):  # also refuses a planet formation rate that vanishes on [0, t_now]
         galaxy = Galaxy(geometry, tm["t_now"], sfr, amr, habitability)
-        galaxy.pfr()  # a PFR that vanishes on [0, t_now] is a configuration error
-    with _building(_locator("resets"), "resets"):
+    with _building("resets"):
         resets = Resets(**cfg["resets"])
 
     tensor = _build_tensor(cfg["tensor"], cfg["sweep"])
 
     run = cfg["run"]
-    with _building(_locator("run"), "run"):
+    if run["kernel"] not in KERNELS:
+        raise ConfigError("run.kernel", f"run.kernel = {run['kernel']!r}: allowed {tuple(KERNELS)}")
+    with _building("run"):
         spec = RunSpec(
             runs=run["runs"], seed=run["seed"], first_run=run["first_run"],
             chunk_steps=run["chunk_steps"], snapshot_epochs=tuple(run["snapshot_epochs"]),
@@ -517,7 +563,8 @@ def resolve(cfg: Mapping) -> Resolved:
         spec.validate_for(galaxy)
     run["snapshot_epochs"] = list(spec.snapshot_epochs)
     if not (0.0 <= run["memory_limit_gb"] < math.inf):
-        raise ConfigError(f"run.memory_limit_gb = {run['memory_limit_gb']}: must be finite and >= 0")
+        raise ConfigError("run.memory_limit_gb",
+                          f"run.memory_limit_gb = {run['memory_limit_gb']}: must be finite and >= 0")
     memory = None if run["memory_limit_gb"] == 0 else max(1, int(run["memory_limit_gb"] * 2**30))
 
     out = cfg["output"]
@@ -525,35 +572,37 @@ def resolve(cfg: Mapping) -> Resolved:
     if out["checkpoint"]:
         _check_target("output.checkpoint", out["checkpoint"])
         if Path(out["checkpoint"]).resolve() == Path(out["path"]).resolve():
-            raise ConfigError(f"output.checkpoint = {out['checkpoint']!r}: must differ from output.path")
+            raise ConfigError("output.checkpoint",
+                              f"output.checkpoint = {out['checkpoint']!r}: must differ from output.path")
     output = {"path": out["path"], "checkpoint": out["checkpoint"] or None, "progress": out["progress"]}
     return Resolved(galaxy, tensor, resets, spec, output, cfg, memory)
 
 
 def _build_tensor(t: dict, sweep: dict) -> TransitionTensor:
     """The tensor of ``[tensor]``, or the stacked points of ``[sweep]`` (docs/model.md §2)."""
-    with _building(_locator("tensor", _element_path), "tensor"):
+    with _building("tensor"):
         base = TransitionTensor.from_dict(t)
     elements, taus = sweep["elements"], sweep["tau"]
     if not elements and not taus:
         return base
     if not (elements and taus):
-        raise ConfigError("sweep.elements and sweep.tau: give both lists (or neither)")
+        raise ConfigError("sweep.elements", "sweep.elements and sweep.tau: give both lists (or neither)",
+                          ("sweep.elements", "sweep.tau"))
     for name in elements:
         if name not in t["timescales"]:
             raise ConfigError(
-                f"sweep.elements: {name!r} is not in [tensor.timescales] "
+                "sweep.elements", f"sweep.elements: {name!r} is not in [tensor.timescales] "
                 f"({', '.join(t['timescales'])})"
             )
     if len(set(elements)) != len(elements):
-        raise ConfigError(f"sweep.elements = {elements}: an element is listed twice")
+        raise ConfigError("sweep.elements", f"sweep.elements = {elements}: an element is listed twice")
     bad = [v for v in taus if not v > 0]
     if bad:
-        raise ConfigError(f"sweep.tau: {bad[0]} {t['unit']}, every value must be > 0")
+        raise ConfigError("sweep.tau", f"sweep.tau: {bad[0]} {t['unit']}, every value must be > 0")
     points = []
     for tau in taus:
         scales = {**t["timescales"], **{n: [tau, t["timescales"][n][1]] for n in elements}}
-        with _building(lambda word: None, f"sweep.tau = {tau:g}"):
+        with _building("sweep.tau", lead=f"sweep.tau = {tau:g}"):
             points.append(TransitionTensor.from_dict({**t, "timescales": scales}))
     return stack(points)
 
@@ -562,14 +611,14 @@ def _check_target(key: str, path: str) -> None:
     """Fail before running, not after, on a results or checkpoint path that cannot be written."""
     p = Path(path)
     if not path:
-        raise ConfigError(f"{key}: must not be empty")
+        raise ConfigError(key, "must not be empty")
     if p.is_dir():
-        raise ConfigError(f"{key} = {path!r}: is a directory")
+        raise ConfigError(key, f"{key} = {path!r}: is a directory")
     parent = p.parent
     if not parent.is_dir():
-        raise ConfigError(f"{key} = {path!r}: directory {str(parent)!r} does not exist")
+        raise ConfigError(key, f"{key} = {path!r}: directory {str(parent)!r} does not exist")
     if not os.access(parent, os.W_OK):
-        raise ConfigError(f"{key} = {path!r}: directory {str(parent)!r} is not writable")
+        raise ConfigError(key, f"{key} = {path!r}: directory {str(parent)!r} is not writable")
 
 
 # ----------------------------------------------------------------------------- TOML output

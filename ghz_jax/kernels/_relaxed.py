@@ -42,8 +42,9 @@ adds ``3`` (Gumbel uniforms) and ``4`` (counterfactual entry draws).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -51,19 +52,29 @@ import numpy as np
 from ..model import (
     INERT,
     N_STATES,
+    STEP_COUNTERFACTUAL,
+    STEP_GUMBEL,
+    STEP_HITS,
+    STEP_UNIFORM,
     Galaxy,
     Layout,
     Resets,
+    TensorStructure,
     TransitionTensor,
     categorical_from_rows,
+    census,
     entry_hazards,
+    layout,
     make_hit_fn,
     perceive_onehot,
     reset_rows,
     sample_exact,
     slot_hazards,
+    step_key,
+    stream,
 )
-from ._exact import CellState, Model, make_model, unit_hazards
+from ._base import Kernel, Model
+from ._exact import CellState, ExactKernel, init_cells, settle, unit_hazards
 
 #: Default Gumbel-softmax temperature; see experiments/inference_results.md for the bias and
 #: cosine similarity of the gradient against the exact one at several temperatures.
@@ -147,126 +158,117 @@ def branch_targets(lay: Layout) -> np.ndarray:
     return np.concatenate([stay, lay.target], 1)
 
 
-def make_relaxed_model(
-    galaxy: Galaxy,
-    resets: Resets,
-    tensor: TransitionTensor,
-    *,
-    mode: str = "st",
-    temperature: float = DEFAULT_TEMPERATURE,
-) -> Model:
-    """Factory for the relaxed step; the same contract and keys as
-    :func:`ghz_jax.step.make_model`.
+class _Draws(NamedTuple):
+    """The random numbers and fixed inputs of one relaxed step (all ``(…, n, n)``)."""
 
-    ``step_fn(state, t, run_key, tensor, temperature=temperature) → state`` (the temperature
-    may be traced); ``census_fn(state) → (4,)`` float32 ``Σ x`` (differentiable ``M_σ``).
-    ``tensor`` fixes the static layout and spread; the one passed to ``init_fn``/``step_fn``
-    may be traced, batched and differentiated."""
-    if mode not in MODES:
-        raise ValueError(f"mode={mode!r}: allowed {MODES}")
-    exact = make_model(galaxy, resets, tensor)
-    lay = exact.layout
-    shape = galaxy.geometry.shape
-    hit_fn = make_hit_fn(resets, galaxy)
-    spread = tensor.spread
-    S = lay.n_slots
+    u: jax.Array  # the exact step's uniform
+    v: jax.Array  # (S + 2, n, n) Gumbel uniforms
+    hit: jax.Array  # bool, a reset hit this step
+    habitable: jax.Array  # bool, past the onset
+    u_cf: jax.Array | None  # (S, n, n) counterfactual entry draws (spread "entry")
+
+
+def _branch(i: int, cell: CellState, counts, draws: _Draws, tensor, lay: Layout, mode: str,
+            temperature, dtype):
+    """The step a cell *in state i* would take with this step's draws: ``(4, n, n)`` weights
+    of the target states and the hard target."""
+    shape = cell.lattice.shape
     targets = branch_targets(lay)
-    # leads_to[i][j]: the categories of state i whose target is state j (static).
-    leads_to = [[np.flatnonzero(targets[i] == j) for j in range(N_STATES)] for i in range(N_STATES)]
+    lattice_i = jnp.full(shape, i, jnp.uint8)
+    if tensor.spread == "entry":
+        hz = jnp.where(cell.lattice == i, cell.hz, entry_hazards(tensor, lay, lattice_i, draws.u_cf))
+    else:
+        hz = unit_hazards(cell._replace(lattice=lattice_i), tensor.spread)
+    h = slot_hazards(lattice_i, hz, counts, lay, draws.habitable)
+    # A hit applies P[i, :, 5] and nothing else (§3 step 1), with the step's u.
+    r = categorical_from_rows(draws.u, reset_rows(tensor), i)
+    if mode == "st":
+        moved, slot = sample_exact(draws.u, jax.lax.stop_gradient(h))
+        hard = jnp.where(draws.hit, r, jnp.asarray(targets[i])[jnp.where(moved, 1 + slot, 0)])
+        return jax.nn.one_hot(hard, N_STATES, axis=0, dtype=dtype), hard
+    k, y = sample_categories(h, draws.u, draws.v, temperature, "soft")
+    w = jnp.stack([
+        jnp.where(draws.hit, (r == j).astype(dtype), y[targets[i] == j].sum(0))
+        for j in range(N_STATES)
+    ])
+    return w, jnp.where(draws.hit, r, jnp.asarray(targets[i])[k])
 
-    def init_fn(run_key, tensor: TransitionTensor) -> RelaxedState:
-        cell = exact.init_fn(run_key, tensor)
-        x = jax.nn.one_hot(cell.lattice, N_STATES, axis=0, dtype=jnp.float32)  # INERT → 0
-        return RelaxedState(cell, x)
 
-    def step_fn(state: RelaxedState, t, run_key, tensor: TransitionTensor,
-                temperature=temperature) -> RelaxedState:
-        key = jax.random.fold_in(jax.random.fold_in(run_key, 1), t)
-        cell, x = state
-        counts = perceive_onehot(x, lay.counted)
-        habitable = t >= cell.t_hab
-        u = jax.random.uniform(jax.random.fold_in(key, 1), shape)
-        v = jax.random.uniform(jax.random.fold_in(key, 3), (S + 2,) + shape, minval=1e-12)
-        hit = hit_fn(jax.random.fold_in(key, 0), t)
-        rows = reset_rows(tensor)
-        if spread == "entry":
-            u_cf = jax.random.uniform(jax.random.fold_in(key, 4), (S,) + shape)
+def _straight_through(cell: CellState, counts, draws: _Draws, tensor, lay: Layout, temperature):
+    """``(4, n, n)`` zero in value, carrying the occupied state's relaxed-sample gradient (the
+    other branches enter with ``x_i = 0``, so it is added once)."""
+    targets = branch_targets(lay)
+    h = slot_hazards(cell.lattice, unit_hazards(cell, tensor.spread), counts, lay, draws.habitable)
+    _, y = sample_categories(h, draws.u, draws.v, temperature, "st")
+    dy = jnp.where(draws.hit, 0.0, y - jax.lax.stop_gradient(y))
+    to = jnp.moveaxis(jnp.asarray(targets)[cell.lattice.astype(jnp.int32)], -1, 0)
+    return sum(dy[c] * jax.nn.one_hot(to[c], N_STATES, axis=0) for c in range(lay.n_slots + 1))
 
-        def branch(i: int):
-            """The step a cell in state ``i`` would take: ``(4, n, n)`` weights, hard state."""
-            lattice_i = jnp.full(shape, i, jnp.uint8)
-            if spread == "entry":
-                hz = jnp.where(cell.lattice == i, cell.hz, entry_hazards(tensor, lay, lattice_i, u_cf))
-            else:
-                hz = unit_hazards(cell._replace(lattice=lattice_i), spread)
-            h = slot_hazards(lattice_i, hz, counts, lay, habitable)
-            # A hit applies P[i, :, 5] and nothing else (§3 step 1), with the step's u.
-            r = categorical_from_rows(u, rows, i)
+
+class RelaxedKernel(Kernel):
+    """The differentiable relaxed sampler (module docstring; docs/model.md §10): ``mode``
+    ``"st"`` (straight-through, the forward lattice bit-identical to :class:`ExactKernel`'s
+    with the same keys) or ``"soft"``; ``temperature`` of the Gumbel-softmax, a pytree leaf
+    so that it may be traced. Its ``census_fn`` is the differentiable ``Σ x`` (float32)."""
+
+    mode: str = eqx.field(static=True, default="st")
+    temperature: float | jax.Array = DEFAULT_TEMPERATURE
+
+    name: ClassVar[str] = "relaxed"
+    state_type: ClassVar[type] = RelaxedState
+
+    def __check_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"mode={self.mode!r}: allowed {MODES}")
+
+    def model(self, galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
+        lay = layout(structure)
+        shape = galaxy.geometry.shape
+        hit_fn = make_hit_fn(resets, galaxy)
+        S = lay.n_slots
+        mode, temperature = self.mode, self.temperature
+
+        def init_fn(run_key, tensor: TransitionTensor) -> RelaxedState:
+            cell = init_cells(galaxy, lay, run_key, tensor)
+            x = jax.nn.one_hot(cell.lattice, N_STATES, axis=0, dtype=jnp.float32)  # INERT → 0
+            return RelaxedState(cell, x)
+
+        def step_fn(state: RelaxedState, t, run_key, tensor: TransitionTensor) -> RelaxedState:
+            key = step_key(run_key, t)
+            cell, x = state
+            counts = perceive_onehot(x, lay.counted)
+            u_cf = None
+            if tensor.spread == "entry":
+                u_cf = jax.random.uniform(stream(key, STEP_COUNTERFACTUAL), (S,) + shape)
+            draws = _Draws(
+                u=jax.random.uniform(stream(key, STEP_UNIFORM), shape),
+                v=jax.random.uniform(stream(key, STEP_GUMBEL), (S + 2,) + shape, minval=1e-12),
+                hit=hit_fn(stream(key, STEP_HITS), t), habitable=t >= cell.t_hab, u_cf=u_cf)
+            weights, hard = zip(*(_branch(i, cell, counts, draws, tensor, lay, mode, temperature,
+                                          x.dtype) for i in range(N_STATES)))
+            x_new = sum(x[i] * weights[i] for i in range(N_STATES))
             if mode == "st":
-                moved, slot = sample_exact(u, jax.lax.stop_gradient(h))
-                hard_i = jnp.where(hit, r, jnp.asarray(targets[i])[jnp.where(moved, 1 + slot, 0)])
-                return jax.nn.one_hot(hard_i, N_STATES, axis=0, dtype=x.dtype), hard_i
-            k, y = sample_categories(h, u, v, temperature, "soft")
-            w = jnp.stack([
-                jnp.where(hit, (r == j).astype(x.dtype), y[leads_to[i][j]].sum(0))
-                for j in range(N_STATES)
-            ])
-            return w, jnp.where(hit, r, jnp.asarray(targets[i])[k])
+                x_new = x_new + _straight_through(cell, counts, draws, tensor, lay, temperature)
+            hard = jnp.stack(hard + (jnp.full(shape, INERT, jnp.int32),))
+            new = jnp.take_along_axis(hard, cell.lattice[None].astype(jnp.int32), 0)[0]
+            return RelaxedState(settle(cell, new.astype(jnp.uint8), t, key, tensor, lay), x_new)
 
-        weights, hard = zip(*(branch(i) for i in range(N_STATES)))
-        x_new = sum(x[i] * weights[i] for i in range(N_STATES))
-        if mode == "st":
-            # Only the occupied state's relaxed sample reaches the gradient (the other branches
-            # enter with x_i = 0): add it once, zero in value.
-            h = slot_hazards(cell.lattice, unit_hazards(cell, spread), counts, lay, habitable)
-            _, y = sample_categories(h, u, v, temperature, "st")
-            dy = jnp.where(hit, 0.0, y - jax.lax.stop_gradient(y))
-            to = jnp.moveaxis(jnp.asarray(targets)[cell.lattice.astype(jnp.int32)], -1, 0)
-            x_new = x_new + sum(dy[c] * jax.nn.one_hot(to[c], N_STATES, axis=0) for c in range(S + 1))
-        hard = jnp.stack(hard + (jnp.full(shape, INERT, jnp.int32),))
-        new = jnp.take_along_axis(hard, cell.lattice[None].astype(jnp.int32), 0)[0].astype(jnp.uint8)
-        changed = new != cell.lattice
-        entered = jnp.where(changed, t + 1, cell.entered)
-        hz = cell.hz
-        if spread == "entry":
-            u_s = jax.random.uniform(jax.random.fold_in(key, 2), (S,) + shape)
-            hz = jnp.where(changed[None], entry_hazards(tensor, lay, new, u_s), hz)
-        return RelaxedState(CellState(new, hz, entered, cell.t_hab), x_new)
+        return Model(init_fn, step_fn, jax.vmap(step_fn, (0, None, 0, 0)),
+                     census_fn=lambda state: state.x.sum((1, 2)),
+                     counts_fn=lambda state: census(state.cell.lattice),
+                     cells_fn=lambda state: state.cell, layout=lay)
 
-    return Model(init_fn=init_fn, step_fn=step_fn, census_fn=lambda state: state.x.sum((1, 2)),
-                 layout=lay, batch_step_fn=jax.vmap(step_fn, (0, None, 0, 0)))
+    def result_key(self) -> str:
+        return f"{self.name}-{self.mode}"  # the hard lattice does not depend on the temperature
+
+    def bytes_per_cell(self, n_slots: int, spread: str) -> tuple[int, int]:
+        # The reference state plus x (4 float32); a dense step that evaluates all four
+        # branches: about 4 times the reference step's temporaries and their Gumbels.
+        state, temp = ExactKernel().bytes_per_cell(n_slots, spread)
+        return state + 16, 4 * temp + 4 * (n_slots + 2)
 
 
-# ----------------------------------------------------------------------------- histories
-def rollout(model: Model, tensor: TransitionTensor, run_key, n_steps: int, *, state=None,
-            t0: int = 0, chunk: int | None = None, **step_kwargs):
-    """One history of ``n_steps`` steps from ``state`` (default ``model.init_fn``) at step
-    ``t0``. Returns ``(final state, census (n_steps + 1, 4) float32)``, row ``t`` the census
-    after ``t`` steps.
-
-    ``chunk``: if given, the steps run as a scan over chunks of ``chunk`` steps, each under
-    ``jax.checkpoint``, so reverse-mode memory holds one state per chunk plus one chunk's
-    residuals (choose ``chunk ≈ √n_steps``); forward mode needs no checkpointing.
-    ``step_kwargs`` go to ``model.step_fn`` (e.g. ``temperature``)."""
-    if state is None:
-        state = model.init_fn(run_key, tensor)
-
-    def body(s, t):
-        s = model.step_fn(s, t, run_key, tensor, **step_kwargs)
-        return s, model.census_fn(s).astype(jnp.float32)
-
-    def run(s, t_start, length):
-        return jax.lax.scan(body, s, t_start + jnp.arange(length))
-
-    first = model.census_fn(state).astype(jnp.float32)[None]
-    if chunk is None or chunk >= n_steps:
-        state, cen = run(state, t0, n_steps)
-        return state, jnp.concatenate([first, cen])
-    n_chunks, rest = divmod(n_steps, chunk)
-    chunk_fn = jax.checkpoint(lambda s, t_start: run(s, t_start, chunk))
-    state, cen = jax.lax.scan(chunk_fn, state, t0 + chunk * jnp.arange(n_chunks))
-    parts = [first, cen.reshape(-1, N_STATES)]
-    if rest:
-        state, tail = run(state, t0 + n_chunks * chunk, rest)
-        parts.append(tail)
-    return state, jnp.concatenate(parts)
+def make_relaxed_model(galaxy: Galaxy, resets: Resets, structure: TensorStructure, *,
+                       mode: str = "st", temperature: float = DEFAULT_TEMPERATURE) -> Model:
+    """:class:`RelaxedKernel`'s run functions for a setting."""
+    return RelaxedKernel(mode, temperature).model(galaxy, resets, structure)

@@ -2,6 +2,7 @@
 (geometry, habitability, planet formation), reset events, and the rule of one step written
 once, for every sampler in :mod:`ghz_jax.kernels`. Imports nothing else of ``ghz_jax``."""
 
+from ._errors import ParameterError, Problem
 from ._galaxy import (
     INERT,
     ONSET_MODES,
@@ -20,7 +21,12 @@ from ._rule import (
     Layout,
     categorical_from_rows,
     census,
+    below,
     entry_hazards,
+    initial_lattice,
+    pick_slot,
+    slot_elements,
+    sojourn_hazards,
     layout,
     perceive,
     perceive_onehot,
@@ -39,6 +45,7 @@ from ._tensor import (
     RESET_KIND,
     RESET_PRESETS,
     SPREAD_MODES,
+    TensorStructure,
     TransitionTensor,
     draw_tau,
     element_name,
@@ -48,5 +55,19 @@ from ._tensor import (
     probability_from_tau,
     stack,
     tau_from_probability,
+)
+from ._keys import (
+    INIT_ENTRY,
+    INIT_ONSET,
+    INIT_RUN_SPREAD,
+    STEP_COUNTERFACTUAL,
+    STEP_ENTRY,
+    STEP_GUMBEL,
+    STEP_HITS,
+    STEP_UNIFORM,
+    init_key,
+    run_keys,
+    step_key,
+    stream,
 )
 from ._time import DT_MYR, T_OFFSET_GYR, UNITS, disk_age_gyr

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._galaxy import INERT
+from ._galaxy import INERT, Geometry
 from ._tensor import N_STATES, TransitionTensor, draw_tau, hazard_from_tau, parse_element
 
 #: Rows of the slot tables: states 0..3 and the inert value.
@@ -115,26 +115,37 @@ def slot_hazards(lattice, hz, counts, lay: Layout, habitable) -> jax.Array:
     return jnp.where((mult > 0) & habitable, hz * mult, 0.0)
 
 
+def pick_slot(cum, w, axis: int):
+    """Inverse CDF: the index of the interval of ``cum`` (cumulative weights along ``axis``)
+    that holds ``w``, i.e. ``Σ cum[:-1] <= w``; the last interval absorbs the rest. ``w`` has
+    the shape of ``cum`` without ``axis``. Every sampler picks slots and reset outcomes with
+    this one function."""
+    head = jax.lax.slice_in_dim(cum, 0, cum.shape[axis] - 1, axis=axis)
+    return jnp.sum(head <= jnp.expand_dims(w, axis), axis=axis)
+
+
+def below(w, total):
+    """``w`` clamped below ``total`` (the largest float under it), so that rounding never picks
+    a trailing slot of zero weight."""
+    return jnp.minimum(w, jnp.nextafter(total, 0.0))
+
+
 def sample_exact(u, h):
     """Competing hazards with one uniform per cell (docs/model.md §3 step 3).
 
     The cell leaves with probability ``1 − e^{−H}``, ``H = Σ h``, to slot ``s`` with
     probability ``h_s / H``: ``u < 1 − e^{−H}`` decides, and ``u`` rescaled to ``[0, H)``
-    picks the slot. Returns ``(moved, slot)``, both ``(n, n)``."""
+    picks the slot. ``h``: ``(S, n, n)``. Returns ``(moved, slot)``, both ``(n, n)``."""
     cum = jnp.cumsum(h, axis=0)
     H = cum[-1]
     q = -jnp.expm1(-H)
     moved = u < q
-    # Clamp below H so rounding never lands on a trailing zero-hazard slot.
-    w = jnp.minimum(u / jnp.where(q > 0, q, 1.0) * H, jnp.nextafter(H, 0.0))
-    slot = jnp.sum(cum[:-1] <= w, axis=0)
-    return moved, slot
+    return moved, pick_slot(cum, below(u / jnp.where(q > 0, q, 1.0) * H, H), axis=0)
 
 
 def categorical_from_rows(u, rows, index):
     """Draw ``j ~ rows[index]`` with uniforms ``u`` (inverse CDF, last column absorbs rounding)."""
-    cum = jnp.cumsum(rows, axis=-1)[index]  # (n, n, m)
-    return jnp.sum(cum[..., :-1] <= u[..., None], axis=-1)
+    return pick_slot(jnp.cumsum(rows, axis=-1)[index], u, axis=-1)
 
 
 def reset_rows(tensor: TransitionTensor) -> jax.Array:
@@ -144,25 +155,42 @@ def reset_rows(tensor: TransitionTensor) -> jax.Array:
 
 
 # ----------------------------------------------------------------------------- spreads
+def sojourn_hazards(tensor: TransitionTensor, elem, u_cell=None, u_run=None) -> jax.Array:
+    """Per-unit hazards of the elements ``elem`` (indices into ``tensor.elements``, −1: none →
+    0) for a sojourn that starts now, by the tensor's spread (docs/model.md §2): τ drawn
+    uniformly on ``[τ − δτ, τ + δτ]`` from ``u_cell`` (shape of ``elem``, spread ``"entry"``)
+    or from the run's ``u_run`` (``(n_elements,)``, spread ``"run"``), or the mean τ
+    (``"none"``). The one statement of the per-entry draw, used by every sampler."""
+    e = jnp.maximum(elem, 0)
+    tau = tensor.tau_myr[e]
+    if tensor.spread == "entry":
+        tau = draw_tau(tau, tensor.dtau_myr[e], u_cell)
+    elif tensor.spread == "run":
+        tau = draw_tau(tau, tensor.dtau_myr[e], u_run[e])
+    return jnp.where(elem >= 0, hazard_from_tau(tau, tensor.conversion), 0.0)
+
+
+def slot_elements(lay: Layout, lattice) -> jax.Array:
+    """``(S, n, n)`` element index of each cell's slots in its current state (−1: none)."""
+    return jnp.moveaxis(jnp.asarray(lay.element)[lattice.astype(jnp.int32)], -1, 0)
+
+
 def entry_hazards(tensor: TransitionTensor, lay: Layout, lattice, u) -> jax.Array:
     """``(S, n, n)`` per-unit hazards freshly drawn for cells entering their current state
-    (spread ``"entry"``, docs/model.md §2), from uniforms ``u`` of shape ``(S, n, n)``."""
-    elem = jnp.moveaxis(jnp.asarray(lay.element)[lattice.astype(jnp.int32)], -1, 0)
-    safe = jnp.maximum(elem, 0)
-    tau = draw_tau(tensor.tau_myr[safe], tensor.dtau_myr[safe], u)
-    return jnp.where(elem >= 0, hazard_from_tau(tau, tensor.conversion), 0.0)
+    (spread ``"entry"``), from uniforms ``u`` of shape ``(S, n, n)``."""
+    return sojourn_hazards(tensor, slot_elements(lay, lattice), u_cell=u)
 
 
 def table_hazards(tensor: TransitionTensor, lay: Layout, u_elements) -> jax.Array:
     """``(5, S)`` per-unit hazard of each state's slots, one value per run (spread ``"run"``,
     from ``u_elements`` of shape ``(n_elements,)``) or the means (``"none"``)."""
-    if tensor.spread == "run":
-        tau = draw_tau(tensor.tau_myr, tensor.dtau_myr, u_elements)
-    else:
-        tau = tensor.tau_myr
-    h = hazard_from_tau(tau, tensor.conversion)
-    elem = jnp.asarray(lay.element)
-    return jnp.where(elem >= 0, h[jnp.maximum(elem, 0)], 0.0)
+    return sojourn_hazards(tensor, jnp.asarray(lay.element), u_run=u_elements)
+
+
+def initial_lattice(geometry: Geometry) -> jax.Array:
+    """``(n, n)`` uint8 lattice at t = 0: σ = 0 on every active cell, ``INERT`` elsewhere
+    (docs/model.md §1)."""
+    return jnp.where(jnp.asarray(geometry.active), 0, INERT).astype(jnp.uint8)
 
 
 def census(lattice) -> jax.Array:

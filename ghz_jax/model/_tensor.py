@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import re
 from collections.abc import Iterable, Mapping
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._errors import ParameterError, Problem
 from ._time import DT_MYR, UNITS
 
 N_STATES = 4
@@ -87,6 +89,15 @@ def tau_from_probability(p, conversion: str = "exp"):
         return DT_MYR / p
 
 
+class TensorStructure(NamedTuple):
+    """The static part of a tensor, all that a kernel's compiled program depends on: the
+    element names in use, the spread and the conversion (docs/model.md §2)."""
+
+    elements: tuple[str, ...]
+    spread: str = "entry"
+    conversion: str = "exp"
+
+
 class TransitionTensor(eqx.Module):
     """Immutable ``P[i, j, k]`` (4 × 4 × 6) of docs/model.md §2, held as timescales.
 
@@ -114,15 +125,21 @@ class TransitionTensor(eqx.Module):
 
     def __check_init__(self):
         # Only structural checks here: values may be tracers under jit/vmap.
-        if self.spread not in SPREAD_MODES:
-            raise ValueError(f"spread={self.spread!r}: allowed {SPREAD_MODES}")
-        if self.conversion not in CONVERSIONS:
-            raise ValueError(f"conversion={self.conversion!r}: allowed {CONVERSIONS}")
+        problems = [
+            Problem(name, f"allowed {modes}", value, str(modes))
+            for name, value, modes in (("spread", self.spread, SPREAD_MODES),
+                                       ("conversion", self.conversion, CONVERSIONS))
+            if value not in modes
+        ]
         n = len(self.elements)
         for field, want in (("tau_myr", (n,)), ("dtau_myr", (n,)), ("reset", (4, 4))):
             shape = tuple(jnp.shape(getattr(self, field)))
             if shape[-len(want):] != want:
-                raise ValueError(f"{field}: shape {shape}, expected (..., {want})")
+                expected = "(..., " + ", ".join(map(str, want)) + ")"
+                problems.append(Problem(field, f"shape {shape}, expected {expected}", shape,
+                                        expected, show_value=False))
+        if problems:
+            raise ParameterError("TransitionTensor", problems)
 
     # ----------------------------------------------------------------- constructors
     @classmethod
@@ -137,46 +154,61 @@ class TransitionTensor(eqx.Module):
     ) -> TransitionTensor:
         """Tensor from ``{"P_ijk": τ or (τ, δτ)}`` for k = 0..4, in ``unit`` ("yr", "Myr",
         "Gyr"; required, never guessed). ``resets``: a preset name (``"sterilize"``,
-        ``"simple_life_survives"``) or ``{"P_ij5": probability}``."""
+        ``"simple_life_survives"``) or ``{"P_ij5": probability}``.
+
+        Raises :class:`ParameterError` (kind ``"TransitionTensor"``) naming every bad element
+        (param ``"P_ijk"``) and option (``"unit"``, ``"resets"``, ``"spread"``,
+        ``"conversion"``) at once."""
+        problems: list[Problem] = []
         if unit not in UNITS:
-            raise ValueError(f"unit={unit!r}: allowed {tuple(UNITS)}")
-        scale = UNITS[unit]
-        errors: list[str] = []
+            problems.append(Problem("unit", f"allowed {tuple(UNITS)}", unit, str(tuple(UNITS))))
+        scale = UNITS.get(unit, 1.0)
         names, taus, dtaus = [], [], []
         for name, value in timescales.items():
             try:
                 i, j, k = parse_element(name)
-            except ValueError as e:
-                errors.append(str(e))
+            except ValueError:
+                problems.append(_malformed(name))
                 continue
             if k == RESET_KIND:
-                errors.append(f"{name}: k = 5 elements are reset probabilities, pass them in resets")
+                problems.append(Problem(name, "k = 5 elements are reset probabilities, pass them "
+                                        "in resets", value, "k in 0..4", show_value=False))
                 continue
             if i == j:
-                errors.append(f"{name}: diagonal elements are not inputs ('stay' is what is left)")
+                problems.append(_diagonal(name, value))
                 continue
-            tau, dtau = (value, 0.0) if np.isscalar(value) else tuple(value)
-            tau, dtau = float(tau), float(dtau)
+            try:
+                tau, dtau = (value, 0.0) if np.isscalar(value) else tuple(value)
+                tau, dtau = float(tau), float(dtau)
+            except (TypeError, ValueError):
+                problems.append(Problem(name, f"expected tau or (tau, dtau), numbers in {unit}",
+                                        value, "tau or (tau, dtau)"))
+                continue
             if not (tau > 0):  # also catches NaN
-                errors.append(f"{name}: tau = {tau} {unit}, must be > 0 (inf switches it off)")
+                problems.append(Problem(name, f"tau = {tau} {unit}, must be > 0 (inf switches it "
+                                        "off)", tau, "tau > 0", show_value=False))
             if not (0 <= dtau < np.inf):
-                errors.append(f"{name}: dtau = {dtau} {unit}, must be finite and >= 0")
+                problems.append(Problem(name, f"dtau = {dtau} {unit}, must be finite and >= 0",
+                                        dtau, "dtau finite, >= 0", show_value=False))
             names.append(name)
             taus.append(tau * scale)
             dtaus.append(dtau * scale)
-        reset = _reset_matrix(resets, errors)
+        reset = _reset_matrix(resets, problems)
         if len(set(names)) != len(names):
-            errors.append("an element is given twice")
-        if spread not in SPREAD_MODES:
-            errors.append(f"spread={spread!r}: allowed {SPREAD_MODES}")
-        if conversion not in CONVERSIONS:
-            errors.append(f"conversion={conversion!r}: allowed {CONVERSIONS}")
-        if conversion == "linear":
+            problems.append(Problem("timescales", "an element is given twice", names,
+                                    "each element once", show_value=False))
+        for option, value, modes in (("spread", spread, SPREAD_MODES),
+                                     ("conversion", conversion, CONVERSIONS)):
+            if value not in modes:
+                problems.append(Problem(option, f"allowed {modes}", value, str(modes)))
+        if conversion == "linear" and unit in UNITS:
             for name, tau in zip(names, taus):
                 if tau < DT_MYR:
-                    errors.append(f"{name}: tau = {tau} Myr < dt = {DT_MYR} Myr, p = dt/tau > 1")
-        if errors:
-            raise ValueError("invalid transition tensor:\n  " + "\n  ".join(errors))
+                    problems.append(Problem(
+                        name, f"tau = {tau} Myr < dt = {DT_MYR} Myr, p = dt/tau > 1", tau,
+                        f"tau >= dt = {DT_MYR} Myr with conversion 'linear'", show_value=False))
+        if problems:
+            raise ParameterError("TransitionTensor", problems)
         order = sorted(range(len(names)), key=lambda a: parse_element(names[a]))
         return cls(
             elements=tuple(names[a] for a in order),
@@ -197,16 +229,17 @@ class TransitionTensor(eqx.Module):
         response. Diagonal entries must be 0 (they are not inputs)."""
         P = np.asarray(P, dtype=np.float64)
         if P.shape != (N_STATES, N_STATES, N_KINDS):
-            raise ValueError(f"P: shape {P.shape}, expected (4, 4, 6)")
-        errors = []
+            raise ParameterError("TransitionTensor", Problem(
+                "P", f"shape {P.shape}, expected (4, 4, 6)", P.shape, "(4, 4, 6)", show_value=False))
+        problems = []
         for i, j, k in np.ndindex(P.shape):
-            p, name = P[i, j, k], element_name(i, j, k)
+            p, name = float(P[i, j, k]), element_name(i, j, k)
             if not (0.0 <= p <= 1.0):
-                errors.append(f"{name}: p = {p}, must lie in [0, 1]")
+                problems.append(_out_of_unit(name, p))
             elif i == j and p != 0:
-                errors.append(f"{name}: diagonal elements are not inputs ('stay' is what is left)")
-        if errors:
-            raise ValueError("invalid transition tensor:\n  " + "\n  ".join(errors))
+                problems.append(_diagonal(name, p))
+        if problems:
+            raise ParameterError("TransitionTensor", problems)
         scales = {}
         for i, j, k in zip(*np.nonzero(P[:, :, :RESET_KIND])):
             tau = float(tau_from_probability(P[i, j, k], conversion))
@@ -218,6 +251,11 @@ class TransitionTensor(eqx.Module):
         )
 
     # ----------------------------------------------------------------- access
+    @property
+    def structure(self) -> TensorStructure:
+        """The static structure (elements, spread, conversion) that fixes compiled programs."""
+        return TensorStructure(self.elements, self.spread, self.conversion)
+
     def index(self, name: str) -> int:
         """Position of a k = 0..4 element in ``elements``; ``KeyError`` if not in use."""
         parse_element(name)
@@ -304,11 +342,16 @@ class TransitionTensor(eqx.Module):
     def from_dict(cls, d: Mapping) -> TransitionTensor:
         """Inverse of :meth:`to_dict`; keys ``unit, spread, conversion, timescales, resets``."""
         allowed = {"unit", "spread", "conversion", "timescales", "resets"}
-        unknown = set(d) - allowed
-        if unknown:
-            raise ValueError(f"tensor: unknown keys {sorted(unknown)}; allowed {sorted(allowed)}")
+        problems = [
+            Problem(key, f"unknown key; allowed {sorted(allowed)}", d[key], str(sorted(allowed)),
+                    show_value=False)
+            for key in sorted(set(d) - allowed, key=str)
+        ]
         if "unit" not in d:
-            raise ValueError("tensor.unit: required ('yr', 'Myr' or 'Gyr'), never guessed")
+            problems.append(Problem("unit", "required ('yr', 'Myr' or 'Gyr'), never guessed", None,
+                                    str(tuple(UNITS)), show_value=False))
+        if problems:
+            raise ParameterError("TransitionTensor", problems)
         return cls.from_timescales(
             d.get("timescales", {}),
             unit=d["unit"],
@@ -324,31 +367,57 @@ def draw_tau(tau_myr, dtau_myr, u):
     return jnp.maximum(tau_myr + dtau_myr * (2.0 * u - 1.0), DT_MYR)
 
 
-def _reset_matrix(resets, errors: list[str]) -> np.ndarray:
+def _malformed(name) -> Problem:
+    return Problem(str(name), "not an element name: expected 'P_ijk' with i, j in 0..3 and k in "
+                   "0..5 (docs/model.md §2)", name, "P_ijk, i, j in 0..3, k in 0..5",
+                   show_value=False)
+
+
+def _diagonal(name: str, value) -> Problem:
+    return Problem(name, "diagonal elements are not inputs ('stay' is what is left)", value,
+                   "i != j", show_value=False)
+
+
+def _out_of_unit(name: str, p: float) -> Problem:
+    return Problem(name, f"p = {p}, must lie in [0, 1]", p, "[0, 1]", show_value=False)
+
+
+def _reset_matrix(resets, problems: list[Problem]) -> np.ndarray:
+    """The ``(4, 4)`` matrix ``P[i, j, 5]`` of a preset name or ``{"P_ij5": p}``; appends a
+    :class:`Problem` to ``problems`` for each bad entry (those entries stay 0)."""
     if isinstance(resets, str):
         if resets not in RESET_PRESETS:
-            errors.append(f"resets={resets!r}: allowed presets {tuple(RESET_PRESETS)} or a mapping")
+            problems.append(Problem(
+                "resets", f"allowed presets {tuple(RESET_PRESETS)} or a mapping of P_ij5 "
+                "probabilities", resets, f"{tuple(RESET_PRESETS)} or {{'P_ij5': p}}"))
             return np.zeros((4, 4))
         resets = RESET_PRESETS[resets]
     m = np.zeros((N_STATES, N_STATES))
     for name, p in resets.items():
         try:
             i, j, k = parse_element(name)
-        except ValueError as e:
-            errors.append(str(e))
+        except ValueError:
+            problems.append(_malformed(name))
             continue
-        p = float(p)
+        try:
+            p = float(p)
+        except (TypeError, ValueError):
+            problems.append(Problem(name, "expected a probability (a number in [0, 1])", p, "[0, 1]"))
+            continue
         if k != RESET_KIND:
-            errors.append(f"{name}: resets take k = 5 elements only")
+            problems.append(Problem(name, "resets take k = 5 elements only", p, "k = 5",
+                                    show_value=False))
         elif i == j:
-            errors.append(f"{name}: diagonal elements are not inputs ('stay' is what is left)")
+            problems.append(_diagonal(name, p))
         elif not (0.0 <= p <= 1.0):
-            errors.append(f"{name}: p = {p}, must lie in [0, 1]")
+            problems.append(_out_of_unit(name, p))
         else:
             m[i, j] = p
     for i in range(N_STATES):
         if m[i].sum() > 1.0 + 1e-9:
-            errors.append(f"resets from state {i}: probabilities sum to {m[i].sum()} > 1")
+            problems.append(Problem(
+                "resets", f"the probabilities P_{i}j5 of leaving state {i} sum to {m[i].sum():g}, "
+                "must be <= 1", float(m[i].sum()), "sum over j of P_ij5 <= 1", show_value=False))
     return m
 
 
@@ -371,12 +440,17 @@ def stack(tensors: Iterable[TransitionTensor]) -> TransitionTensor:
     "points" axis), for ``vmap`` over transition-tensor space."""
     tensors = list(tensors)
     if not tensors:
-        raise ValueError("tensors: need at least one")
+        raise ParameterError("TransitionTensor", Problem(
+            "tensors", "need at least one tensor", [], "a non-empty sequence", show_value=False))
     first = tensors[0]
-    for a, t in enumerate(tensors[1:], 1):
-        if (t.elements, t.spread, t.conversion) != (first.elements, first.spread, first.conversion):
-            raise ValueError(
-                f"tensors[{a}]: elements/spread/conversion differ from tensors[0]; a batch must "
-                "share them (switch an element off with tau = inf instead)"
-            )
+    problems = [
+        Problem(f"tensors[{a}]", "elements/spread/conversion differ from tensors[0]; a batch must "
+                "share them (switch an element off with tau = inf instead)",
+                (t.elements, t.spread, t.conversion), "the elements, spread and conversion of "
+                "tensors[0]", show_value=False)
+        for a, t in enumerate(tensors[1:], 1)
+        if (t.elements, t.spread, t.conversion) != (first.elements, first.spread, first.conversion)
+    ]
+    if problems:
+        raise ParameterError("TransitionTensor", problems)
     return jax.tree.map(lambda *xs: jnp.stack(xs), *tensors)

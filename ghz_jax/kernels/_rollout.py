@@ -1,0 +1,43 @@
+"""One differentiable history of any kernel's :class:`~ghz_jax.kernels.Model`, for the
+inference layer (docs/model.md §13)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from ..model import N_STATES, TransitionTensor
+from ._base import Model
+
+
+def rollout(model: Model, tensor: TransitionTensor, run_key, n_steps: int, *, state=None,
+            t0: int = 0, chunk: int | None = None):
+    """One history of ``n_steps`` steps from ``state`` (default ``model.init_fn``) at step
+    ``t0``. Returns ``(final state, census (n_steps + 1, 4) float32)``, row ``t`` the census
+    after ``t`` steps.
+
+    ``chunk``: if given, the steps run as a scan over chunks of ``chunk`` steps, each under
+    ``jax.checkpoint``, so reverse-mode memory holds one state per chunk plus one chunk's
+    residuals (choose ``chunk ≈ √n_steps``); forward mode needs no checkpointing."""
+    if state is None:
+        state = model.init_fn(run_key, tensor)
+
+    def body(s, t):
+        s = model.step_fn(s, t, run_key, tensor)
+        return s, model.census_fn(s).astype(jnp.float32)
+
+    def run(s, t_start, length):
+        return jax.lax.scan(body, s, t_start + jnp.arange(length))
+
+    first = model.census_fn(state).astype(jnp.float32)[None]
+    if chunk is None or chunk >= n_steps:
+        state, cen = run(state, t0, n_steps)
+        return state, jnp.concatenate([first, cen])
+    n_chunks, rest = divmod(n_steps, chunk)
+    chunk_fn = jax.checkpoint(lambda s, t_start: run(s, t_start, chunk))
+    state, cen = jax.lax.scan(chunk_fn, state, t0 + chunk * jnp.arange(n_chunks))
+    parts = [first, cen.reshape(-1, N_STATES)]
+    if rest:
+        state, tail = run(state, t0 + n_chunks * chunk, rest)
+        parts.append(tail)
+    return state, jnp.concatenate(parts)

@@ -1,0 +1,41 @@
+"""The key schedule shared by every sampler (docs/model.md §11).
+
+Run ``r`` of an ensemble with seed ``s`` uses ``run_key = fold_in(PRNGKey(s), r)``. Its
+initial draws come from :func:`init_key` and step ``t``'s from :func:`step_key`, each split
+into named sub-streams by ``fold_in(key, SUB_STREAM)``. Keys depend only on (seed, run, t),
+never on batching, chunking, devices or the order of processing, so a run is reproducible,
+chunkable and resumable, and every tensor point of a batch sees the same random numbers."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+#: Sub-streams of :func:`init_key`: per-cell entry draws, per-run spread draws, onset steps.
+INIT_ENTRY, INIT_RUN_SPREAD, INIT_ONSET = 1, 2, 3
+#: Sub-streams of :func:`step_key`: reset hits, the per-cell uniforms (keyed further by cell
+#: index in the clock kernel), entry redraws, and the relaxed kernel's Gumbel and
+#: counterfactual-entry uniforms.
+STEP_HITS, STEP_UNIFORM, STEP_ENTRY, STEP_GUMBEL, STEP_COUNTERFACTUAL = 0, 1, 2, 3, 4
+
+
+def run_keys(seed: int, first_run: int, runs: int) -> jax.Array:
+    """``(runs, 2)`` keys ``fold_in(PRNGKey(seed), first_run + r)`` for ``r = 0 .. runs − 1``."""
+    base = jax.random.PRNGKey(seed)
+    ids = first_run + jnp.arange(runs)
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(ids)
+
+
+def init_key(run_key: jax.Array) -> jax.Array:
+    """The key of a run's initial draws, ``fold_in(run_key, 0)``."""
+    return jax.random.fold_in(run_key, 0)
+
+
+def step_key(run_key: jax.Array, t) -> jax.Array:
+    """The key of step ``t`` (from ``t`` to ``t + 1``), ``fold_in(fold_in(run_key, 1), t)``."""
+    return jax.random.fold_in(jax.random.fold_in(run_key, 1), t)
+
+
+def stream(key: jax.Array, sub: int) -> jax.Array:
+    """Sub-stream ``sub`` of an init or step key (one of the constants above)."""
+    return jax.random.fold_in(key, sub)
