@@ -3,6 +3,7 @@ resolution into model objects, and the self-describing results file."""
 
 from ._config import (
     DEFAULT_PRESET,
+    PARAMETER_KEYS,
     PRESETS,
     SCHEMA,
     ConfigError,
@@ -15,6 +16,7 @@ from ._config import (
     preset_config,
     resolve,
     to_toml,
+    toml_key,
 )
 from ._results import FORMAT
 from ._results import load as load_results

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._errors import ParameterError, Problem, _shown
 from ._time import DT_MYR
 
 RADIAL_MODES = ("uniform", "exponential")
@@ -41,21 +42,33 @@ class InputCurve:
     nonnegative: bool = True
 
     def __post_init__(self):
-        where = f"{self.name} ({self.source or 'in memory'})"
+        # A problem of a curve is named by the curve (its quantity, e.g. "sfr") and its file.
+        def problem(message, value, allowed):
+            return Problem(self.name, message, value, allowed, self.source, show_value=False)
+
         a, v = np.asarray(self.age_gyr, float), np.asarray(self.value, float)
         if a.ndim != 1 or a.shape != v.shape or a.size < 2:
-            raise ValueError(f"{where}: need two equal 1-D columns of >= 2 rows, got {a.shape}, {v.shape}")
+            raise ParameterError("InputCurve", problem(
+                f"need two equal 1-D columns of >= 2 rows, got {a.shape}, {v.shape}",
+                (a.shape, v.shape), "two equal 1-D columns, >= 2 rows"))
+        problems = []
         for col, x in (("age_gyr", a), (self.name, v)):
             bad = np.flatnonzero(~np.isfinite(x))
             if bad.size:
-                raise ValueError(f"{where}: column {col} not finite at row {bad[0] + 1}")
+                problems.append(problem(f"column {col} not finite at row {bad[0] + 1}",
+                                        float(x[bad[0]]), "finite"))
         if np.any(a < 0):
-            raise ValueError(f"{where}: ages must be >= 0 (row {np.flatnonzero(a < 0)[0] + 1})")
+            row = np.flatnonzero(a < 0)[0]
+            problems.append(problem(f"ages must be >= 0 (row {row + 1})", float(a[row]), "age >= 0 Gyr"))
         bad = np.flatnonzero(np.diff(a) <= 0)
         if bad.size:
-            raise ValueError(f"{where}: ages must be strictly increasing (row {bad[0] + 2})")
+            problems.append(problem(f"ages must be strictly increasing (row {bad[0] + 2})",
+                                    float(a[bad[0] + 1]), "strictly increasing ages"))
         if self.nonnegative and np.any(v < 0):
-            raise ValueError(f"{where}: values must be >= 0 (row {np.flatnonzero(v < 0)[0] + 1})")
+            row = np.flatnonzero(v < 0)[0]
+            problems.append(problem(f"values must be >= 0 (row {row + 1})", float(v[row]), "value >= 0"))
+        if problems:
+            raise ParameterError("InputCurve", problems)
         object.__setattr__(self, "age_gyr", a)
         object.__setattr__(self, "value", v)
 
@@ -67,23 +80,47 @@ class InputCurve:
 def load_curve(path: str | Path, name: str, *, nonnegative: bool = True) -> InputCurve:
     """Read a two-column CSV ``age_gyr,<value>`` with ``#`` provenance lines and one header row.
 
-    Raises ``ValueError`` naming the file and row on anything malformed."""
+    Ages are lookback ages in Gyr; the value's unit is the curve's own (docs/model.md §4).
+
+    Args:
+        path: the CSV file.
+        name: the curve's name, the quantity it holds (``"sfr"``, ``"feh"``).
+        nonnegative: whether values must be >= 0.
+
+    Returns:
+        The :class:`InputCurve`, ``source`` the file and ``provenance`` its ``#`` lines.
+
+    Raises:
+        ParameterError: (kind ``"InputCurve"``, param ``name``, ``source`` the file) on a file
+            that cannot be read or anything malformed, naming the row.
+    """
     path = Path(path)
+
+    def problem(message, value, allowed):
+        return Problem(name, message, value, allowed, str(path), show_value=False)
+
     try:
         text = path.read_text()
     except OSError as e:
-        raise ValueError(f"{name}: cannot read {path}: {e.strerror}") from None
+        raise ParameterError("InputCurve", problem(
+            f"cannot read the file: {e.strerror or e}", str(path), "a readable CSV file")) from e
+    except UnicodeDecodeError as e:
+        raise ParameterError("InputCurve", problem(
+            f"not a text file: {e.reason} at byte {e.start}", str(path), "a UTF-8 CSV file")) from e
     header = [ln[1:].strip() for ln in text.splitlines() if ln.startswith("#")]
     rows = [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
     if not rows or not rows[0].lower().startswith("age_gyr"):
-        raise ValueError(f"{name} ({path}): first non-comment row must be the header 'age_gyr,<column>'")
+        raise ParameterError("InputCurve", problem(
+            "first non-comment row must be the header 'age_gyr,<column>'",
+            rows[0] if rows else "", "header row 'age_gyr,<column>'"))
     ages, vals = [], []
     for n, ln in enumerate(rows[1:], 2):
         parts = ln.split(",")
         try:
             a, v = (float(x) for x in parts)
         except ValueError:
-            raise ValueError(f"{name} ({path}): data row {n - 1} is not two numbers: {ln!r}") from None
+            raise ParameterError("InputCurve", problem(
+                f"data row {n - 1} is not two numbers: {ln!r}", ln, "rows of two numbers")) from None
         ages.append(a)
         vals.append(v)
     return InputCurve(name, np.array(ages), np.array(vals), str(path), "\n".join(header), nonnegative)
@@ -115,15 +152,24 @@ class Geometry:
     r_outer_kpc: float = 10.0
 
     def __post_init__(self):
-        if not (np.isfinite(self.cells_per_kpc) and self.cells_per_kpc > 0):
-            raise ValueError(f"cells_per_kpc = {self.cells_per_kpc}: must be finite and > 0")
-        if not (0 <= self.r_inner_kpc < self.r_outer_kpc < np.inf):
-            raise ValueError(
-                f"r_inner_kpc = {self.r_inner_kpc}, r_outer_kpc = {self.r_outer_kpc}: "
-                "need 0 <= r_inner_kpc < r_outer_kpc < inf"
-            )
-        if self.n < 3:
-            raise ValueError(f"cells_per_kpc = {self.cells_per_kpc}: box of {self.n} cells is too small")
+        R, r_in, r_out = self.cells_per_kpc, self.r_inner_kpc, self.r_outer_kpc
+        problems = []
+        if not (np.isfinite(R) and R > 0):
+            problems.append(Problem("cells_per_kpc", "must be finite and > 0", R, "finite, > 0"))
+        if not (0 <= r_in < np.inf):
+            problems.append(Problem("r_inner_kpc", "must be finite and >= 0", r_in, "finite, >= 0"))
+        if not (0 < r_out < np.inf):
+            problems.append(Problem("r_outer_kpc", "must be finite and > 0", r_out, "finite, > 0"))
+        elif 0 <= r_in < np.inf and not r_in < r_out:
+            problems.append(Problem(
+                "r_inner_kpc", f"must be < r_outer_kpc = {_shown(r_out)} (need 0 <= r_inner_kpc "
+                "< r_outer_kpc < inf)", r_in, "0 <= r_inner_kpc < r_outer_kpc"))
+        if not problems and self.n < 3:
+            problems.append(Problem(
+                "cells_per_kpc", f"gives a box of {self.n} cells a side (2 * r_outer_kpc * "
+                "cells_per_kpc, rounded), need >= 3", R, "a box of >= 3 cells a side"))
+        if problems:
+            raise ParameterError("Geometry", problems)
 
     @property
     def n(self) -> int:
@@ -183,14 +229,18 @@ class Habitability:
     onset: str = "pfr"
 
     def __post_init__(self):
-        if self.onset not in ONSET_MODES:
-            raise ValueError(f"onset = {self.onset!r}: allowed {ONSET_MODES}")
+        problems = []
         if not (0.0 <= self.f_hab <= 1.0):
-            raise ValueError(f"f_hab = {self.f_hab}: must lie in [0, 1]")
+            problems.append(Problem("f_hab", "must lie in [0, 1]", self.f_hab, "[0, 1]"))
         if self.radial not in RADIAL_MODES:
-            raise ValueError(f"radial = {self.radial!r}: allowed {RADIAL_MODES}")
+            problems.append(Problem("radial", f"allowed {RADIAL_MODES}", self.radial, str(RADIAL_MODES)))
         if not (self.scale_length_kpc > 0 and np.isfinite(self.scale_length_kpc)):
-            raise ValueError(f"scale_length_kpc = {self.scale_length_kpc}: must be finite and > 0")
+            problems.append(Problem("scale_length_kpc", "must be finite and > 0 (kpc)",
+                                    self.scale_length_kpc, "finite, > 0"))
+        if self.onset not in ONSET_MODES:
+            problems.append(Problem("onset", f"allowed {ONSET_MODES}", self.onset, str(ONSET_MODES)))
+        if problems:
+            raise ParameterError("Habitability", problems)
 
 
 def p_habitable_earth(feh):
@@ -214,10 +264,28 @@ class Galaxy:
     habitability: Habitability = field(default_factory=Habitability)
 
     def __post_init__(self):
-        if not (isinstance(self.t_now, (int, np.integer)) and 1 <= self.t_now <= 1_000_000):
-            raise ValueError(f"t_now = {self.t_now!r}: must be an integer number of steps in [1, 10^6]")
-        if self.sfr(0.0) <= 0:
-            raise ValueError(f"sfr ({self.sfr.source}): SFR at lookback age 0 must be > 0 (rates scale by it)")
+        problems = []
+        t_ok = (isinstance(self.t_now, (int, np.integer)) and not isinstance(self.t_now, bool)
+                and 1 <= self.t_now <= 1_000_000)
+        if not t_ok:
+            problems.append(Problem("t_now", "must be an integer number of steps in [1, 10^6]",
+                                    self.t_now, "integer in [1, 1000000]"))
+        sfr_today = float(self.sfr(0.0))
+        if not sfr_today > 0:
+            problems.append(Problem(
+                "sfr", "SFR at lookback age 0 must be > 0 (rates scale by it)", sfr_today,
+                "SFR(0) > 0", self.sfr.source, show_value=False))
+        elif t_ok:
+            # The onset of habitability is drawn from the PFR, so it must not vanish (§4).
+            a = self.lookback_gyr(np.arange(self.t_now + 1))
+            if not (self.sfr(a) * p_habitable_earth(self.amr(a))).sum() > 0:
+                problems.append(Problem(
+                    "amr", "the planet formation rate SFR * P_HE([Fe/H]) is 0 at every step of "
+                    "[0, t_now]: P_HE > 0 needs -1 < [Fe/H] < 0.76 dex where the SFR is > 0",
+                    None, "-1 < [Fe/H] < 0.76 dex somewhere the SFR is > 0", self.amr.source,
+                    show_value=False))
+        if problems:
+            raise ParameterError("Galaxy", problems)
 
     def lookback_gyr(self, t):
         """Lookback age ``a = (t_now − t)·dt`` in Gyr of step ``t``."""

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._errors import ParameterError, Problem
 from ._galaxy import Galaxy
 
 
@@ -36,12 +37,17 @@ class Resets:
     correlated: bool = True
 
     def __post_init__(self):
+        problems = []
         for name in ("sn_rate", "grb_rate"):
             v = getattr(self, name)
             if not (0.0 <= v < np.inf):
-                raise ValueError(f"resets.{name} = {v}: must be finite and >= 0 (per cell per Myr)")
+                problems.append(Problem(name, "must be finite and >= 0 (per cell per Myr)", v,
+                                        "finite, >= 0"))
         if not (0.0 <= self.grb_radius_kpc < np.inf):
-            raise ValueError(f"resets.grb_radius_kpc = {self.grb_radius_kpc}: must be finite and >= 0")
+            problems.append(Problem("grb_radius_kpc", "must be finite and >= 0 (kpc)",
+                                    self.grb_radius_kpc, "finite, >= 0"))
+        if problems:
+            raise ParameterError("Resets", problems)
 
 
 def disc_offsets(radius_cells: float) -> np.ndarray:
