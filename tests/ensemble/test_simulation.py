@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import ghz_jax.ensemble as sim
+import ghz_jax.ensemble._driver as driver
 from ghz_jax import Galaxy, Geometry, Resets, RunSpec, TransitionTensor, simulate, stack
 from ghz_jax.model import INERT
 
@@ -147,7 +148,7 @@ class _Interrupt:
 
     def __init__(self, monkeypatch, after):
         self.calls, self.after = 0, after
-        real = sim.make_ensemble_fns
+        real = driver.make_ensemble_fns
 
         def patched(*args, **kwargs):
             init, advance = real(*args, **kwargs)
@@ -160,7 +161,8 @@ class _Interrupt:
 
             return init, advance_or_stop
 
-        monkeypatch.setattr(sim, "make_ensemble_fns", patched)
+        monkeypatch.setattr(driver, "make_ensemble_fns", patched)
+        monkeypatch.setattr(driver, "DEFAULT_PROGRAMS", sim.ProgramCache(0))  # build afresh
 
 
 def test_resumed_run_equals_uninterrupted(reference, galaxy, tmp_path, monkeypatch):
@@ -204,7 +206,7 @@ def test_memory_estimate_refuses_before_any_work(galaxy, monkeypatch):
     def no_work(*a, **k):
         raise AssertionError("work started before the memory check")
 
-    monkeypatch.setattr(sim, "make_ensemble_fns", no_work)
+    monkeypatch.setattr(driver, "make_ensemble_fns", no_work)
     with pytest.raises(MemoryError, match="GiB"):
         run(galaxy, spec(), memory_limit_bytes=1)
     est = sim.memory_estimate(galaxy, sim.as_batch(fast_tensor()), spec())
@@ -286,7 +288,7 @@ def test_bad_runspec_values_name_the_field(kwargs, field):
 
 
 def test_epochs_beyond_t_now_are_refused(galaxy, monkeypatch):
-    monkeypatch.setattr(sim, "make_ensemble_fns", lambda *a, **k: pytest.fail("work started"))
+    monkeypatch.setattr(driver, "make_ensemble_fns", lambda *a, **k: pytest.fail("work started"))
     with pytest.raises(ValueError, match="snapshot_epochs"):
         run(galaxy, spec(snapshot_epochs=(21, T_NOW + 1)))
     with pytest.raises(ValueError, match="snapshot_epochs"):

@@ -7,6 +7,8 @@ depend on the event-buffer size (the per-cell keys make it independent of how ev
 grouped into rounds).
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,6 +17,7 @@ from scipy import stats
 
 import ghz_jax.kernels._clock as clock
 from ghz_jax import Galaxy, Geometry, Habitability, Resets, RunSpec, TransitionTensor, simulate
+from ghz_jax.kernels import ClockKernel
 
 FAST = dict(P_010=(30, 30), P_120=(60, 10), P_230=(40, 10), P_310=(10, 5), P_134=(5, 1), P_234=(3, 1))
 
@@ -89,19 +92,14 @@ def test_pack_select_is_flatnonzero(density):
     assert int(packed[2][-1]) == ref.size
 
 
-def test_result_does_not_depend_on_event_buffer_size(monkeypatch):
+def test_result_does_not_depend_on_event_buffer_size():
     """Tiny buffers force many rounds per step for events and for forcing cells."""
     tensor = TransitionTensor.from_timescales(FAST, unit="Myr")
     galaxy = Galaxy(Geometry(cells_per_kpc=4), t_now=120)
-    spec = RunSpec(runs=2, chunk_steps=120, snapshot_epochs=(120,), kernel="clock")
+    spec = RunSpec(runs=2, chunk_steps=120, snapshot_epochs=(120,), kernel=ClockKernel())
     ref = simulate(galaxy, tensor, Resets(3e-3, 3e-3, 0.5), spec, progress=False)
-    monkeypatch.setattr(clock, "event_capacity", lambda V0: 8)
-    jax.clear_caches()
-    import ghz_jax.ensemble as sim
-
-    sim._ensemble_fns.cache_clear()
-    small = simulate(galaxy, tensor, Resets(3e-3, 3e-3, 0.5), spec, progress=False)
-    sim._ensemble_fns.cache_clear()
+    tiny = dataclasses.replace(spec, kernel=ClockKernel(capacity=8))
+    small = simulate(galaxy, tensor, Resets(3e-3, 3e-3, 0.5), tiny, progress=False)
     assert np.array_equal(ref.census, small.census)
     assert np.array_equal(ref.snapshots[120]["lattice"], small.snapshots[120]["lattice"])
     assert np.array_equal(ref.snapshots[120]["tc_age"], small.snapshots[120]["tc_age"])
@@ -117,3 +115,84 @@ def test_clock_census_matches_its_lattice():
         counted = np.stack([(lat == s).sum((1, 2)) for s in range(4)], -1)
         assert np.array_equal(counted, ens.census[0, :, epoch])
     assert jnp.all(ens.census.sum(-1) == galaxy.geometry.V0)
+
+
+# --------------------------------------------------------------------------- the pieces alone
+def _tables(tensor=None, cells_per_kpc=2, **resets):
+    galaxy = Galaxy(Geometry(cells_per_kpc=cells_per_kpc), t_now=50)
+    tensor = TransitionTensor.from_timescales(FAST, unit="Myr") if tensor is None else tensor
+    return galaxy, tensor, clock.clock_tables(galaxy, Resets(**resets), tensor.structure, capacity=8)
+
+
+def test_tables_pick_the_fast_forced_path_for_colonization_only():
+    _, _, tb = _tables()
+    assert tb.scaled and tb.sparse_forced and not tb.gate_onset and tb.counted == (3,)
+    assert (tb.K, tb.K_f, tb.N) == (8, 16, tb.n * tb.n)
+    general = TransitionTensor.from_timescales({**FAST, "P_012": (50, 5), "P_034": (5, 1)}, unit="Myr")
+    _, _, tb = _tables(general)
+    assert not tb.scaled and not tb.sparse_forced and tb.gate_onset and tb.counted == (1, 3)
+
+
+def test_neighbours_match_a_brute_force_moore_neighbourhood():
+    _, _, tb = _tables()
+    n, N = tb.n, tb.N
+    idx = np.array([0, n - 1, n * (n // 2) + n // 2, N - 1, N])  # corners, centre, sentinel
+    got = np.asarray(clock.neighbours(tb, jnp.asarray(idx, jnp.int32))).reshape(-1, 8)
+    for row, c in zip(got, idx):
+        if c == N:
+            assert np.all(row == N)
+            continue
+        y, x = divmod(int(c), n)
+        want = sorted((y + a) * n + (x + b) for a in (-1, 0, 1) for b in (-1, 0, 1)
+                      if (a, b) != (0, 0) and 0 <= y + a < n and 0 <= x + b < n)
+        assert sorted(v for v in row if v < N) == want
+        assert np.sum(row == N) == 8 - len(want)
+
+
+def test_enter_schedules_the_intrinsic_clock_at_start_plus_e_over_h():
+    _, tensor, tb = _tables()
+    state = jnp.array([0, 1, 2, 3], jnp.int32)
+    u = jnp.full((4, 3 + tb.S), 0.5)
+    t_int, j_int, r_f, _ = clock.enter(tb, tensor, state, 10, 0, u, None)
+    h = np.asarray(clock.sojourn_hazards(tensor, tb.element[state], u_cell=u[:, 3:]))
+    H = np.where(np.asarray(tb.intrinsic[state]), h, 0).sum(-1)
+    np.testing.assert_allclose(np.asarray(t_int), 10 + np.log(2) / H, rtol=1e-6)
+    assert list(np.asarray(j_int)) == [1, 2, 3, 1]  # the only intrinsic channel of each state
+    # Forced threshold in neighbour-steps, E / h, for states with a forced slot (1, 2).
+    assert np.isinf(np.asarray(r_f)[[0, 3]]).all() and np.all(np.asarray(r_f)[[1, 2]] > 0)
+
+
+def test_force_round_counts_each_forcing_neighbour_once():
+    _, _, tb = _tables()
+    n = tb.n
+    lat = np.zeros(tb.N, np.uint8)
+    c = n * (n // 2) + n // 2
+    lat[[c, c + 1]] = 3  # two adjacent TCs
+    src = clock.pack(jnp.asarray(lat == 3))
+    rf = jnp.full(tb.N, 5.0)
+    aux = jnp.zeros(tb.N, jnp.uint8)
+    rf, aux = clock.force_round(tb, 0, 4, src, jnp.asarray(lat), rf, aux, jnp.zeros(tb.N, jnp.int32), 0)
+    aux, rf = np.asarray(aux), np.asarray(rf)
+    assert aux[c] == 1 and aux[c + 1] == 1 and aux[c - 1] == 1 and aux[c + 2] == 1
+    assert aux[c + n] == 2 and aux[c + n + 1] == 2 and aux.sum() == 2 * 8
+    np.testing.assert_array_equal(rf, 5.0 - aux)
+
+
+def test_in_rounds_visits_every_rank_once_in_big_then_small_rounds():
+    def body(first, size, carry):
+        return carry.at[first + jnp.arange(size)].add(1, mode="drop")
+
+    carry = clock.in_rounds(jnp.array([37, 5]), 16, body, jnp.zeros(64, jnp.int32))
+    carry = np.asarray(carry)
+    assert np.all(carry[:37] == 1) and np.all(carry[40:] == 0)  # 2 rounds of 16, 2 of 4
+
+
+def test_flag_events_marks_hits_due_clocks_and_crossed_thresholds():
+    galaxy, _, tb = _tables(sn_rate=0.0, grb_rate=0.0)
+    N = tb.N
+    t_int = jnp.full(N, jnp.inf).at[3].set(7.5)  # due in step 7
+    rf = jnp.ones(N).at[5].set(-0.1)  # crossed
+    aux, packed = clock.flag_events(tb, jax.random.PRNGKey(0), t_int.reshape(tb.n, tb.n),
+                                    jnp.zeros(N, jnp.uint8), rf, 7)
+    flagged = np.asarray(clock.select(packed, 0, 4, N))
+    assert list(flagged) == [3, 5, N, N] and not np.any(np.asarray(aux) & clock.HIT_BIT)
