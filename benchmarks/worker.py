@@ -129,6 +129,7 @@ def _measure_jax(cfg: Config, cache_dir: Path) -> dict:
 
     from ghz_jax import Galaxy, Geometry, Resets, RunSpec, memory_estimate
     from ghz_jax.ensemble import make_ensemble_fns, run_keys, run_mesh
+    from ghz_jax.kernels import as_kernel
 
     galaxy = Galaxy(Geometry(cells_per_kpc=cfg.cells_per_kpc))
     tensors = tensor_points(cfg.points)
@@ -139,7 +140,7 @@ def _measure_jax(cfg: Config, cache_dir: Path) -> dict:
     mesh = run_mesh(cfg.runs)
     if cfg.devices > 1 and mesh is None:
         return {"skipped": f"{cfg.runs} runs cannot be split over {cfg.devices} devices"}
-    init, advance = make_ensemble_fns(galaxy, Resets(), tensors, cfg.kernel, mesh=mesh)
+    init, advance = make_ensemble_fns(galaxy, Resets(), tensors.structure, as_kernel(cfg.kernel), mesh=mesh)
     keys = run_keys(spec)
 
     t = time.perf_counter()

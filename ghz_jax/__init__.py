@@ -14,19 +14,37 @@ The package is layered; each layer imports only the ones below it:
 
 The names below are the public surface; each is re-exported from its layer."""
 
-from .ensemble import Ensemble, RunSpec, memory_estimate, simulate
+from .ensemble import Ensemble, ProgramCache, RunSpec, memory_estimate, simulate
 from .io import ConfigError, Resolved, default_config, load_results, resolve, save_results
-from .kernels import make_model, make_relaxed_model
-from .model import Galaxy, Geometry, Habitability, InputCurve, Resets, TransitionTensor, census, fiducial, load_curve, stack
+from .kernels import ClockKernel, ExactKernel, Kernel, RelaxedKernel, make_model, make_relaxed_model
+from .model import (
+    Galaxy,
+    Geometry,
+    Habitability,
+    InputCurve,
+    ParameterError,
+    Resets,
+    TransitionTensor,
+    census,
+    fiducial,
+    load_curve,
+    stack,
+)
 
 __all__ = [
+    "ClockKernel",
     "ConfigError",
     "Ensemble",
+    "ExactKernel",
     "Galaxy",
     "Geometry",
     "Habitability",
     "InputCurve",
+    "Kernel",
+    "ParameterError",
     "ParameterSpace",
+    "ProgramCache",
+    "RelaxedKernel",
     "Resets",
     "Resolved",
     "RunSpec",

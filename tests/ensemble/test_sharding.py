@@ -1,6 +1,6 @@
 """Results are identical whatever the device count (issue: scale-out over devices).
 
-The run axis is sharded over the local devices (``ghz_jax.simulation.run_mesh``, ``shard_map``); runs
+The run axis is sharded over the local devices (``ghz_jax.ensemble.run_mesh``, ``shard_map``); runs
 never interact, so four forced CPU host devices must reproduce the single-device census and
 snapshots bitwise. Each configuration runs in a fresh interpreter because the device count is
 fixed when JAX starts.
@@ -63,7 +63,7 @@ def _free_port():
 def test_two_process_distributed_run_merges_to_the_single_process_run(tmp_path):
     """``ghz-jax run --distributed`` on two local processes (coordinator on loopback), then
     ``ghz-jax merge``: the same census and snapshots as one process running all the runs."""
-    from ghz_jax.results import load
+    from ghz_jax import load_results as load
 
     common = ["--set", "grid.cells_per_kpc=2", "--set", "time.t_now=40", "--set", "run.runs=4",
               "--set", "run.snapshot_epochs=[40]", "--no-progress"]
