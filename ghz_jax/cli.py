@@ -10,7 +10,8 @@
 
 A configuration is layered: the preset (default ``quick``), then ``--config FILE.toml``, then
 each ``--set section.key=value``. Any configuration, input or output problem ends the command
-with exit status 2 and one line on stderr, before anything is written.
+with exit status 2 and one line on stderr, before anything is written; anything else is a bug
+and ends it with a traceback (exit status 1).
 """
 
 from __future__ import annotations
@@ -19,14 +20,40 @@ import argparse
 import copy
 import os
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 from . import io
 from .ensemble import n_points, process_share, simulate
+from .io import ConfigError
+from .model import ParameterError
 
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
+
+
+class _InputError(Exception):
+    """A file or option named on the command line cannot be used (exit status 2)."""
+
+
+@contextmanager
+def _reading(what):
+    """Reading files named on the command line (``what``: the path, or how they were given):
+    a file that cannot be read, is not a results file or does not fit the others is an input
+    error naming it, not a bug."""
+    try:
+        yield
+    except (OSError, ValueError) as e:
+        text, what = _one_line(e), str(what)
+        raise _InputError(text if what in text else f"{what}: {text}") from e
+
+
+def _one_line(e: BaseException) -> str:
+    """An error's message in one line (the lines of a several-problem message joined by ';')."""
+    if isinstance(e, ParameterError):
+        return "; ".join(e.lines())
+    return "; ".join(ln.strip() for ln in str(e).splitlines() if ln.strip()) or type(e).__name__
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -127,7 +154,7 @@ def _use_cpu_devices(n: int):
     import jax
 
     if n < 0:
-        raise ValueError(f"--cpu-devices = {n}: must be >= 0 (0: one per available core)")
+        raise _InputError(f"--cpu-devices = {n}: must be >= 0 (0: one per available core)")
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return
     try:
@@ -183,7 +210,10 @@ def _process_share(resolved):
     import jax
 
     index, count = jax.process_index(), jax.process_count()
-    spec = process_share(resolved.spec, index, count)
+    try:
+        spec = process_share(resolved.spec, index, count)
+    except ValueError as e:  # the runs do not split evenly over the processes
+        raise ConfigError("run.runs", _one_line(e)) from e
     config = copy.deepcopy(resolved.config)
     config["run"].update(runs=spec.runs, first_run=spec.first_run)
     path = Path(resolved.output["path"])
@@ -192,7 +222,8 @@ def _process_share(resolved):
 
 
 def _merge(args) -> int:
-    merged = io.merge_results(args.parts)
+    with _reading(" ".join(map(str, args.parts))):
+        merged = io.merge_results(args.parts)
     io.save_results(merged, args.out, io.to_toml(merged.config))
     print(f"wrote {args.out} ({merged.census.shape[1]} runs from {len(args.parts)} parts)")
     return 0
@@ -201,7 +232,9 @@ def _merge(args) -> int:
 def _plot(args) -> int:
     from .plots import write_census_figures as write_figures  # matplotlib is loaded only by the command that draws
 
-    for path in write_figures(io.load_results(args.results), args.out):
+    with _reading(args.results):
+        ens = io.load_results(args.results)
+    for path in write_figures(ens, args.out):
         print(path)
     return 0
 
@@ -209,9 +242,18 @@ def _plot(args) -> int:
 def _figures(args) -> int:
     from .plots import merge_sweeps, write_paper_figures as write_figures  # matplotlib is loaded only here
 
-    main = io.load_results(args.results)
-    sweep = merge_sweeps([io.load_results(p) for p in args.sweep]) if args.sweep else None
-    sens = io.load_results(args.sensitivity) if args.sensitivity else None
+    with _reading(args.results):
+        main = io.load_results(args.results)
+    sweeps = []
+    for p in args.sweep:
+        with _reading(p):
+            sweeps.append(io.load_results(p))
+    with _reading("--sweep " + " --sweep ".join(args.sweep)):
+        sweep = merge_sweeps(sweeps) if sweeps else None
+    sens = None
+    if args.sensitivity:
+        with _reading(args.sensitivity):
+            sens = io.load_results(args.sensitivity)
     for path in write_figures(main, args.out, sweep, sens, epoch=args.epoch, dpi=args.dpi,
                               n_boot=args.n_boot):
         print(path)
@@ -219,7 +261,15 @@ def _figures(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the ``ghz-jax`` command line; returns the exit status (2: bad input, 130: interrupted)."""
+    """Run the ``ghz-jax`` command line; returns the exit status.
+
+    Exit status 2 with one line ``ghz-jax: error: ...`` on stderr for bad input: a
+    configuration error (:class:`~ghz_jax.io.ConfigError`), bad model values
+    (:class:`~ghz_jax.model.ParameterError`), a run too large for the memory
+    (``MemoryError``), a file that cannot be read or written (``OSError``) or a named file that
+    is not what it should be; 130 when interrupted. Any other exception is a bug: it
+    propagates, with its traceback (exit status 1 from the console script).
+    """
     parser = _parser()
     try:
         args = parser.parse_args(argv)
@@ -227,9 +277,8 @@ def main(argv: list[str] | None = None) -> int:
         return int(e.code or 0)
     try:
         return args.func(args)
-    except (ValueError, MemoryError, OSError) as e:
-        message = "; ".join(ln.strip() for ln in str(e).splitlines() if ln.strip())
-        print(f"ghz-jax: error: {message or type(e).__name__}", file=sys.stderr)
+    except (ConfigError, ParameterError, _InputError, MemoryError, OSError) as e:
+        print(f"ghz-jax: error: {_one_line(e)}", file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:
         print("ghz-jax: interrupted", file=sys.stderr)

@@ -4,7 +4,9 @@ import contextlib
 import io
 import shutil
 import subprocess
+import sys
 import tomllib
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -127,6 +129,64 @@ def test_plot_of_a_file_that_is_not_results_exits_2(capsys, tmp_path):
     bad.write_text("nope")
     code, _, err = run_cli(capsys, "plot", str(bad), "--out", str(tmp_path / "figs"))
     assert code == 2 and "not a ghz_jax results file" in err and err.count("\n") == 1
+    code, _, err = run_cli(capsys, "plot", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "figs"))
+    assert code == 2 and err.startswith("ghz-jax: error: ") and "missing.h5" in err and err.count("\n") == 1
+
+
+def test_a_run_too_large_for_the_memory_exits_2(capsys, tmp_path, monkeypatch):
+    def too_large(*args, **kwargs):  # what the memory check raises (ghz_jax.ensemble._memory)
+        raise MemoryError("this run needs about 9.00 GiB (...) but 1.00 GiB is available: reduce run.runs")
+
+    monkeypatch.setattr(cli, "simulate", too_large)
+    code, stdout, err = run_cli(capsys, "run", *TINY, "--out", str(tmp_path / "r.h5"))
+    assert code == 2 and stdout == "" and "Traceback" not in err
+    errors = [ln for ln in err.splitlines() if ln.startswith("ghz-jax: error: ")]
+    assert errors == [err.splitlines()[-1]] and "this run needs about 9.00 GiB" in errors[0]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_negative_cpu_devices_exits_2(capsys, tmp_path):
+    code, _, err = run_cli(capsys, "run", *TINY, "--cpu-devices", "-1", "--out", str(tmp_path / "r.h5"))
+    assert code == 2 and err == "ghz-jax: error: --cpu-devices = -1: must be >= 0 (0: one per available core)\n"
+
+
+# ----------------------------------------------------------------------------- bugs
+@pytest.mark.parametrize("exc", [RuntimeError("boom"), ValueError("a shape bug deep inside"),
+                                 TypeError("wrong type")])
+def test_an_unexpected_exception_in_a_command_propagates(capsys, monkeypatch, tmp_path, exc):
+    """A bug (anything but bad input) is not reported as bad input: no exit status 2, no
+    one-line message; the exception escapes main() with its traceback."""
+
+    def broken(*args, **kwargs):
+        raise exc
+
+    monkeypatch.setattr(cli, "simulate", broken)
+    with pytest.raises(type(exc), match=str(exc)):
+        cli.main(["run", *TINY, "--out", str(tmp_path / "r.h5"), "--no-progress"])
+    assert "ghz-jax: error" not in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+BUGGY = '''
+import sys
+from ghz_jax import cli
+
+
+def broken(*args, **kwargs):
+    raise ValueError("a shape bug deep inside")
+
+
+cli.io.resolve = broken
+sys.exit(cli.main(["config"]))
+'''
+
+
+def test_a_bug_exits_1_with_a_traceback():
+    root = Path(cli.__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, "-c", BUGGY], capture_output=True, text=True, timeout=300, cwd=root)
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback (most recent call last)" in proc.stderr
+    assert "ValueError: a shape bug deep inside" in proc.stderr and "ghz-jax: error" not in proc.stderr
 
 
 # ----------------------------------------------------------------------------- run and plot

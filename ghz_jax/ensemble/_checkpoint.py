@@ -12,6 +12,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..model import ParameterError, Problem
+
 
 
 # ----------------------------------------------------------------------------- checkpoints
@@ -59,10 +61,9 @@ def _load_checkpoint(path, fingerprint, template):
     kernel's state (e.g. from ``jax.eval_shape``) whose structure the stored leaves fill."""
     with h5py.File(path, "r") as f:
         if f.attrs["fingerprint"] != fingerprint:
-            raise ValueError(
-                f"checkpoint {path} was written by a different configuration; remove it or "
-                "run with the configuration that wrote it"
-            )
+            raise ParameterError("Checkpoint", [Problem(
+                "checkpoint", "was written by a different configuration; remove it or run with "
+                "the configuration that wrote it", source=str(path), show_value=False)])
         t_done = int(f.attrs["t_done"])
         leaves = [jnp.asarray(f[name][...]) for name in _leaf_names(template)]
         states = jax.tree.unflatten(jax.tree.structure(template), leaves)

@@ -50,7 +50,9 @@ class RunSpec:
 
     def __post_init__(self):
         if not isinstance(self.kernel, Kernel) and self.kernel not in KERNELS:
-            raise ValueError(f"run.kernel = {self.kernel!r}: allowed {tuple(KERNELS)} or a Kernel object")
+            raise ParameterError("RunSpec", [Problem(
+                "kernel", f"allowed {tuple(KERNELS)} or a Kernel object", value=self.kernel,
+                allowed=str(tuple(KERNELS)))], namespace="run.")
         object.__setattr__(self, "kernel", as_kernel(self.kernel))
         def _is_int(v) -> bool:  # Python or NumPy, not a bool
             return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))

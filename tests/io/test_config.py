@@ -10,7 +10,7 @@ import pytest
 import ghz_jax
 from ghz_jax import io as config
 from ghz_jax.io import ConfigError
-from ghz_jax.model import PAPER_TABLE2_YR, fiducial
+from ghz_jax.model import PAPER_TABLE2_YR, disk_age_gyr, fiducial
 
 TINY = ["grid.cells_per_kpc=2", "time.t_now=50", "run.runs=2", "run.snapshot_epochs=[25, 50]"]
 KEY_LINE = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*) = ")
@@ -132,18 +132,24 @@ def test_sweep_gives_one_tensor_point_per_tau():
 
 
 @pytest.mark.parametrize("override, message", [
-    ("grid.nope=1", "unknown key grid.nope; allowed keys in [grid]: cells_per_kpc, r_inner_kpc, r_outer_kpc"),
-    ("nope.key=1", "unknown section [nope]; allowed sections: grid, time"),
+    ("grid.nope=1", "grid.nope: unknown key; allowed keys in [grid]: cells_per_kpc, r_inner_kpc, r_outer_kpc"),
+    ("nope.key=1", "nope: unknown section; allowed sections: grid, time"),
     ("run.runs=0", "run.runs = 0: must be an integer in [1, 100000]"),
     ("run.runs=2.5", "run.runs = 2.5: expected an integer"),
     ("run.runs=true", "run.runs = True: expected an integer"),
     ("grid.cells_per_kpc=-1", "grid.cells_per_kpc = -1.0: must be finite and > 0"),
-    ("grid.r_inner_kpc=11", "grid.r_inner_kpc = 11.0, r_outer_kpc = 10.0: need"),
+    ("grid.r_inner_kpc=11", "grid.r_inner_kpc = 11.0: must be < r_outer_kpc = 10.0"),
+    ("grid.r_outer_kpc=5", "grid.r_inner_kpc = 6.0: must be < r_outer_kpc = 5.0"),
+    ("grid.r_outer_kpc=inf", "grid.r_outer_kpc = inf: must be finite and > 0"),
+    ("grid.cells_per_kpc=0.1", "grid.cells_per_kpc = 0.1: gives a box of 2 cells a side"),
     ("time.t_now=0", "time.t_now = 0: must be an integer"),
     ("time.t_offset_gyr=nan", "time.t_offset_gyr = nan: must be finite"),
     ("habitability.f_hab=2", "habitability.f_hab = 2.0: must lie in [0, 1]"),
     ("habitability.radial=disk", "habitability.radial = 'disk': allowed"),
-    ("habitability.sfr_csv=/no/such.csv", "habitability.sfr_csv: cannot read /no/such.csv"),
+    ("habitability.sfr_csv=/no/such.csv", "habitability.sfr_csv (/no/such.csv): cannot read the file"),
+    ("habitability.amr_csv=/no/such.csv", "habitability.amr_csv (/no/such.csv): cannot read the file"),
+    ("habitability.scale_length_kpc=0", "habitability.scale_length_kpc = 0.0: must be finite and > 0"),
+    ("habitability.onset=never", "habitability.onset = 'never': allowed ('pfr', 'immediate')"),
     ("resets.grb_rate=-1", "resets.grb_rate = -1.0: must be finite and >= 0"),
     ("tensor.timescales.P_120=[-1,0]", "tensor.timescales.P_120: tau = -1.0 yr, must be > 0"),
     ("tensor.timescales.P_120=[1e9,-1]", "tensor.timescales.P_120: dtau = -1.0 yr"),
@@ -152,16 +158,18 @@ def test_sweep_gives_one_tensor_point_per_tau():
     ("tensor.timescales.P_9=1", "tensor.timescales.P_9: element 'P_9': expected 'P_ijk'"),
     ("tensor.timescales.P_105=1", "tensor.timescales.P_105: k = 5 elements are reset probabilities"),
     ("tensor.timescales=3", "tensor.timescales = 3: expected a table"),
-    ("tensor.spread=bogus", "tensor.spread='bogus': allowed ('entry', 'run', 'none')"),
-    ("tensor.conversion=log", "tensor.conversion='log': allowed"),
+    ("tensor.spread=bogus", "tensor.spread = 'bogus': allowed ('entry', 'run', 'none')"),
+    ("tensor.conversion=log", "tensor.conversion = 'log': allowed"),
     ("tensor.unit=s", "tensor.unit = 's': allowed yr, Myr, Gyr"),
-    ("tensor.resets=all", "tensor.resets='all': allowed presets"),
+    ("tensor.resets=all", "tensor.resets = 'all': allowed presets"),
     ("tensor.resets.P_105=2", "tensor.resets.P_105: p = 2.0, must lie in [0, 1]"),
     ("tensor.resets.P_120=1", "tensor.resets.P_120: only k = 5 elements"),
     ("sweep.tau=[1e8]", "sweep.elements and sweep.tau: give both lists"),
     ("sweep.elements=['P_034']", "sweep.elements and sweep.tau: give both lists"),
     ("run.kernel=fast", "run.kernel = 'fast': allowed"),
-    ("run.snapshot_epochs=[25, 60]", "run.snapshot_epochs [60]: must lie in [0, t_now = 50]"),
+    ("run.snapshot_epochs=[25, 60]", "run.snapshot_epochs: [60] must lie in [0, t_now = 50]"),
+    ("run.batching=loop", "run.batching = 'loop': allowed ('auto', 'map', 'vmap')"),
+    ("run.seed=-1", "run.seed = -1: must be an integer in [0, 2147483647]"),
     ("run.snapshot_epochs=25", "run.snapshot_epochs = 25: expected a list of integers"),
     ("run.memory_limit_gb=-1", "run.memory_limit_gb = -1.0: must be finite and >= 0"),
     ("output.path=/no/such/dir/r.h5", "output.path = '/no/such/dir/r.h5': directory '/no/such/dir' does not exist"),
@@ -173,6 +181,11 @@ def test_bad_values_name_their_key_in_one_line(override, message):
         resolve(override)
     assert message in str(err.value)
     assert "\n" not in str(err.value)
+    # The key it carries leads the message; it is the key overridden, or (an unknown
+    # section, a resolution that blames the other radius) the section or a key of it.
+    key = err.value.key
+    assert key and str(err.value).startswith(key) and err.value.keys[0] == key
+    assert override.split("=")[0].startswith(key) or key.split(".")[0] == override.split(".")[0]
 
 
 @pytest.mark.parametrize("sweep, message", [
@@ -191,7 +204,9 @@ def test_several_tensor_errors_stay_on_one_line():
     with pytest.raises(ConfigError) as err:
         resolve("tensor.timescales.P_120=[-1, 0]", "tensor.spread=bogus")
     assert str(err.value) == ("tensor.timescales.P_120: tau = -1.0 yr, must be > 0 (inf switches it off); "
-                              "tensor.spread='bogus': allowed ('entry', 'run', 'none')")
+                              "tensor.spread = 'bogus': allowed ('entry', 'run', 'none')")
+    assert err.value.key == "tensor.timescales.P_120"
+    assert err.value.keys == ("tensor.timescales.P_120", "tensor.spread")
 
 
 def test_load_toml_reports_unreadable_and_invalid_files(tmp_path):
@@ -220,7 +235,26 @@ def test_user_csv_tables(tmp_path):
     zero.write_text("age_gyr,sfr\n0.0,0.0\n20.0,0.0\n")
     with pytest.raises(ConfigError, match=r"^habitability.sfr_csv \(.*\): SFR at lookback age 0 must be > 0"):
         resolve(f"habitability.sfr_csv={zero}")
+    poor = tmp_path / "poor.csv"  # [Fe/H] = -2 dex: P_HE = 0, no planets ever form
+    poor.write_text("age_gyr,feh\n0.0,-2.0\n20.0,-2.0\n")
+    with pytest.raises(ConfigError, match=r"^habitability.amr_csv \(.*poor.csv\): the planet formation rate") as err:
+        resolve(f"habitability.amr_csv={poor}")
+    assert err.value.key == "habitability.amr_csv"
+
+
+def test_a_bug_while_building_is_not_a_config_error(monkeypatch):
+    """Only a model object's ParameterError is bad input; any other ValueError is a bug and
+    passes through as it is (the CLI then shows its traceback)."""
+    from ghz_jax.io import _config
+
+    def broken(*args, **kwargs):
+        raise ValueError("not a parameter problem")
+
+    monkeypatch.setattr(_config, "Geometry", broken)
+    with pytest.raises(ValueError, match="not a parameter problem") as err:
+        resolve()
+    assert not isinstance(err.value, ConfigError)
 
 
 def test_disk_age_axis():
-    np.testing.assert_allclose(config.disk_age_gyr([0, 7000, 10_000]), [3.1, 10.1, 13.1])
+    np.testing.assert_allclose(disk_age_gyr([0, 7000, 10_000]), [3.1, 10.1, 13.1])

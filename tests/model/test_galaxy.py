@@ -3,13 +3,12 @@
 import jax
 import numpy as np
 import pytest
-from scipy import stats
 
 from ghz_jax import Galaxy, Geometry, Habitability, InputCurve, load_curve
-from ghz_jax.model import default_amr, default_sfr, p_habitable_earth
+from ghz_jax.model import ParameterError, default_amr, default_sfr, p_habitable_earth
 from ghz_jax.model._galaxy import _packaged
+from helpers import assert_binomial_counts, assert_chi_square_fits, assert_within_se
 
-N_SE = 5.0  # statistical tolerance, binomial standard errors
 ALPHA = 1e-3  # significance level of the goodness-of-fit tests (fixed seed)
 
 
@@ -30,9 +29,10 @@ def test_geometry_annulus_by_cell_centre():
     assert geo.V0 == geo.active.sum() == geo.active_index.size
     # Area check: V0 ≈ π (R_out² − R_in²) R² within the pixelation noise (~perimeter cells).
     assert abs(geo.V0 - np.pi * (100 - 36) * 25) < 2 * np.pi * 16 * 5 * 0.5
-    with pytest.raises(ValueError, match="cells_per_kpc"):
+    with pytest.raises(ParameterError, match="cells_per_kpc") as info:
         Geometry(cells_per_kpc=0)
-    with pytest.raises(ValueError, match="r_inner_kpc"):
+    assert (info.value.kind, info.value.param) == ("Geometry", "cells_per_kpc")
+    with pytest.raises(ParameterError, match="r_inner_kpc"):
         Geometry(r_inner_kpc=10.0, r_outer_kpc=6.0)
 
 
@@ -79,9 +79,10 @@ def _write(tmp_path, name, body):
 )
 def test_load_curve_errors_name_the_problem_and_file(tmp_path, body, message):
     p = _write(tmp_path, "bad.csv", body)
-    with pytest.raises(ValueError, match=message) as info:
+    with pytest.raises(ParameterError, match=message) as info:
         load_curve(p, "sfr")
     assert str(p) in str(info.value)
+    assert (info.value.kind, info.value.param, info.value.problems[0].source) == ("InputCurve", "sfr", str(p))
 
 
 def test_load_curve_missing_file_and_header(tmp_path):
@@ -134,9 +135,7 @@ def test_onset_follows_pfr_chi_square(onsets):
     edges[-1] = g.t_now + 1
     obs = np.histogram(t, bins=edges)[0]
     exp = np.add.reduceat(pmf, edges[:-1]) * t.size
-    assert exp.min() > 5  # chi-square validity
-    p_value = stats.chisquare(obs, exp).pvalue
-    assert p_value > ALPHA, p_value
+    assert_chi_square_fits(obs, exp, ALPHA, "onset steps, 101 bins", min_expected=5)
 
 
 def test_onset_follows_pfr_binned_ks(onsets):
@@ -160,8 +159,7 @@ def test_f_hab_never_habitable_fraction():
     t_hab = np.asarray(g.onset_sampler()(jax.random.PRNGKey(7)))
     act = g.geometry.active
     never = t_hab[act] == g.t_now + 1
-    n, p = never.size, 0.7
-    assert abs(never.sum() - n * p) < N_SE * np.sqrt(n * p * (1 - p))
+    assert_binomial_counts(never.sum(), 0.7, never.size, what="never habitable")
     assert np.all(t_hab[act][~never] <= g.t_now)
     assert np.all(t_hab[~act] == g.t_now + 1)  # inactive cells: never
 
@@ -176,8 +174,7 @@ def test_exponential_radial_lowers_outer_fraction():
     for name, ring in (("inner", geo.active & (r < 6.5)), ("outer", geo.active & (r >= 9.5))):
         # Expected: mean of exp(−(r − 6)/2.6) over the ring; binomial-type SE (sum of Bernoullis).
         p = np.exp(-(r[ring] - 6.0) / 2.6)
-        se = np.sqrt(np.sum(p * (1 - p)))
-        assert abs(hab[ring].sum() - p.sum()) < N_SE * se, name
+        assert_within_se(hab[ring].sum(), p.sum(), np.sqrt(np.sum(p * (1 - p))), what=name)
         fractions[name] = hab[ring].mean()
     assert fractions["outer"] < 0.3 < 0.8 < fractions["inner"]  # exp(−3.5/2.6) ≈ 0.26 at 9.5 kpc
     # Uniform (default) with f_hab = 1: every active cell becomes habitable, at any radius.
@@ -193,5 +190,11 @@ def test_bad_habitability_and_galaxy_values():
     with pytest.raises(ValueError, match="t_now"):
         Galaxy(Geometry(cells_per_kpc=2), t_now=0)
     zero_today = InputCurve("sfr", np.array([0.0, 1.0]), np.array([0.0, 1.0]))
-    with pytest.raises(ValueError, match="sfr"):
+    with pytest.raises(ParameterError, match="sfr") as info:
         Galaxy(Geometry(cells_per_kpc=2), t_now=100, sfr=zero_today)
+    assert (info.value.kind, info.value.param) == ("Galaxy", "sfr")
+    # A planet formation rate that vanishes on [0, t_now] (P_HE = 0 at [Fe/H] = -2) is refused.
+    poor = InputCurve("feh", np.array([0.0, 20.0]), np.array([-2.0, -2.0]), nonnegative=False)
+    with pytest.raises(ParameterError, match="planet formation rate") as info:
+        Galaxy(Geometry(cells_per_kpc=2), t_now=100, amr=poor)
+    assert info.value.param == "amr"

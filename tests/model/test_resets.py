@@ -12,9 +12,9 @@ import pytest
 from scipy import ndimage
 
 from ghz_jax import Galaxy, Geometry, Resets
-from ghz_jax.model import disc_offsets, make_hit_fn
+from ghz_jax.model import ParameterError, disc_offsets, make_hit_fn
+from helpers import NO_RESETS, assert_binomial_counts, assert_within_se
 
-N_SE = 5.0
 T_LOW, T_HIGH = 0, 9510  # steps where the packaged SFR ratio is at its minimum / maximum
 
 
@@ -72,7 +72,7 @@ def test_sn_hit_rate_scales_with_sfr(galaxy):
         n = n_keys * act.sum()
         # SN hit cells independently (Poissonised multinomial): binomial SE is exact.
         p = -np.expm1(-gamma * galaxy.sfr_ratio()[t])
-        assert abs(count - n * p) < N_SE * np.sqrt(n * p * (1 - p)), (t, count / n, p)
+        assert_binomial_counts(count, p, n, what=f"SN hits, t={t}")
         freq[t] = count / n
     # The ratio of the two frequencies follows the SFR ratio (to O(Γ) from 1 − e^{−x} ≈ x).
     r = galaxy.sfr_ratio()
@@ -92,8 +92,7 @@ def test_grb_hit_rate_scales_with_sfr_away_from_edges(galaxy):
         n = n_keys * inner.sum()
         p = -np.expm1(-gamma * galaxy.sfr_ratio()[t])
         # Hits come in discs of A cells: Var(count) ≤ A · E[count] (each event adds ≤ A cells).
-        se = np.sqrt(A * n * p)
-        assert abs(count - n * p) < N_SE * se, (t, count / n, p)
+        assert_within_se(count, n * p, np.sqrt(A * n * p), what=f"GRB hits, t={t}")
         # Edge cells are hit less often (a disc centred near an edge loses its outside part).
         edge = galaxy.geometry.active & ~inner
         assert h[:, edge].mean() < h[:, inner].mean()
@@ -158,15 +157,15 @@ def test_uncorrelated_hits_independent_same_mean(galaxy):
     cor = hits(Resets(sn_rate=sn, grb_rate=grb, grb_radius_kpc=radius_kpc), galaxy, t, n_keys, seed=5)
     n = n_keys * inner.sum()
     # Independent coin flips: binomial SE.
-    assert abs(ind[:, inner].sum() - n * p) < N_SE * np.sqrt(n * p * (1 - p))
+    assert_binomial_counts(ind[:, inner].sum(), p, n, what="uncorrelated hits")
     # Correlated events: same per-cell mean away from the edges (SE as in the GRB test,
     # conservatively with A = 81 for all hits).
-    assert abs(cor[:, inner].sum() - n * p) < N_SE * np.sqrt(81 * n * p)
+    assert_within_se(cor[:, inner].sum(), n * p, np.sqrt(81 * n * p), what="correlated hits")
     # Independence: a cell and its right-hand neighbour are both hit with probability p².
     pair = inner[:, :-1] & inner[:, 1:]
     both_ind = (ind[:, :, :-1] & ind[:, :, 1:])[:, pair]
-    m = both_ind.size
-    assert abs(both_ind.sum() - m * p**2) < N_SE * np.sqrt(m * p**2) + 1
+    m = both_ind.size  # SE √(m p²) (binomial for small p²), plus a floor of one count
+    assert_within_se(both_ind.sum(), m * p**2, np.sqrt(m * p**2), atol=1, what="pairs hit together")
     # Correlated GRBs: neighbours are hit together far more often than p².
     both_cor = (cor[:, :, :-1] & cor[:, :, 1:])[:, pair]
     assert both_cor.mean() > 10 * p**2
@@ -185,10 +184,11 @@ def test_uncorrelated_hits_independent_same_mean(galaxy):
     ],
 )
 def test_bad_resets_values_name_the_field(kwargs, field):
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises(ParameterError, match=field) as info:
         Resets(**kwargs)
+    assert (info.value.kind, info.value.params) == ("Resets", (field,))
 
 
 def test_zero_rates_never_hit(galaxy):
-    h = hits(Resets(sn_rate=0.0, grb_rate=0.0), galaxy, T_HIGH, 5)
+    h = hits(NO_RESETS, galaxy, T_HIGH, 5)
     assert not h.any()

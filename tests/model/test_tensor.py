@@ -9,6 +9,7 @@ import pytest
 
 from ghz_jax.model import (
     PAPER_TABLE2_YR,
+    ParameterError,
     TransitionTensor,
     fiducial,
     stack,
@@ -119,8 +120,9 @@ def test_fiducial_matches_paper_table2():
     ],
 )
 def test_from_timescales_errors_name_the_element(timescales, named):
-    with pytest.raises(ValueError, match=named):
+    with pytest.raises(ParameterError, match=named) as info:
         TransitionTensor.from_timescales(timescales, unit="Myr")
+    assert (info.value.kind, info.value.params) == ("TransitionTensor", (named,))
 
 
 def test_reset_probability_outside_unit_interval_is_named():
@@ -170,12 +172,15 @@ def test_several_bad_elements_all_named_in_one_error():
     msg = str(info.value)
     for name in ("P_010", "P_120", "P_110", "P_9", "P_230", "P_105"):
         assert name in msg, (name, msg)
+    assert isinstance(info.value, ParameterError)
+    assert info.value.params == ("P_010", "P_120", "P_110", "P_9", "P_230", "P_105")
     P = np.zeros((4, 4, 6))
     P[0, 1, 0], P[2, 2, 1], P[3, 1, 5] = 2.0, 0.5, -1.0
     with pytest.raises(ValueError) as info:
         TransitionTensor.from_probabilities(P)
     for name in ("P_010", "P_221", "P_315"):
         assert name in str(info.value)
+    assert info.value.params == ("P_010", "P_221", "P_315")
 
 
 def test_stack_of_mismatched_elements_raises():
