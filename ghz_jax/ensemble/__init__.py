@@ -1,4 +1,4 @@
-"""Ensembles of histories (docs/model.md §6–7): the run specification, the ``lax.scan`` /
+"""Ensembles of histories (docs/model.md §6, §11, §12): the run specification, the ``lax.scan`` /
 ``vmap`` / ``shard_map`` driver over runs and tensor points, the memory estimate and
 checkpoints."""
 

@@ -1,5 +1,5 @@
 """How to run an ensemble (not the physics): runs, seeds, chunks, snapshot epochs, batching;
-the per-run keys; the block of runs of one process (docs/model.md §7)."""
+the per-run keys; the block of runs of one process (docs/model.md §11, §12.1)."""
 
 from __future__ import annotations
 

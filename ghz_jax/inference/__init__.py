@@ -1,4 +1,4 @@
-"""Inference on the transition tensor (docs/model.md §10): the parameter space, ensemble
+"""Inference on the transition tensor (docs/model.md §13): the parameter space, ensemble
 functions of θ for any kernel, boundaries by optimistix, census fits, and emcee sampling
 under Fermi constraints. Needs the ``inference`` extra (optimistix, emcee, corner)."""
 

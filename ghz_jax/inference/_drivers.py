@@ -1,5 +1,5 @@
-"""Inference drivers: optimistix boundaries and fits, emcee posteriors (docs/model.md §7), and the
-gradient checks of the relaxed step (§3; the exact joint chain of a tiny lattice, as in §9).
+"""Inference drivers: optimistix boundaries and fits, emcee posteriors (docs/model.md §13; constraints §7), and the
+gradient checks of the relaxed step (§10.3; the exact joint chain of a tiny lattice, as in §9).
 
 Everything here is a function of a :class:`~ghz_jax.params.ParameterSpace` vector θ
 (log10 τ / yr) and a fixed set of run keys, so every evaluation of an ensemble observable

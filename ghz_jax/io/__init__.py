@@ -1,4 +1,4 @@
-"""Input and output (docs/model.md §6, §9): the documented TOML configuration schema and its
+"""Input and output (docs/model.md §6, §12): the documented TOML configuration schema and its
 resolution into model objects, and the self-describing results file."""
 
 from ._config import (
