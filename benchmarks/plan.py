@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 KERNELS = ("clock", "exact", "numpy", "relaxed", "relaxed_jvp")
-#: The relaxed (differentiable) step of ghz_jax.relaxed: its forward pass, and the forward pass
+#: The relaxed (differentiable) step, ghz_jax.kernels.RelaxedKernel: its forward pass, and the forward pass
 #: with one forward-mode tangent (d/d log τ of every timescale), the cost of a gradient.
 RELAXED = ("relaxed", "relaxed_jvp")
 #: ghz_jax kernels whose cost depends on the lattice contents (events are compacted), so
@@ -15,7 +15,7 @@ EPOCH_DEPENDENT = ("clock",)
 #: (points, runs, CPU devices) batches per lattice size R (cells per kpc) for each ghz_jax
 #: kernel. The NumPy baseline is always one run: it loops over runs, so its throughput does not
 #: depend on their number. Two devices split the runs over the two cores, as ``ghz-jax run``
-#: does (``ghz_jax.simulation.run_mesh``).
+#: does (``ghz_jax.ensemble.run_mesh``).
 _FULL = {25: [(1, 1, 1), (1, 4, 1), (1, 4, 2), (1, 16, 1), (4, 1, 1), (4, 4, 1)],
          50: [(1, 1, 1), (1, 4, 1), (1, 4, 2), (1, 16, 1)],
          100: [(1, 1, 1), (1, 4, 1), (1, 4, 2)], 200: [(1, 1, 1)]}

@@ -1,12 +1,12 @@
 """The ``ghz-jax`` command line (the model: docs/model.md; the configuration: :mod:`ghz_jax.io`).
 
 * ``ghz-jax config`` prints the complete resolved configuration as documented TOML;
-* ``ghz-jax run`` simulates an ensemble and writes one results file (:mod:`ghz_jax.results`);
+* ``ghz-jax run`` simulates an ensemble and writes one results file (:mod:`ghz_jax.io`);
 * ``ghz-jax run --distributed`` runs one host's block of a multi-host ensemble, and
   ``ghz-jax merge PARTS --out PATH`` joins the parts;
 * ``ghz-jax plot RESULTS --out DIR`` draws the census and V/V0 figures (docs/model.md §6);
 * ``ghz-jax figures RESULTS --out DIR [--sweep SWEEP] [--sensitivity SENS]`` redraws the
-  paper's figures 3–11 (:mod:`ghz_jax.figures`).
+  paper's figures 3–11 (:mod:`ghz_jax.plots`).
 
 A configuration is layered: the preset (default ``quick``), then ``--config FILE.toml``, then
 each ``--set section.key=value``. Any configuration, input or output problem ends the command
@@ -116,7 +116,7 @@ def _parser() -> argparse.ArgumentParser:
                        description="Redraw the figures of Vukotic & Cirkovic (2012) (PNG and PDF): "
                        "figures 3-10 from a main results file, figure 11 (and the spanning-vs-tau "
                        "figure) from a colonization sweep, the P_230 sensitivity figure from its file. "
-                       "See ghz_jax.figures and experiments/reproduce_paper.py.")
+                       "See ghz_jax.plots and experiments/reproduce_paper.py.")
     p.add_argument("results", metavar="RESULTS", help="main results file (one tensor point, snapshots)")
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the figures")
     p.add_argument("--sweep", metavar="SWEEP_RESULTS", action="append", default=[],
@@ -149,7 +149,7 @@ def _config(args) -> int:
 
 def _use_cpu_devices(n: int):
     """Show JAX ``n`` CPU devices (0: one per available core), so that the runs are split over
-    the cores (:func:`ghz_jax.simulation.run_mesh`): on 2 cores two runs at once gave 1.4× the
+    the cores (:func:`ghz_jax.ensemble.run_mesh`): on 2 cores two runs at once gave 1.4× the
     throughput of one (BENCHMARKS.md). Only possible before JAX starts a backend."""
     import jax
 

@@ -6,7 +6,7 @@ Each constraint is a function of one run's history, in a hard (indicator) and a 
 * global: ``V/V0(t_now) < θ``; soft ``sigmoid((θ − V/V0)/ε)``;
 * local silence: "no TC of age ≥ A within radius r of the Sun", evaluated for every active
   cell of the solar ring (a cell is on the ring if its centre lies within half a cell of
-  ``R⊙ = 8`` kpc) from a snapshot lattice and its TC ages (:func:`ghz_jax.step.tc_age`). A
+  ``R⊙ = 8`` kpc) from a snapshot lattice and its TC ages (:func:`ghz_jax.model.tc_age`). A
   run's value is the *fraction* of ring cells that are silent, i.e. the probability that the
   Sun, put on a random ring cell, sees silence. The radius test is on cell centres and
   includes the observer's own cell; a TC younger than A (our own, say) never counts.
@@ -63,7 +63,7 @@ def local_silence_hard(lattice, tc_age, geometry: Geometry, *, min_age_myr: floa
                        radius_kpc: float = 0.1, r_sun_kpc: float = R_SUN_KPC) -> jax.Array:
     """Fraction of solar-ring cells with no TC of age ≥ ``min_age_myr`` within
     ``radius_kpc`` (scalar float32). ``lattice``, ``tc_age``: ``(n, n)`` snapshot (TC age in
-    steps, −1 where σ ≠ 3, as :func:`ghz_jax.step.tc_age` gives)."""
+    steps, −1 where σ ≠ 3, as :func:`ghz_jax.model.tc_age` gives)."""
     old = (jnp.asarray(lattice) == 3) & _old(tc_age, min_age_myr)
     ring = solar_ring(geometry, r_sun_kpc)
     seen = nearby_sum(old, geometry, radius_kpc)
@@ -75,7 +75,7 @@ def local_silence_soft(tc_weight, tc_age, geometry: Geometry, *, min_age_myr: fl
                        eps: float = 0.1) -> jax.Array:
     """Differentiable :func:`local_silence_hard`: the ring mean of
     ``sigmoid((0.5 − Σ_nearby w)/eps)`` with ``w = tc_weight · [age ≥ A]``. ``tc_weight``:
-    ``(n, n)`` relaxed TC occupancy (``state.x[3]`` of :mod:`ghz_jax.relaxed`); the ages are
+    ``(n, n)`` relaxed TC occupancy (``state.x[3]`` of :class:`ghz_jax.kernels.RelaxedKernel`); the ages are
     the hard ones. For one-hot ``tc_weight`` it equals the hard form to ``sigmoid(−0.5/eps)``."""
     w = jnp.asarray(tc_weight) * _old(tc_age, min_age_myr)
     ring = solar_ring(geometry, r_sun_kpc)

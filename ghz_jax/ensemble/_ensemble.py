@@ -11,7 +11,7 @@ import numpy as np
 
 @dataclass
 class Ensemble:
-    """Results of :func:`simulate` (or :func:`ghz_jax.results.load`).
+    """Results of :func:`simulate` (or :func:`ghz_jax.io.load_results`).
 
     ``census``: ``(points, runs, t_now + 1, 4)`` int32 ``M_σ(t)``. ``snapshots``:
     ``{epoch: {"lattice": (points, runs, n, n) uint8, "tc_age": (points, runs, n, n) int}}``

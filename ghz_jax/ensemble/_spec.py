@@ -107,7 +107,7 @@ def as_batch(tensor: TransitionTensor) -> TransitionTensor:
 def process_share(spec: RunSpec, process_index: int, process_count: int) -> RunSpec:
     """The block of runs of one process of a multi-host ensemble (``jax.distributed``):
     ``runs / process_count`` consecutive runs starting at ``first_run + index · share``.
-    Runs never interact, so hosts need no collectives; :func:`ghz_jax.results.merge` joins
+    Runs never interact, so hosts need no collectives; :func:`ghz_jax.io.merge_results` joins
     their results files."""
     if spec.runs % process_count:
         raise ValueError(

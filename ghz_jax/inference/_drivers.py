@@ -1,13 +1,13 @@
 """Inference drivers: optimistix boundaries and fits, emcee posteriors (docs/model.md §13; constraints §7), and the
 gradient checks of the relaxed step (§10.3; the exact joint chain of a tiny lattice, as in §9).
 
-Everything here is a function of a :class:`~ghz_jax.params.ParameterSpace` vector θ
+Everything here is a function of a :class:`~ghz_jax.inference.ParameterSpace` vector θ
 (log10 τ / yr) and a fixed set of run keys, so every evaluation of an ensemble observable
 uses the same random numbers (common random numbers across θ: a deterministic objective for
-the solvers and for MCMC). Run keys are :func:`ghz_jax.simulation.run_keys`'s.
+the solvers and for MCMC). Run keys are :func:`ghz_jax.ensemble.run_keys`'s.
 
 * :func:`history_fn` — θ ↦ ensemble histories with the exact step (docs/model.md §3) or the relaxed
-  one (:mod:`ghz_jax.relaxed`); differentiable in θ for the latter.
+  one (:class:`ghz_jax.kernels.RelaxedKernel`); differentiable in θ for the latter.
 * :func:`boundary_newton` / :func:`boundary_bisection` — the 1-D Fermi boundary: the θ where
   the ensemble mean ``V/V0(t_now)`` equals a threshold, by ``optimistix.Newton`` (relaxed model,
   forward-mode derivatives) and ``optimistix.Bisection`` (exact model);
@@ -16,7 +16,7 @@ the solvers and for MCMC). Run keys are :func:`ghz_jax.simulation.run_keys`'s.
 * :func:`fit_census` — ``optimistix.least_squares`` (Levenberg–Marquardt or Gauss–Newton) of
   the log-timescales to a target census curve.
 * :func:`make_log_prob`, :func:`run_emcee`, :func:`posterior_summary` — an emcee posterior
-  under a Fermi constraint (:mod:`ghz_jax.constraints`) and the space's prior.
+  under a Fermi constraint (:mod:`ghz_jax.analysis.constraints`) and the space's prior.
 * :func:`joint_chain_census` — the exact expected census of a tiny lattice from its joint
   Markov chain (4^V0 states), for validating gradients.
 * :func:`gradient_cost` — time and memory of one gradient through a long horizon.
@@ -372,7 +372,7 @@ def joint_chain_census(galaxy: Galaxy, space: ParameterSpace, theta, n_steps: in
 
     The chain's states are all ``4^V0`` configurations of the active cells; its one-step
     matrix is the product over cells of the competing-hazards distribution of
-    :func:`ghz_jax.step.slot_hazards` (docs/model.md §3, forced colonization by TC neighbours
+    :func:`ghz_jax.model.slot_hazards` (docs/model.md §3, forced colonization by TC neighbours
     included). Valid without resets, with ``spread="none"`` and immediate onset (§9)."""
     geo = galaxy.geometry
     tensor = space.to_tensor(theta)

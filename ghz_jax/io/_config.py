@@ -507,7 +507,7 @@ def _building(fallback: str, lead: str | None = None):
 class Resolved:
     """A validated configuration and the objects it describes.
 
-    ``tensor`` is batched (:func:`ghz_jax.tensor.stack`, one point per ``sweep.tau``) when a
+    ``tensor`` is batched (:func:`ghz_jax.model.stack`, one point per ``sweep.tau``) when a
     sweep is given, a single tensor otherwise. ``output``: ``path``, ``checkpoint`` (``None``
     for none), ``progress``. ``config``: the complete configuration, every key filled in."""
 

@@ -38,7 +38,7 @@ def save(ensemble: Ensemble, path: str | os.PathLike, resolved_config_toml: str 
     """Write ``ensemble`` to ``path`` atomically (docs/model.md §6); returns the path.
 
     ``resolved_config_toml``: the configuration as TOML (default: ``ensemble.config`` through
-    :func:`ghz_jax.config.to_toml`, or nothing when the ensemble has no configuration)."""
+    :func:`ghz_jax.io.to_toml`, or nothing when the ensemble has no configuration)."""
     path = Path(path)
     if resolved_config_toml is None:
         resolved_config_toml = to_toml(ensemble.config) if ensemble.config else ""

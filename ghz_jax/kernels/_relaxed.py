@@ -1,17 +1,17 @@
 """A differentiable (relaxed) step of the GHZ automaton: straight-through Gumbel-softmax.
 
 Implements docs/model.md §3 (one step: resets, competing hazards, onset) with a second sampler for
-the same rule: the hazards come from :func:`ghz_jax.step.slot_hazards`, exactly as in the
+the same rule: the hazards come from :func:`ghz_jax.model.slot_hazards`, exactly as in the
 exact step, and only the draw differs. §2 spreads (``"none"``, ``"run"``, ``"entry"``), §4
-onset and §5 resets are those of :func:`ghz_jax.step.make_model`, whose ``init_fn`` this
+onset and §5 resets are those of :func:`ghz_jax.kernels.ExactKernel`, whose ``init_fn`` this
 module reuses.
 
 Per cell and state ``i`` the categories are ``c = 0`` (stay) and ``c = 1..S`` (the slots of
 ``i``), with log-probabilities ``−H`` and ``log(1 − e^{−H}) + log(h_s/H)`` (§3 step 3).
 
 * ``mode="st"`` (default, straight-through): the forward sample is the exact step's own
-  draw (:func:`ghz_jax.step.sample_exact` on the same uniform), so with the same run key the
-  hard lattice is *bit-identical* to :func:`ghz_jax.step.make_model`'s. The backward pass
+  draw (:func:`ghz_jax.model.sample_exact` on the same uniform), so with the same run key the
+  hard lattice is *bit-identical* to :func:`ghz_jax.kernels.ExactKernel`'s. The backward pass
   uses ``softmax((logits + G)/T)`` with Gumbel noise ``G`` drawn *conditionally on the
   forward category* (top-down Gumbel sampling, Maddison et al. 2014), so ``(hard, soft)``
   has the joint law of the usual Gumbel-max / Gumbel-softmax pair and the gradient is the
@@ -22,7 +22,7 @@ Per cell and state ``i`` the categories are ``c = 0`` (stay) and ``c = 1..S`` (t
 
 The carried lattice value is ``x``, ``(4, n, n)`` float (one-hot in ``"st"``, relaxed in
 ``"soft"``, zero on inert cells); neighbour counts are the box sums of its channels
-(:func:`ghz_jax.step.perceive_onehot`), so colonization is differentiable. The update is
+(:func:`ghz_jax.model.perceive_onehot`), so colonization is differentiable. The update is
 linear in ``x``: ``x' = Σ_i x_i · A_i(y_i)``, where branch ``i`` is the step a cell *in state
 i* would take with the same uniforms and ``A_i`` maps its categories to target states. The
 occupied branch gives the forward value; the others carry the derivative of "had the cell
@@ -35,7 +35,7 @@ spread ``"run"`` is reparameterized (τ = τ̄ + δτ(2u − 1)); spread ``"entr
 exact per-cell draws for the occupied state (reparameterized the same way) and gives the
 other branches a fresh draw each step (they are counterfactual and hold no drawn τ).
 
-Keys follow :func:`ghz_jax.step.make_model`: step ``t`` uses ``key = fold_in(fold_in(run_key,
+Keys follow :func:`ghz_jax.kernels.ExactKernel`: step ``t`` uses ``key = fold_in(fold_in(run_key,
 1), t)`` with ``fold_in(key, 0)`` hits, ``1`` the per-cell uniform, ``2`` entry redraws, and
 adds ``3`` (Gumbel uniforms) and ``4`` (counterfactual entry draws).
 """
@@ -85,8 +85,8 @@ MODES = ("st", "soft")
 class RelaxedState(NamedTuple):
     """Per-run state of the relaxed automaton (a pytree).
 
-    ``cell``: the exact step's :class:`~ghz_jax.step.CellState` (hard lattice, hazards,
-    entry steps, onset), so :func:`ghz_jax.step.tc_age` applies to ``state.cell``.
+    ``cell``: the exact step's :class:`~ghz_jax.kernels.CellState` (hard lattice, hazards,
+    entry steps, onset), so :func:`ghz_jax.model.tc_age` applies to ``state.cell``.
     ``x``: ``(4, n, n)`` float32 lattice value carrying gradients (one-hot of
     ``cell.lattice`` in mode ``"st"``; zero on inert cells)."""
 

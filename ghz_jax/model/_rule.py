@@ -76,7 +76,7 @@ def perceive(lattice: jax.Array, counted: tuple[int, ...]) -> jax.Array:
 def perceive_onehot(onehot: jax.Array, counted: tuple[int, ...]) -> jax.Array:
     """``(len(counted), n, n)`` float neighbour counts from a one-hot (or relaxed) lattice
     ``onehot`` of shape ``(4, n, n)``, zero on inert cells: :func:`perceive` by the same box
-    sum, differentiable, for the relaxed sampler of :mod:`ghz_jax.relaxed`."""
+    sum, differentiable, for the relaxed sampler of :class:`ghz_jax.kernels.RelaxedKernel`."""
     out = [_box_sum(onehot[state]) for state in counted]
     return jnp.stack(out) if out else jnp.zeros((0,) + onehot.shape[1:], onehot.dtype)
 
