@@ -1,0 +1,191 @@
+"""Independent references for the tests: plain Python / NumPy loops written from the rules of
+docs/model.md, not from the library. Nothing here imports ``ghz_jax``'s rule code: a tensor is
+read only through its public fields (``elements``, ``tau_myr``, ``conversion``).
+
+* :func:`moore_counts` — brute-force Moore neighbour counts (docs/model.md §1).
+* :func:`chebyshev_bfs` — graph distance through 8-connected cells.
+* :func:`bfs_labels` — cluster labels by breadth-first flood fill.
+* :func:`competing_hazards` — one cell's category law for given slot hazards (§3 step 3).
+* :func:`intrinsic_hazards`, :func:`cell_markov_matrix`, :func:`distribution_after`,
+  :func:`stationary` — the per-step Markov chain of one isolated cell (intrinsic channels only,
+  no neighbours) and its t-step and stationary distributions.
+* :func:`joint_chain_census` — the exact expected census of a tiny lattice from the joint
+  Markov chain of all its cells (forced colonization included), in float64.
+"""
+
+from __future__ import annotations
+
+import itertools
+import re
+from collections import deque
+
+import numpy as np
+
+DT_MYR = 1.0  # one step (docs/model.md §1)
+_ELEMENT = re.compile(r"^P_([0-3])([0-3])([0-4])$")
+
+
+# --------------------------------------------------------------------------- lattices
+def moore_counts(lattice: np.ndarray, state: int) -> np.ndarray:
+    """``(n_y, n_x)`` number of the 8 surrounding cells in ``state``; cells beyond the box edge
+    do not exist (no wrap)."""
+    n_y, n_x = lattice.shape
+    out = np.zeros((n_y, n_x), int)
+    for y in range(n_y):
+        for x in range(n_x):
+            for dy in (-1, 0, 1):
+                for dx in (-1, 0, 1):
+                    yy, xx = y + dy, x + dx
+                    if (dy or dx) and 0 <= yy < n_y and 0 <= xx < n_x and lattice[yy, xx] == state:
+                        out[y, x] += 1
+    return out
+
+
+def chebyshev_bfs(active: np.ndarray, start: tuple[int, int]) -> np.ndarray:
+    """Graph distance from ``start`` through 8-connected ``active`` cells (−1: unreachable)."""
+    dist = -np.ones(active.shape, int)
+    dist[start] = 0
+    q = deque([start])
+    n_y, n_x = active.shape
+    while q:
+        y, x = q.popleft()
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                yy, xx = y + dy, x + dx
+                if 0 <= yy < n_y and 0 <= xx < n_x and active[yy, xx] and dist[yy, xx] < 0:
+                    dist[yy, xx] = dist[y, x] + 1
+                    q.append((yy, xx))
+    return dist
+
+
+def bfs_labels(mask: np.ndarray, connectivity: int) -> tuple[np.ndarray, int]:
+    """Cluster labels (1..n, 0 outside ``mask``) by breadth-first flood fill, 4- or
+    8-connected; returns ``(labels, n)``."""
+    steps = [(-1, 0), (1, 0), (0, -1), (0, 1)]
+    if connectivity == 8:
+        steps += [(-1, -1), (-1, 1), (1, -1), (1, 1)]
+    labels = np.zeros(mask.shape, dtype=int)
+    n = 0
+    for start in zip(*np.nonzero(mask)):
+        if labels[start]:
+            continue
+        n += 1
+        labels[start] = n
+        queue = deque([start])
+        while queue:
+            y, x = queue.popleft()
+            for dy, dx in steps:
+                v = (y + dy, x + dx)
+                if 0 <= v[0] < mask.shape[0] and 0 <= v[1] < mask.shape[1]:
+                    if mask[v] and not labels[v]:
+                        labels[v] = n
+                        queue.append(v)
+    return labels, n
+
+
+# --------------------------------------------------------------------------- one cell
+def competing_hazards(h) -> np.ndarray:
+    """``(1 + S,)`` law of one step given slot hazards ``h`` ``(S,)`` (docs/model.md §3): stay
+    with ``e^{−H}``, ``H = Σ h``; leave with ``1 − e^{−H}`` and then take slot ``c`` with
+    ``h_c / H``. Infinite hazards (``p = 1``): leave surely, shared by the infinite slots."""
+    h = np.asarray(h, dtype=np.float64)
+    if np.any(np.isinf(h)):
+        inf = np.isinf(h)
+        return np.concatenate([[0.0], inf / inf.sum()])
+    H = h.sum()
+    if H == 0:
+        return np.concatenate([[1.0], np.zeros_like(h)])
+    return np.concatenate([[np.exp(-H)], -np.expm1(-H) * h / H])
+
+
+def _hazard(tau_myr: float, conversion: str) -> float:
+    """Per-step hazard ``−ln(1 − p)`` of a timescale (docs/model.md §2–3)."""
+    if conversion == "exp":
+        p = -np.expm1(-DT_MYR / tau_myr)
+    elif conversion == "linear":
+        p = min(DT_MYR / tau_myr, 1.0)
+    else:
+        raise ValueError(conversion)
+    return np.inf if p >= 1.0 else -np.log1p(-p)
+
+
+def element_hazards(tensor) -> np.ndarray:
+    """``(4, 4, 5)`` per-step hazards ``h[i, j, k]`` of the tensor's mean timescales (k = 0
+    intrinsic, k = 1..4 per neighbour in state k − 1); 0 where the element is absent."""
+    h = np.zeros((4, 4, 5))
+    for name, tau in zip(tensor.elements, np.asarray(tensor.tau_myr, dtype=np.float64)):
+        i, j, k = (int(c) for c in _ELEMENT.match(name).groups())
+        h[i, j, k] = _hazard(float(tau), tensor.conversion)
+    return h
+
+
+def intrinsic_hazards(tensor) -> np.ndarray:
+    """``(4, 4)`` intrinsic (k = 0) per-step hazards ``h[i, j]`` of the mean timescales."""
+    return element_hazards(tensor)[:, :, 0]
+
+
+def _next_state_law(state: int, h_row: np.ndarray) -> np.ndarray:
+    """``(4,)`` next-state law of a cell in ``state`` with hazards ``h_row[j]`` to each j."""
+    targets = [j for j in range(4) if j != state]
+    law = competing_hazards(h_row[targets])
+    row = np.zeros(4)
+    row[state] = law[0]
+    row[targets] = law[1:]
+    return row
+
+
+def cell_markov_matrix(tensor) -> np.ndarray:
+    """``(4, 4)`` one-step transition matrix of one isolated cell (intrinsic channels only,
+    mean timescales): ``Q[i, j] = P(σ_{t+1} = j | σ_t = i)``."""
+    h = intrinsic_hazards(tensor)
+    return np.stack([_next_state_law(i, h[i]) for i in range(4)])
+
+
+def distribution_after(Q: np.ndarray, t: int, p0=(1.0, 0.0, 0.0, 0.0)) -> np.ndarray:
+    """Distribution after ``t`` steps from ``p0`` (default: σ = 0): ``p0 · Q^t``."""
+    return np.asarray(p0, dtype=np.float64) @ np.linalg.matrix_power(Q, t)
+
+
+def stationary(Q: np.ndarray) -> np.ndarray:
+    """Stationary distribution ``π = π Q`` (the eigenvector of eigenvalue 1, normalised)."""
+    w, v = np.linalg.eig(Q.T)
+    pi = np.real(v[:, np.argmin(np.abs(w - 1.0))])
+    return pi / pi.sum()
+
+
+# --------------------------------------------------------------------------- tiny lattice
+def joint_chain_census(active: np.ndarray, tensor, n_steps: int) -> np.ndarray:
+    """``(n_steps + 1, 4)`` exact expected census ``E[M_σ(t)]`` of the active cells of a tiny
+    box, every cell starting in σ = 0, from the joint chain of all ``4^V0`` configurations.
+
+    Each step every cell moves independently given the configuration, by
+    :func:`competing_hazards` with hazards ``h[i, j, 0] + Σ_k n_{k−1} h[i, j, k]``, ``n_s`` the
+    number of active Moore neighbours in state ``s`` (docs/model.md §3 step 2). Valid without
+    resets, with mean timescales (spread "none") and every cell habitable from t = 0."""
+    cells = list(zip(*np.nonzero(active)))
+    V = len(cells)
+    if 4**V > 4096:
+        raise ValueError(f"4^{V} configurations is too many for the oracle")
+    neighbours = [[b for b, (yb, xb) in enumerate(cells)
+                   if b != a and max(abs(yb - ya), abs(xb - xa)) == 1]
+                  for a, (ya, xa) in enumerate(cells)]
+    h = element_hazards(tensor)
+    configs = list(itertools.product(range(4), repeat=V))  # index = base-4 number, cell 0 first
+    Q = np.zeros((len(configs), len(configs)))
+    for s, config in enumerate(configs):
+        joint = np.ones(1)
+        for a in range(V):
+            i = config[a]
+            n = np.bincount([config[b] for b in neighbours[a]], minlength=4)
+            forced = [n[k] * h[i, :, k + 1] for k in range(4) if n[k]]  # (no 0 · inf)
+            rate = h[i, :, 0] + np.sum(forced, axis=0) if forced else h[i, :, 0]
+            joint = np.outer(joint, _next_state_law(i, rate)).ravel()
+        Q[s] = joint
+    counts = np.array([np.bincount(c, minlength=4) for c in configs], dtype=np.float64)
+    p = np.zeros(len(configs))
+    p[0] = 1.0
+    census = [p @ counts]
+    for _ in range(n_steps):
+        p = p @ Q
+        census.append(p @ counts)
+    return np.array(census)
