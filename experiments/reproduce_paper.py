@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Reproduce Vukotić & Ćirković (2012): figures 3–11 and the claims of docs/model.md §8.
 
-Three stages, each saved with :func:`ghz_jax.results.save` so the figures and the numbers can
+Three stages, each saved with :func:`ghz_jax.io.save_results` so the figures and the numbers can
 be redone from the files (``--results``, ``--sweep-results``, ``--sensitivity-results``):
 
 (a) ``main``: the paper's ensemble, one tensor point (the fiducial Table 2 timescales), with
@@ -56,8 +56,10 @@ if str(ROOT) not in sys.path:  # run from a checkout without installing the pack
 
 import numpy as np  # noqa: E402
 
-from ghz_jax import io as cfgmod  # noqa: E402
+from ghz_jax import analysis as gan  # noqa: E402
 from ghz_jax import io as gio  # noqa: E402
+from ghz_jax.analysis import PAPER  # noqa: E402
+from ghz_jax.model import Geometry  # noqa: E402
 
 DEFAULT_TOML = HERE / "reproduce_paper.toml"
 DEFAULT_OUT = ROOT / "results" / "reproduce_paper"
@@ -71,6 +73,7 @@ FULL_RUN_COMMAND = (
 
 
 def log(msg: str) -> None:
+    """Print a time-stamped progress line."""
     stamp = datetime.datetime.now().strftime("%H:%M:%S")
     print(f"[reproduce_paper {stamp}] {msg}", flush=True)
 
@@ -85,7 +88,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--config", default=str(DEFAULT_TOML), metavar="FILE.toml",
                    help="experiment configuration (default: %(default)s)")
-    p.add_argument("--preset", choices=list(cfgmod.PRESETS),
+    p.add_argument("--preset", choices=list(gio.PRESETS),
                    help="base ghz_jax preset of every stage (default: the TOML's, 'paper')")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="ghz_jax override for every stage (repeatable)")
@@ -123,17 +126,17 @@ def _parser() -> argparse.ArgumentParser:
 
 def experiment_config(path: str | Path) -> dict:
     """The experiment TOML with its defaults filled in."""
-    exp = cfgmod.load_toml(path) if path else {}
+    exp = gio.load_toml(path) if path else {}
     out = {
         "preset": exp.get("preset", "paper"),
         "main": {"config": exp.get("main", {}).get("config", {})},
         "sweep": {"config": exp.get("sweep", {}).get("config", {})},
         "sensitivity": {
             "config": exp.get("sensitivity", {}).get("config", {}),
-            "p230_divisor": float(exp.get("sensitivity", {}).get("p230_divisor", math.sqrt(10.0))),
+            "p230_divisor": float(exp.get("sensitivity", {}).get("p230_divisor", 10 ** PAPER["p230_raise_dex"])),
             "follow_sweep": bool(exp.get("sensitivity", {}).get("follow_sweep", True)),
         },
-        "analysis": {"epoch": 9500, "connectivity": 8, "large_mass": 100, "n_boot": 200,
+        "analysis": {"epoch": PAPER["epoch"], "connectivity": 8, "large_mass": 100, "n_boot": 200,
                      **exp.get("analysis", {})},
     }
     return out
@@ -142,11 +145,11 @@ def experiment_config(path: str | Path) -> dict:
 def stage_configs(exp: dict, args) -> dict[str, dict]:
     """The layered (unresolved) ghz_jax configuration of each stage."""
     preset = args.preset or exp["preset"]
-    base = cfgmod.preset_config(preset)
+    base = gio.preset_config(preset)
 
     def layered(stage: str, own: list[str]) -> dict:
-        cfg = cfgmod.merge(base, exp[stage]["config"])
-        return cfgmod.apply_overrides(cfg, [*args.set, *own])
+        cfg = gio.merge(base, exp[stage]["config"])
+        return gio.apply_overrides(cfg, [*args.set, *own])
 
     main = layered("main", args.main_set)
     sweep = layered("sweep", args.sweep_set)
@@ -156,7 +159,7 @@ def stage_configs(exp: dict, args) -> dict[str, dict]:
         # the stage's own overrides.
         scfg = copy.deepcopy(sweep)
         scfg.pop("sweep", None)
-        scfg = cfgmod.apply_overrides(scfg, args.sens_set)
+        scfg = gio.apply_overrides(scfg, args.sens_set)
     else:
         scfg = layered("sensitivity", args.sens_set)
     for cfg in (main, sweep, scfg):
@@ -167,10 +170,20 @@ def stage_configs(exp: dict, args) -> dict[str, dict]:
 
 
 def sensitivity_plan(sens_cfg: dict, sweep_resolved, divisor: float):
-    """``(config, baseline_in_sweep)``: the sensitivity configuration to run, and whether the
-    sweep holds its paired fiducial baseline (then only the raised-P_230 point is run; else the
-    run is a 2-point batch, P_230 = [τ, τ/divisor])."""
-    filled = cfgmod._fill(sens_cfg)  # every key, Table 2 in the configured unit
+    """The sensitivity configuration to run, and whether the sweep holds its fiducial baseline.
+
+    When the sweep holds the paired baseline only the raised-P_230 point is run; else the run is
+    a 2-point batch, P_230 = [τ, τ/divisor].
+
+    Args:
+        sens_cfg: the stage's layered (unresolved) configuration.
+        sweep_resolved: the resolved sweep configuration (:func:`ghz_jax.io.resolve`), or None.
+        divisor: what P_230's τ is divided by (its δτ is kept).
+
+    Returns:
+        ``(config, baseline_in_sweep)``.
+    """
+    filled = gio.resolve(sens_cfg).config  # every key, Table 2 in the configured unit
     tau, dtau = filled["tensor"]["timescales"]["P_230"]
     raised = float(f"{tau / divisor:.12g}")
     baseline = sweep_resolved is not None and _sweep_holds_baseline(filled, sweep_resolved.config)
@@ -200,10 +213,20 @@ def _sweep_holds_baseline(sens: dict, sweep: dict) -> bool:
 
 
 def run_stage(name: str, cfg: dict, path: Path, checkpoint: Path | None = None):
-    """Simulate one stage and save it; returns the ensemble."""
+    """Simulate one stage and save it.
+
+    Args:
+        name: the stage, for the log and the results' metadata.
+        cfg: its layered configuration.
+        path: the results file written.
+        checkpoint: a checkpoint file to save to after every chunk and resume from, or None.
+
+    Returns:
+        The :class:`~ghz_jax.ensemble.Ensemble`, its wall time (s) in ``metadata["stage_wall_s"]``.
+    """
     from ghz_jax.ensemble import n_points, simulate
 
-    resolved = cfgmod.resolve(cfg)
+    resolved = gio.resolve(cfg)
     geo, spec = resolved.galaxy.geometry, resolved.spec
     points = n_points(resolved.tensor) or 1
     log(f"stage {name}: {points} tensor point(s) x {spec.runs} runs x {resolved.galaxy.t_now} steps "
@@ -219,7 +242,7 @@ def run_stage(name: str, cfg: dict, path: Path, checkpoint: Path | None = None):
     ens.config = resolved.config
     ens.metadata["stage"] = name
     ens.metadata["stage_wall_s"] = wall
-    gio.save_results(ens, path, cfgmod.to_toml(resolved.config, header=f"reproduce_paper.py stage {name}"))
+    gio.save_results(ens, path, gio.to_toml(resolved.config, header=f"reproduce_paper.py stage {name}"))
     v = ens.v_over_v0[:, :, -1]
     log(f"stage {name}: done in {wall:.0f} s ({wall / 60:.1f} min); final V/V0 per point "
         + ", ".join(f"{m:.4g}" for m in v.mean(1)) + f"; saved {path}")
@@ -251,7 +274,7 @@ def _first_time(mask: np.ndarray) -> int | None:
 
 
 def _setting(ens) -> dict:
-    geo = figmod().geometry_of(ens)
+    geo = gan.geometry_of(ens)
     return {
         "cells_per_kpc": geo.cells_per_kpc, "cell_pc": 1000.0 / geo.cells_per_kpc,
         "runs": int(ens.census.shape[1]), "points": int(ens.census.shape[0]),
@@ -262,8 +285,18 @@ def _setting(ens) -> dict:
     }
 
 
-def census_numbers(ens, point: int = 0, epoch: int = 9500) -> dict:
-    """Claims 1, 2 (census) and 6 (V/V0) of docs/model.md §8 for one tensor point."""
+def census_numbers(ens, point: int = 0, epoch: int = PAPER["epoch"]) -> dict:
+    """Claims 1, 2 (census) and 6 (V/V0) of docs/model.md §8 for one tensor point.
+
+    Args:
+        ens: the ensemble.
+        point: the tensor point.
+        epoch: the step (Myr) at which V/V0 is reported besides t_now, when in the history.
+
+    Returns:
+        The numbers: shares of each state, onset times (steps), V/V0 now and 2 Gyr ago, its slope
+        per Gyr; per-run quantities as ``{"mean", "sd", "per_run"}``.
+    """
     c = ens.census[point].astype(float)  # (runs, t, 4)
     V0, T = ens.V0, c.shape[1] - 1
     runs = c.shape[0]
@@ -304,204 +337,282 @@ def census_numbers(ens, point: int = 0, epoch: int = 9500) -> dict:
 
 def cluster_numbers(an) -> dict:
     """Claims 3, 4 and 5 of docs/model.md §8 from an analysis (one tensor point)."""
-    fm = figmod()
-    geo = an.geometry
-    width = geo.r_outer_kpc - geo.r_inner_kpc
     out = {"epoch": an.epoch, "connectivity": an.connectivity, "large_mass_cells": an.large_mass}
     if an.epoch is None:
         return out
+    for part in (_mass_numbers, _filling_numbers, _lengthscale_numbers, _spanning_numbers, _alpha_trends):
+        out.update(part(an))
+    return out
+
+
+def _mass_numbers(an) -> dict:
+    """Cluster counts, masses and the mass-function fits at the analysis epoch (claim 3)."""
     runs = range(an.runs)
-    mass = an.column("mass")
-    out["clusters_per_run"] = _ms([len(an.clusters[r]) for r in runs])
-    out["tc_cells_per_run"] = _ms([an.column("mass", r).sum() for r in runs])
-    out["largest_mass_per_run"] = _ms([an.column("mass", r).max(initial=0) for r in runs])
-    out["s_min_ks"] = an.s_min
-    out["alpha_pooled"] = {k: _fit(f) for k, f in an.fits.items()}
-    out["alpha_per_run"] = {k: _ms([np.nan if f is None else f.alpha for f in fs])
-                            for k, fs in an.run_fits.items()}
-    # Filling factors (claim 4).
-    fill = an.column("filling")
+    return {
+        "clusters_per_run": _ms([len(an.clusters[r]) for r in runs]),
+        "tc_cells_per_run": _ms([an.column("mass", r).sum() for r in runs]),
+        "largest_mass_per_run": _ms([an.column("mass", r).max(initial=0) for r in runs]),
+        "s_min_ks": an.s_min,
+        "alpha_pooled": {k: _fit(f) for k, f in an.fits.items()},
+        "alpha_per_run": {k: _ms([np.nan if f is None else f.alpha for f in fs]) for k, fs in an.run_fits.items()},
+    }
+
+
+def _filling_numbers(an) -> dict:
+    """Filling factors of the large clusters, of the 10 largest of each run (the fallback when few
+    clusters reach large_mass) and of the largest of each run (claim 4)."""
+    mass, fill = an.column("mass"), an.column("filling")
     large = mass >= an.large_mass
-    out["filling_large"] = {
-        "n": int(large.sum()),
-        "median": float(np.median(fill[large])) if large.any() else None,
-        "q25_q75": [float(q) for q in np.quantile(fill[large], [0.25, 0.75])] if large.any() else None,
-        "mass_weighted_mean": float(np.average(fill[large], weights=mass[large])) if large.any() else None,
+    top = [c.filling for c in an.largest_per_run(10)]
+    top_mass = [c.mass for c in an.largest_per_run(10)]
+    return {
+        "filling_large": {
+            "n": int(large.sum()),
+            "median": float(np.median(fill[large])) if large.any() else None,
+            "q25_q75": [float(q) for q in np.quantile(fill[large], [0.25, 0.75])] if large.any() else None,
+            "mass_weighted_mean": float(np.average(fill[large], weights=mass[large])) if large.any() else None,
+        },
+        "filling_top10_per_run": {
+            "n": len(top), "median": float(np.median(top)) if top else None,
+            "q25_q75": [float(q) for q in np.quantile(top, [0.25, 0.75])] if top else None,
+            "mass_range": [int(min(top_mass)), int(max(top_mass))] if top_mass else None,
+        },
+        "filling_largest_per_run": _ms([
+            max(cl, key=lambda c: c.mass).filling if cl else np.nan for cl in an.clusters]),
     }
-    # Fallback when few clusters reach large_mass: the 10 largest clusters of every run.
-    top = [c.filling for r in runs for c in sorted(an.clusters[r], key=lambda c: -c.mass)[:10]]
-    top_mass = [c.mass for r in runs for c in sorted(an.clusters[r], key=lambda c: -c.mass)[:10]]
-    out["filling_top10_per_run"] = {
-        "n": len(top), "median": float(np.median(top)) if top else None,
-        "q25_q75": [float(q) for q in np.quantile(top, [0.25, 0.75])] if top else None,
-        "mass_range": [int(min(top_mass)), int(max(top_mass))] if top_mass else None,
-    }
-    out["filling_largest_per_run"] = _ms([
-        max(an.clusters[r], key=lambda c: c.mass).filling if an.clusters[r] else np.nan for r in runs])
-    # Lengthscales (claim 5).
-    L = an.column("lengthscale_kpc")
+
+
+def _lengthscale_numbers(an) -> dict:
+    """The lengthscale mode (0.1-dex bins, clusters of ≥ 2 cells) and its reading in linear
+    0.1-kpc bins, and the clusters as long as the GHZ is wide (claim 5)."""
+    geo = an.geometry
+    width = geo.r_outer_kpc - geo.r_inner_kpc
+    L, mass = an.column("lengthscale_kpc"), an.column("mass")
     multi = mass >= 2
-    lo = geo.cell_kpc
-    edges = lo * 10 ** np.arange(0, np.log10(2 * geo.r_outer_kpc / lo) + 0.1, 0.1)
+    out = {}
     if multi.any():
-        counts, _ = np.histogram(L[multi], edges)
-        k = int(np.argmax(counts))
-        mode = float(np.sqrt(edges[k] * edges[k + 1]))
+        mode = gan.lengthscale_mode_kpc(L[multi], geo)
         out["lengthscale_mode_kpc"] = mode
         out["lengthscale_mode_cells"] = mode / geo.cell_kpc
-        out["lengthscale_mode_kpc_at_R100_same_cells"] = mode / geo.cell_kpc / 100.0
+        out["lengthscale_mode_kpc_at_R100_same_cells"] = mode / geo.cell_kpc / PAPER["cells_per_kpc"]
         out["lengthscale_median_kpc_S_ge_2"] = float(np.median(L[multi]))
     if L.size:  # the other reading of "peak near 0.1 kpc": linear bins of 0.1 kpc
         lin_edges = np.arange(0.0, L.max() + 0.1 + 1e-12, 0.1)
         lin_counts, _ = np.histogram(L, lin_edges)
+        peak = int(np.argmax(lin_counts))
         out["lengthscale_linear_0p1kpc_bins"] = {
             "counts_first_bins": [int(x) for x in lin_counts[:6]],
             "fraction_first_bin": float(lin_counts[0] / L.size),
-            "first_bin_is_peak": bool(np.argmax(lin_counts) == 0),
-            "peak_bin_kpc": [float(lin_edges[np.argmax(lin_counts)]), float(lin_edges[np.argmax(lin_counts) + 1])],
+            "first_bin_is_peak": bool(peak == 0),
+            "peak_bin_kpc": [float(lin_edges[peak]), float(lin_edges[peak + 1])],
         }
+    runs = range(an.runs)
     out["single_cell_clusters_fraction"] = float(np.mean(mass == 1)) if mass.size else None
     out["ghz_width_kpc"] = width
     out["clusters_lengthscale_ge_width_per_run"] = _ms(
         [np.count_nonzero(an.column("lengthscale_kpc", r) >= width) for r in runs])
     out["fraction_clusters_lengthscale_ge_width"] = float(np.mean(L >= width)) if L.size else None
     out["max_lengthscale_kpc_per_run"] = _ms([an.column("lengthscale_kpc", r).max(initial=0) for r in runs])
-    out["spanning_default_per_run"] = [bool(an.column("spanning", r).any()) for r in runs]
-    out["spanning_literal_per_run"] = [bool(an.spanning_literal(r).any()) for r in runs]
-    out["spanning_default_fraction_of_runs"] = float(np.mean(out["spanning_default_per_run"]))
-    out["spanning_literal_fraction_of_runs"] = float(np.mean(out["spanning_literal_per_run"]))
-    out["max_radial_span_over_width_per_run"] = _ms(
-        [an.column("radial_span_kpc", r).max(initial=0) / width for r in runs])
-    out["spanning_slack_cells"] = 2
-    # alpha(t) over the last Gyr (claim 3, second half).
-    if an.alpha_epochs:
-        T = max(an.alpha_epochs)
-        trends = {}
-        for k in ("mle", "lsq"):
-            ep, mean, err = fm.alpha_last_gyr(an, T, k)
-            slope, slope_err = fm.trend(ep / 1000.0, mean, err if an.runs > 1 else None)
-            trends[k] = {"epochs": [int(e) for e in ep],
-                         "alpha_mean": [None if not np.isfinite(a) else float(a) for a in mean],
-                         "alpha_err": [None if not np.isfinite(a) else float(a) for a in err],
-                         "slope_per_gyr": slope, "slope_err_per_gyr": slope_err}
-        out["alpha_last_gyr"] = trends
     return out
 
 
+def _spanning_numbers(an) -> dict:
+    """Runs with a spanning cluster, by the default (2-cell slack) and the literal rule (claim 5)."""
+    runs = range(an.runs)
+    width = an.geometry.r_outer_kpc - an.geometry.r_inner_kpc
+    default = [bool(an.column("spanning", r).any()) for r in runs]
+    literal = [bool(an.spanning_literal(r).any()) for r in runs]
+    return {
+        "spanning_default_per_run": default,
+        "spanning_literal_per_run": literal,
+        "spanning_default_fraction_of_runs": float(np.mean(default)),
+        "spanning_literal_fraction_of_runs": float(np.mean(literal)),
+        "max_radial_span_over_width_per_run": _ms(
+            [an.column("radial_span_kpc", r).max(initial=0) / width for r in runs]),
+        "spanning_slack_cells": 2,
+    }
+
+
+def _alpha_trends(an) -> dict:
+    """α(t) over the last Gyr and its linear trend per Gyr, both fits (claim 3, second half)."""
+    if not an.alpha_epochs:
+        return {}
+    T = max(an.alpha_epochs)
+    trends = {}
+    for k in ("mle", "lsq"):
+        ep, mean, err = gan.alpha_last_gyr(an, T, k)
+        slope, slope_err = gan.trend(ep / 1000.0, mean, err if an.runs > 1 else None)
+        trends[k] = {"epochs": [int(e) for e in ep],
+                     "alpha_mean": [None if not np.isfinite(a) else float(a) for a in mean],
+                     "alpha_err": [None if not np.isfinite(a) else float(a) for a in err],
+                     "slope_per_gyr": slope, "slope_err_per_gyr": slope_err}
+    return {"alpha_last_gyr": trends}
+
+
 def numbers(main, sweep, sens, analyses: dict, exp: dict, timings: dict, args) -> dict:
-    """Everything the reproduction table is made of (machine-readable)."""
-    fm = figmod()
+    """Everything the reproduction table is made of (machine-readable).
+
+    Args:
+        main, sweep, sens: the three ensembles (each may be None).
+        analyses: ``{"main": Analysis, "sweep": [Analysis per point], "sensitivity": (baseline,
+            raised), "pairing": (baseline ensemble, baseline point, sensitivity point)}``, the
+            entries of absent ensembles left out.
+        exp: the experiment configuration (:func:`experiment_config`).
+        timings: wall time of each stage simulated by this call, s.
+        args: the parsed command line (unused; kept for callers).
+
+    Returns:
+        The numbers, JSON-ready (no numpy scalars, non-finite values as None).
+    """
     a = exp["analysis"]
     out: dict = {
         "generated_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "command": "python " + " ".join(shlex.quote(x) for x in sys.argv) if argv_is_cli() else None,
         "full_run_command": FULL_RUN_COMMAND,
-        "paper": dict(fm.PAPER),
+        "paper": dict(PAPER),
         "analysis": dict(a),
         "timings_s": {k: round(v, 1) for k, v in timings.items()},
-        "V0_at_R100": int(__import__("ghz_jax.model", fromlist=["Geometry"]).Geometry(100.0).V0),
+        "V0_at_R100": int(Geometry(PAPER["cells_per_kpc"]).V0),
         "main": None, "sweep": None, "sensitivity": None, "resolution_check": None,
     }
     if main is not None and sweep is not None:
-        out["fiducial_tau_col_myr"] = _fiducial_tau_col_myr(main, sweep)
+        out["fiducial_tau_col_myr"] = gan.fiducial_tau_myr(main, sweep)
     if main is not None:
         out["main"] = {"setting": _setting(main), "census": census_numbers(main, 0, a["epoch"]),
                        "clusters": cluster_numbers(analyses["main"])}
     if sweep is not None:
-        taus = fm.sweep_taus_myr(sweep)
-        points = []
-        for p in range(sweep.census.shape[0]):
-            an = analyses["sweep"][p]
-            cn = census_numbers(sweep, p, a["epoch"])
-            cl = cluster_numbers(an)
-            points.append({
-                "tau_col_myr": None if taus is None else taus[p],
-                "v_over_v0_now": cn["v_over_v0_now"],
-                "v_over_v0_ratio_now_over_2gyr_ago": cn["v_over_v0_ratio_now_over_2gyr_ago"],
-                "tc_onset_t_0p1pct": cn["tc_onset_t_0p1pct"],
-                "spanning_default_fraction_of_runs": cl.get("spanning_default_fraction_of_runs"),
-                "spanning_literal_fraction_of_runs": cl.get("spanning_literal_fraction_of_runs"),
-                "max_radial_span_over_width": cl.get("max_radial_span_over_width_per_run"),
-                "alpha_mle_pooled": (cl.get("alpha_pooled") or {}).get("mle"),
-                "alpha_lsq_pooled": (cl.get("alpha_pooled") or {}).get("lsq"),
-                "filling_large_median": (cl.get("filling_large") or {}).get("median"),
-                "filling_large_n": (cl.get("filling_large") or {}).get("n"),
-                "filling_top10_median": (cl.get("filling_top10_per_run") or {}).get("median"),
-                "runs": an.runs,
-                "lengthscale_mode_kpc": cl.get("lengthscale_mode_kpc"),
-                "lengthscale_mode_cells": cl.get("lengthscale_mode_cells"),
-            })
-        spanning_all = [q["tau_col_myr"] for q in points
-                        if q["spanning_default_fraction_of_runs"] == 1.0 and q["tau_col_myr"] is not None]
-        out["sweep"] = {"setting": _setting(sweep), "elements": sweep.config["sweep"]["elements"],
-                        "epoch": analyses["sweep"][0].epoch if analyses["sweep"] else None,
-                        "points": points,
-                        "largest_tau_with_spanning_in_every_run_myr": max(spanning_all) if spanning_all else None}
+        out["sweep"] = _sweep_numbers(sweep, analyses["sweep"], a["epoch"])
     if sens is not None and analyses.get("sensitivity") is not None:
-        base, bp, sp = analyses["pairing"]
-        an_b, an_s = analyses["sensitivity"]
-        vb, vs = base.v_over_v0[bp][:, -1], sens.v_over_v0[sp][:, -1]
-        cb, cs = cluster_numbers(an_b), cluster_numbers(an_s)
-        div = exp["sensitivity"]["p230_divisor"]
-
-        def g(cl, *keys):
-            x = cl
-            for k in keys:
-                x = None if x is None else x.get(k)
-            return x
-
-        out["sensitivity"] = {
-            "setting": _setting(sens), "p230_divisor": div,
-            "tau_230_myr": {"baseline": fm.tau_of(base, bp, "P_230"), "raised": fm.tau_of(sens, sp, "P_230")},
-            "baseline": "sweep point %d (paired seeds)" % bp if base is sweep else "point 0 of the same batch",
-            "v_over_v0_now": {"baseline": _ms(vb), "raised": _ms(vs)},
-            "v_over_v0_paired_ratio": _ms(vs / np.where(vb > 0, vb, np.nan)),
-            "alpha_mle": {"baseline": g(cb, "alpha_pooled", "mle"), "raised": g(cs, "alpha_pooled", "mle")},
-            "alpha_lsq": {"baseline": g(cb, "alpha_pooled", "lsq"), "raised": g(cs, "alpha_pooled", "lsq")},
-            "filling_large_median": {"baseline": g(cb, "filling_large", "median"),
-                                     "raised": g(cs, "filling_large", "median")},
-            "filling_top10_median": {"baseline": g(cb, "filling_top10_per_run", "median"),
-                                     "raised": g(cs, "filling_top10_per_run", "median")},
-            "lengthscale_mode_kpc": {"baseline": cb.get("lengthscale_mode_kpc"),
-                                     "raised": cs.get("lengthscale_mode_kpc")},
-            "spanning_default_fraction_of_runs": {"baseline": cb.get("spanning_default_fraction_of_runs"),
-                                                  "raised": cs.get("spanning_default_fraction_of_runs")},
-            "tc_onset_t_0p1pct": {"baseline": census_numbers(base, bp)["tc_onset_t_0p1pct"],
-                                  "raised": census_numbers(sens, sp)["tc_onset_t_0p1pct"]},
-        }
+        out["sensitivity"] = _sensitivity_numbers(sens, sweep, analyses, exp["sensitivity"]["p230_divisor"])
     if main is not None and sweep is not None and out["sweep"]["points"]:
-        fid_tau = _fiducial_tau_col_myr(main, sweep)
-        fid = [q for q in out["sweep"]["points"] if q["tau_col_myr"] is not None
-               and fid_tau is not None and math.isclose(q["tau_col_myr"], fid_tau)]
-        if fid:
-            m, s = out["main"], fid[0]
-            out["resolution_check"] = {
-                "R_main": m["setting"]["cells_per_kpc"], "R_sweep": out["sweep"]["setting"]["cells_per_kpc"],
-                "v_over_v0_now": {"main": m["census"]["v_over_v0_now"]["mean"], "sweep": s["v_over_v0_now"]["mean"]},
-                "alpha_mle": {"main": (m["clusters"].get("alpha_pooled") or {}).get("mle"),
-                              "sweep": s["alpha_mle_pooled"]},
-                "lengthscale_mode_cells": {"main": m["clusters"].get("lengthscale_mode_cells"),
-                                           "sweep": s["lengthscale_mode_cells"]},
-                "lengthscale_mode_kpc": {"main": m["clusters"].get("lengthscale_mode_kpc"),
-                                         "sweep": s["lengthscale_mode_kpc"]},
-                "spanning_default_fraction_of_runs": {
-                    "main": m["clusters"].get("spanning_default_fraction_of_runs"),
-                    "sweep": s["spanning_default_fraction_of_runs"]},
-            }
+        out["resolution_check"] = _resolution_check(out, gan.fiducial_tau_myr(main, sweep))
     return _jsonable(out)
 
 
-def _fiducial_tau_col_myr(main, sweep) -> float | None:
-    """The main ensemble's timescale of the sweep's first element, Myr."""
-    from ghz_jax.model import UNITS
+def _sweep_point(sweep, p: int, an, tau_myr: float | None, epoch: int) -> dict:
+    """The numbers of one tensor point of the sweep (one row of the table's alternatives).
 
-    tens = main.config.get("tensor", {})
-    element = sweep.config.get("sweep", {}).get("elements", [None])[0]
-    tau = tens.get("timescales", {}).get(element, [None])[0]
-    return None if tau is None else float(tau) * UNITS[tens.get("unit", "yr")]
+    Args:
+        sweep: the sweep ensemble.
+        p: the tensor point.
+        an: its analysis.
+        tau_myr: its swept τ (Myr), or None.
+        epoch: as for :func:`census_numbers`.
+
+    Returns:
+        V/V0, spanning, α, filling and lengthscale numbers of the point.
+    """
+    cn = census_numbers(sweep, p, epoch)
+    cl = cluster_numbers(an)
+    return {
+        "tau_col_myr": tau_myr,
+        "v_over_v0_now": cn["v_over_v0_now"],
+        "v_over_v0_ratio_now_over_2gyr_ago": cn["v_over_v0_ratio_now_over_2gyr_ago"],
+        "tc_onset_t_0p1pct": cn["tc_onset_t_0p1pct"],
+        "spanning_default_fraction_of_runs": cl.get("spanning_default_fraction_of_runs"),
+        "spanning_literal_fraction_of_runs": cl.get("spanning_literal_fraction_of_runs"),
+        "max_radial_span_over_width": cl.get("max_radial_span_over_width_per_run"),
+        "alpha_mle_pooled": _get(cl, "alpha_pooled", "mle"),
+        "alpha_lsq_pooled": _get(cl, "alpha_pooled", "lsq"),
+        "filling_large_median": _get(cl, "filling_large", "median"),
+        "filling_large_n": _get(cl, "filling_large", "n"),
+        "filling_top10_median": _get(cl, "filling_top10_per_run", "median"),
+        "runs": an.runs,
+        "lengthscale_mode_kpc": cl.get("lengthscale_mode_kpc"),
+        "lengthscale_mode_cells": cl.get("lengthscale_mode_cells"),
+    }
+
+
+def _sweep_numbers(sweep, analyses: list, epoch: int) -> dict:
+    """The colonization sweep: its setting, every point, and the largest τ where every run spans.
+
+    Args:
+        sweep: the sweep ensemble.
+        analyses: the analysis of each tensor point.
+        epoch: as for :func:`census_numbers`.
+
+    Returns:
+        ``{"setting", "elements", "epoch", "points", "largest_tau_with_spanning_in_every_run_myr"}``.
+    """
+    taus = gan.sweep_taus_myr(sweep)
+    points = [_sweep_point(sweep, p, analyses[p], None if taus is None else taus[p], epoch)
+              for p in range(sweep.census.shape[0])]
+    spanning_all = [q["tau_col_myr"] for q in points
+                    if q["spanning_default_fraction_of_runs"] == 1.0 and q["tau_col_myr"] is not None]
+    return {"setting": _setting(sweep), "elements": sweep.config["sweep"]["elements"],
+            "epoch": analyses[0].epoch if analyses else None,
+            "points": points,
+            "largest_tau_with_spanning_in_every_run_myr": max(spanning_all) if spanning_all else None}
+
+
+def _get(d: dict | None, *keys):
+    """``d[k0][k1]…``, None where a level is missing or None."""
+    for k in keys:
+        d = None if d is None else d.get(k)
+    return d
+
+
+def _sensitivity_numbers(sens, sweep, analyses: dict, divisor: float) -> dict:
+    """The P_230 sensitivity run against its paired fiducial baseline (claim 7).
+
+    Args:
+        sens: the sensitivity ensemble.
+        sweep: the sweep ensemble (None without one): the baseline when it holds it.
+        analyses: as for :func:`numbers`, with ``"pairing"`` and ``"sensitivity"``.
+        divisor: the factor P_230's τ was divided by.
+
+    Returns:
+        The baseline and raised numbers side by side.
+    """
+    base, bp, sp = analyses["pairing"]
+    an_b, an_s = analyses["sensitivity"]
+    vb, vs = base.v_over_v0[bp][:, -1], sens.v_over_v0[sp][:, -1]
+    cb, cs = cluster_numbers(an_b), cluster_numbers(an_s)
+
+    def pair(*keys) -> dict:
+        return {"baseline": _get(cb, *keys), "raised": _get(cs, *keys)}
+
+    return {
+        "setting": _setting(sens), "p230_divisor": divisor,
+        "tau_230_myr": {"baseline": gan.tau_of(base, bp, "P_230"), "raised": gan.tau_of(sens, sp, "P_230")},
+        "baseline": "sweep point %d (paired seeds)" % bp if base is sweep else "point 0 of the same batch",
+        "v_over_v0_now": {"baseline": _ms(vb), "raised": _ms(vs)},
+        "v_over_v0_paired_ratio": _ms(vs / np.where(vb > 0, vb, np.nan)),
+        "alpha_mle": pair("alpha_pooled", "mle"),
+        "alpha_lsq": pair("alpha_pooled", "lsq"),
+        "filling_large_median": pair("filling_large", "median"),
+        "filling_top10_median": pair("filling_top10_per_run", "median"),
+        "lengthscale_mode_kpc": pair("lengthscale_mode_kpc"),
+        "spanning_default_fraction_of_runs": pair("spanning_default_fraction_of_runs"),
+        "tc_onset_t_0p1pct": {"baseline": census_numbers(base, bp)["tc_onset_t_0p1pct"],
+                              "raised": census_numbers(sens, sp)["tc_onset_t_0p1pct"]},
+    }
+
+
+def _resolution_check(nb: dict, fid_tau: float | None) -> dict | None:
+    """The main ensemble against the sweep's fiducial point (another resolution), or None when
+    the sweep has no point at the fiducial τ."""
+    fid = [q for q in nb["sweep"]["points"] if q["tau_col_myr"] is not None
+           and fid_tau is not None and math.isclose(q["tau_col_myr"], fid_tau)]
+    if not fid:
+        return None
+    m, s = nb["main"], fid[0]
+    return {
+        "R_main": m["setting"]["cells_per_kpc"], "R_sweep": nb["sweep"]["setting"]["cells_per_kpc"],
+        "v_over_v0_now": {"main": m["census"]["v_over_v0_now"]["mean"], "sweep": s["v_over_v0_now"]["mean"]},
+        "alpha_mle": {"main": _get(m["clusters"], "alpha_pooled", "mle"), "sweep": s["alpha_mle_pooled"]},
+        "lengthscale_mode_cells": {"main": m["clusters"].get("lengthscale_mode_cells"),
+                                   "sweep": s["lengthscale_mode_cells"]},
+        "lengthscale_mode_kpc": {"main": m["clusters"].get("lengthscale_mode_kpc"),
+                                 "sweep": s["lengthscale_mode_kpc"]},
+        "spanning_default_fraction_of_runs": {
+            "main": m["clusters"].get("spanning_default_fraction_of_runs"),
+            "sweep": s["spanning_default_fraction_of_runs"]},
+    }
 
 
 def argv_is_cli() -> bool:
+    """Whether this file runs as the command (not imported, e.g. by the tests)."""
     return Path(sys.argv[0]).name == Path(__file__).name
 
 
@@ -521,7 +632,16 @@ def _jsonable(x):
 
 # ----------------------------------------------------------------------------- table
 def _pm(d, digits=3, scale=1.0) -> str:
-    """``mean ± sd`` of a _ms dict."""
+    """``mean ± sd`` of a per-run quantity, or ``n/a``.
+
+    Args:
+        d: a :func:`_ms` dict, or None.
+        digits: significant digits.
+        scale: both are multiplied by it (100: percent).
+
+    Returns:
+        The text.
+    """
     if not d or d.get("mean") is None:
         return "n/a"
     m = d["mean"] * scale
@@ -539,217 +659,348 @@ def _a(fit) -> str:
     return f"{fit['alpha']:.3f} ± {fit['alpha_err']:.3f} (S ≥ {fit['s_min']})"
 
 
+def _spaced(n: int) -> str:
+    """An integer with its thousands set apart by spaces (``2 010 660``)."""
+    return f"{n:,}".replace(",", " ")
+
+
+def _sci(x: float) -> str:
+    """A small number in short scientific notation (``1e-9``)."""
+    mantissa, exponent = f"{x:.0e}".split("e")
+    return f"{mantissa}e{int(exponent)}"
+
+
+def _row(id_, claim, paper, ours, how, verdict, refresh=True) -> dict:
+    """One row of the table.
+
+    Args:
+        id_: its id (``"3-mle"``).
+        claim: the paper's claim.
+        paper: what the paper states.
+        ours: what this reproduction measures.
+        how: how it is measured and judged.
+        verdict: ``agrees``, ``in tension``, ``differs``, ``n/a`` or ``—``.
+        refresh: whether a reduced run's value is to be refreshed by the full run.
+
+    Returns:
+        ``{id, claim, paper, ours, how, verdict, refresh}``.
+    """
+    return {"id": id_, "claim": claim, "paper": paper, "ours": ours, "how": how, "verdict": verdict,
+            "refresh": refresh}
+
+
 def table_rows(nb: dict) -> list[dict]:
     """One row per claim: ``{id, claim, paper, ours, how, verdict, refresh}``."""
-    rows: list[dict] = []
     m, sw, se = nb.get("main"), nb.get("sweep"), nb.get("sensitivity")
-
-    def row(id_, claim, paper, ours, how, verdict, refresh=True):
-        rows.append({"id": id_, "claim": claim, "paper": paper, "ours": ours, "how": how,
-                     "verdict": verdict, "refresh": refresh})
-
-    row("V0", "GHZ volume V0 at R = 100 cells/kpc", "2 010 660 cells (docs/model.md §1)",
-        f"{nb['V0_at_R100']:,} cells", "count of cell centres with 6 ≤ r < 10 kpc on the 2000² box",
-        "agrees" if nb["V0_at_R100"] == 2010660 else "differs", refresh=False)
+    rows = _rows_volume(nb)
     if m:
-        st = m["setting"]
-        row("setting", "ensemble: R = 100 cells/kpc, 10 runs, t_now = 10 000", "R = 100, 10 runs",
-            f"R = {st['cells_per_kpc']:g}, {st['runs']} runs, t_now = {st['t_now']}",
-            "main ensemble of this table (reduced run unless R = 100, 10 runs)",
-            "agrees" if (st["cells_per_kpc"], st["runs"]) == (100.0, 10) else "differs (reduced run)")
-        c, cl = m["census"], m["clusters"]
-        s1 = c["share_now"]["sigma1"]
-        dom = c["sigma1_dominant_all_runs"]
-        t10, t50, t90 = c["sigma1_t_at_10_50_90pct_of_final"]
-        row("1", "M_σ(t) strongly nonlinear, σ = 1 dominant at late times", "qualitative (Fig. 3)",
-            f"M_1/V0 = {_pm(s1)} at t_now; σ = 1 the most populous state in "
-            f"{sum(d == 1 for d in c['dominant_state_now'])}/{st['runs']} runs; ⟨M_1⟩ reaches 10/50/90 % "
-            f"of its final value at t = {t10}/{t50}/{t90}",
-            "census at t_now (mean ± sd over runs); times from the run-mean M_1(t)",
-            "agrees" if dom else "differs")
-        on = c["tc_onset_t_0p1pct"]
-        verdict = "n/a" if on is None else ("agrees" if abs(on - 7000) <= 500 else
-                                           "in tension" if abs(on - 7000) <= 1000 else "differs")
-        row("2a", "σ = 3 appears in significant number at t ≈ 7000", "t ≈ 7000 (≈ 3 Gyr before now)",
-            f"⟨M_3⟩ ≥ 0.1 % of V0 first at t = {on} (per run {_pm(c['tc_onset_t_0p1pct_per_run'], 4)}); "
-            f"≥ 10 % of its maximum at t = {c['tc_onset_t_10pct_of_max']}",
-            "first step where the run-mean census crosses the threshold; agrees if within ±500 steps "
-            "of 7000, in tension within ±1000", verdict)
-        if "tc_fraction_of_100myr_steps_decreasing" in c:
-            dec = c["tc_fraction_of_100myr_steps_decreasing"]
-            non_mono = dec["mean"] is not None and min(v for v in dec["per_run"] if v is not None) > 0
-            row("2b", "after that the σ = 3 count rises non-monotonically", "qualitative (Fig. 3)",
-                f"{_pm(dec, 2, 100)} % of 100-Myr steps after onset decrease; largest drawdown "
-                f"{_pm(c['tc_max_drawdown_after_onset'], 2, 100)} %; overall rise: {c['tc_rose_overall']}",
-                "each run's M_3 sampled every 100 Myr from the onset (2a) to t_now",
-                "agrees" if non_mono and c["tc_rose_overall"] else "differs")
-        ap = cl.get("alpha_pooled") or {}
-        alphas = [f for f in ap.values() if f]
-        if alphas:
-            lo = min(f["alpha"] - 2 * f["alpha_err"] for f in alphas)
-            hi = max(f["alpha"] + 2 * f["alpha_err"] for f in alphas)
-            for key, name in (("lsq", "least squares on N(>S)"), ("mle", "discrete MLE, KS s_min"),
-                              ("lsq_smin", "least squares, S ≥ KS s_min"), ("mle_s1", "discrete MLE, S ≥ 1")):
-                f = ap.get(key)
-                if not f:
-                    continue
-                per = cl["alpha_per_run"].get(key, {})
-                err = math.hypot(max(f["alpha_err"], (per.get("sd") or 0) / math.sqrt(st["runs"])), 0.01)
-                z = abs(f["alpha"] - 1.72) / err
-                verdict = "agrees" if z <= 2 else "in tension" if z <= 4 else "differs"
-                row(f"3-{key}", f"α = 1.72 ± 0.01 at t = 9500 ({name})", "1.72 ± 0.01",
-                    f"{_a(f)}; per run {_pm(per, 3)}",
-                    f"clusters of all runs pooled at t = {cl['epoch']}; error = max(fit error, run sd/√runs) "
-                    f"⊕ 0.01; {z:.1f}σ from 1.72", verdict)
-            inside = [abs(f["alpha"] - 1.72) <= 2 * math.hypot(f["alpha_err"], 0.01) for f in alphas]
-            verdict = ("agrees" if all(inside) else "in tension" if any(inside) else
-                       "differs (1.72 only between fits)" if lo <= 1.72 <= hi else "differs")
-            row("3-range", "α = 1.72: the four fits together", "1.72 ± 0.01",
+        for group in (_rows_census, _rows_alpha, _rows_filling, _rows_lengthscale, _rows_spanning,
+                      _rows_v_over_v0):
+            rows += group(m)
+    if se:
+        rows += _rows_sensitivity(se)
+    if m and sw:
+        rows += _rows_targets(nb)
+    if sw:
+        rows += _rows_sweep(nb)
+    if nb.get("resolution_check"):
+        rows += _rows_resolution(nb["resolution_check"])
+    return rows
+
+
+def _rows_volume(nb: dict) -> list[dict]:
+    """The GHZ volume V0 at the paper's resolution (docs/model.md §1)."""
+    v0 = PAPER["V0_R100"]
+    return [_row("V0", f"GHZ volume V0 at R = {PAPER['cells_per_kpc']:g} cells/kpc",
+                 f"{_spaced(v0)} cells (docs/model.md §1)",
+                 f"{nb['V0_at_R100']:,} cells", "count of cell centres with 6 ≤ r < 10 kpc on the 2000² box",
+                 "agrees" if nb["V0_at_R100"] == v0 else "differs", refresh=False)]
+
+
+def _rows_census(m: dict) -> list[dict]:
+    """The ensemble's setting, and claims 1 and 2: the census M_σ(t)."""
+    st, c = m["setting"], m["census"]
+    R, runs = PAPER["cells_per_kpc"], PAPER["runs"]
+    rows = [_row("setting", f"ensemble: R = {R:g} cells/kpc, {runs} runs, t_now = {_spaced(PAPER['t_now'])}",
+                 f"R = {R:g}, {runs} runs",
+                 f"R = {st['cells_per_kpc']:g}, {st['runs']} runs, t_now = {st['t_now']}",
+                 f"main ensemble of this table (reduced run unless R = {R:g}, {runs} runs)",
+                 "agrees" if (st["cells_per_kpc"], st["runs"]) == (R, runs) else "differs (reduced run)")]
+    t10, t50, t90 = c["sigma1_t_at_10_50_90pct_of_final"]
+    rows.append(_row(
+        "1", "M_σ(t) strongly nonlinear, σ = 1 dominant at late times", "qualitative (Fig. 3)",
+        f"M_1/V0 = {_pm(c['share_now']['sigma1'])} at t_now; σ = 1 the most populous state in "
+        f"{sum(d == 1 for d in c['dominant_state_now'])}/{st['runs']} runs; ⟨M_1⟩ reaches 10/50/90 % "
+        f"of its final value at t = {t10}/{t50}/{t90}",
+        "census at t_now (mean ± sd over runs); times from the run-mean M_1(t)",
+        "agrees" if c["sigma1_dominant_all_runs"] else "differs"))
+    onset, paper_onset = c["tc_onset_t_0p1pct"], PAPER["tc_onset_step"]
+    verdict = "n/a" if onset is None else ("agrees" if abs(onset - paper_onset) <= 500 else
+                                          "in tension" if abs(onset - paper_onset) <= 1000 else "differs")
+    before = (PAPER["t_now"] - paper_onset) / 1000
+    rows.append(_row(
+        "2a", f"σ = 3 appears in significant number at t ≈ {paper_onset}",
+        f"t ≈ {paper_onset} (≈ {before:g} Gyr before now)",
+        f"⟨M_3⟩ ≥ 0.1 % of V0 first at t = {onset} (per run {_pm(c['tc_onset_t_0p1pct_per_run'], 4)}); "
+        f"≥ 10 % of its maximum at t = {c['tc_onset_t_10pct_of_max']}",
+        "first step where the run-mean census crosses the threshold; agrees if within ±500 steps "
+        f"of {paper_onset}, in tension within ±1000", verdict))
+    if "tc_fraction_of_100myr_steps_decreasing" in c:
+        dec = c["tc_fraction_of_100myr_steps_decreasing"]
+        non_mono = dec["mean"] is not None and min(v for v in dec["per_run"] if v is not None) > 0
+        rows.append(_row(
+            "2b", "after that the σ = 3 count rises non-monotonically", "qualitative (Fig. 3)",
+            f"{_pm(dec, 2, 100)} % of 100-Myr steps after onset decrease; largest drawdown "
+            f"{_pm(c['tc_max_drawdown_after_onset'], 2, 100)} %; overall rise: {c['tc_rose_overall']}",
+            "each run's M_3 sampled every 100 Myr from the onset (2a) to t_now",
+            "agrees" if non_mono and c["tc_rose_overall"] else "differs"))
+    return rows
+
+
+_ALPHA_FITS = (("lsq", "least squares on N(>S)"), ("mle", "discrete MLE, KS s_min"),
+               ("lsq_smin", "least squares, S ≥ KS s_min"), ("mle_s1", "discrete MLE, S ≥ 1"))
+
+
+def _paper_alpha() -> str:
+    return f"{PAPER['alpha']:g} ± {PAPER['alpha_err']:g}"
+
+
+def _rows_alpha(m: dict) -> list[dict]:
+    """Claim 3: α at the analysis epoch by each fit, the fits together, and α's trend."""
+    st, cl = m["setting"], m["clusters"]
+    alpha, alpha_err = PAPER["alpha"], PAPER["alpha_err"]
+    ap = cl.get("alpha_pooled") or {}
+    alphas = [f for f in ap.values() if f]
+    rows = []
+    if alphas:
+        for key, name in _ALPHA_FITS:
+            f = ap.get(key)
+            if not f:
+                continue
+            per = cl["alpha_per_run"].get(key, {})
+            err = math.hypot(max(f["alpha_err"], (per.get("sd") or 0) / math.sqrt(st["runs"])), alpha_err)
+            z = abs(f["alpha"] - alpha) / err
+            verdict = "agrees" if z <= 2 else "in tension" if z <= 4 else "differs"
+            rows.append(_row(
+                f"3-{key}", f"α = {_paper_alpha()} at t = {PAPER['epoch']} ({name})", _paper_alpha(),
+                f"{_a(f)}; per run {_pm(per, 3)}",
+                f"clusters of all runs pooled at t = {cl['epoch']}; error = max(fit error, run sd/√runs) "
+                f"⊕ {alpha_err:g}; {z:.1f}σ from {alpha:g}", verdict))
+        rows.append(_row_alpha_range(alphas))
+    tr = (cl.get("alpha_last_gyr") or {}).get("mle")
+    if tr and tr["slope_per_gyr"] is not None:
+        s, e = tr["slope_per_gyr"], tr["slope_err_per_gyr"] or float("nan")
+        lsq_tr = cl["alpha_last_gyr"]["lsq"]
+        verdict = ("agrees" if s > 2 * e else "in tension" if s > -2 * e else "differs")
+        rows.append(_row(
+            "3-trend", "weak rise of α over the last Gyr", "weak rise, within errors (Fig. 10)",
+            f"MLE: {s:+.3f} ± {e:.3f} per Gyr; least squares: {_f(lsq_tr['slope_per_gyr'])} ± "
+            f"{_f(lsq_tr['slope_err_per_gyr'])} per Gyr",
+            "straight line through the run-mean α at t_now − 1000 … t_now every 100 Myr "
+            "(weights: standard error over runs); agrees if > 2σ above 0, in tension if within ±2σ",
+            verdict))
+    return rows
+
+
+def _row_alpha_range(alphas: list[dict]) -> dict:
+    """Claim 3 by the envelope of every fit ± 2 errors: the systematic error of α."""
+    alpha, alpha_err = PAPER["alpha"], PAPER["alpha_err"]
+    lo = min(f["alpha"] - 2 * f["alpha_err"] for f in alphas)
+    hi = max(f["alpha"] + 2 * f["alpha_err"] for f in alphas)
+    inside = [abs(f["alpha"] - alpha) <= 2 * math.hypot(f["alpha_err"], alpha_err) for f in alphas]
+    verdict = ("agrees" if all(inside) else "in tension" if any(inside) else
+               f"differs ({alpha:g} only between fits)" if lo <= alpha <= hi else "differs")
+    return _row("3-range", f"α = {alpha:g}: the four fits together", _paper_alpha(),
                 f"{lo:.2f} … {hi:.2f} (envelope of the fits ± 2 errors); {sum(inside)} of {len(alphas)} fits "
-                "within 2σ of 1.72",
+                f"within 2σ of {alpha:g}",
                 "the spread over fit method and range is the systematic error of α; agrees if every fit "
                 "agrees, in tension if some do", verdict)
-        tr = (cl.get("alpha_last_gyr") or {}).get("mle")
-        if tr and tr["slope_per_gyr"] is not None:
-            s, e = tr["slope_per_gyr"], tr["slope_err_per_gyr"] or float("nan")
-            lsq_tr = cl["alpha_last_gyr"]["lsq"]
-            verdict = ("agrees" if s > 2 * e else "in tension" if s > -2 * e else "differs")
-            row("3-trend", "weak rise of α over the last Gyr", "weak rise, within errors (Fig. 10)",
-                f"MLE: {s:+.3f} ± {e:.3f} per Gyr; least squares: {_f(lsq_tr['slope_per_gyr'])} ± "
-                f"{_f(lsq_tr['slope_err_per_gyr'])} per Gyr",
-                "straight line through the run-mean α at t_now − 1000 … t_now every 100 Myr "
-                "(weights: standard error over runs); agrees if > 2σ above 0, in tension if within ±2σ",
-                verdict)
-        fl = cl.get("filling_large") or {}
-        top = cl.get("filling_top10_per_run") or {}
-        use_top = fl.get("n", 0) < 10
-        med = top.get("median") if use_top else fl.get("median")
-        verdict = "n/a" if med is None else ("agrees" if 0.4 <= med <= 0.6 else
-                                            "in tension" if 0.3 <= med <= 0.7 else "differs")
 
-        def iqr(d):
-            return ", ".join(f"{q:.2f}" for q in d["q25_q75"]) if d.get("q25_q75") else "n/a"
 
-        ours = (f"S ≥ {cl['large_mass_cells']}: median {_f(fl.get('median'), 2)} (IQR {iqr(fl)}) of "
-                f"{fl.get('n', 0)} clusters; 10 largest of each run (S = {top.get('mass_range')}): median "
-                f"{_f(top.get('median'), 2)} (IQR {iqr(top)}); largest cluster of each run "
-                f"{_pm(cl.get('filling_largest_per_run'), 2)}")
-        row("4", "large clusters fill ≈ 50 % of their polygons", "≈ 0.5 (Fig. 6)", ours,
-            f"S / active cells inside or on the convex hull of the cell centres, t = {cl['epoch']}; verdict on "
-            + ("the 10 largest clusters of each run (fewer than 10 reach S ≥ "
-               f"{cl['large_mass_cells']})" if use_top else f"the clusters of S ≥ {cl['large_mass_cells']}")
-            + ": agrees if the median is in [0.4, 0.6], in tension in [0.3, 0.7]", verdict)
-        mode = cl.get("lengthscale_mode_kpc")
-        verdict = "n/a" if mode is None else ("agrees" if 0.05 <= mode <= 0.2 else
-                                             "in tension" if 0.1 / 3 <= mode <= 0.3 else "differs")
-        row("5a", "cluster lengthscales peak near 0.1 kpc", "≈ 0.1 kpc (Fig. 8)",
-            f"mode {_f(mode)} kpc = {_f(cl.get('lengthscale_mode_cells'))} cells (the same cell count is "
-            f"{_f(cl.get('lengthscale_mode_kpc_at_R100_same_cells'))} kpc at R = 100); median "
-            f"{_f(cl.get('lengthscale_median_kpc_S_ge_2'))} kpc; {_f(100 * (cl.get('single_cell_clusters_fraction') or 0), 3)} % "
-            "of clusters are single cells (lengthscale 0)",
-            "mode of the 0.1-dex histogram of hull diameters, clusters of ≥ 2 cells; agrees if within "
-            "a factor 2 of 0.1 kpc, in tension within a factor 3", verdict)
-        lin = cl.get("lengthscale_linear_0p1kpc_bins")
-        if lin:
-            row("5a-lin", "lengthscale peak near 0.1 kpc, read as linear 0.1-kpc bins", "≈ 0.1 kpc (Fig. 8)",
-                f"peak bin {lin['peak_bin_kpc'][0]:.1f}–{lin['peak_bin_kpc'][1]:.1f} kpc, holding "
-                f"{100 * lin['fraction_first_bin']:.3g} % of all clusters in 0–0.1 kpc; counts of the first bins "
-                f"{lin['counts_first_bins']}",
-                "histogram of all clusters' lengthscales in 0.1-kpc bins (the paper's binning is not stated); "
-                "agrees if the 0–0.1 kpc bin is the peak", "agrees" if lin["first_bin_is_peak"] else "differs")
-        big = cl.get("clusters_lengthscale_ge_width_per_run")
-        row("5b", "clusters as large as the GHZ width are marginal", "marginal (Fig. 8)",
-            f"{_pm(big, 3)} clusters per run with lengthscale ≥ {cl.get('ghz_width_kpc'):g} kpc "
-            f"({_f(100 * (cl.get('fraction_clusters_lengthscale_ge_width') or 0), 2)} % of clusters); "
-            f"largest lengthscale {_pm(cl.get('max_lengthscale_kpc_per_run'), 3)} kpc",
-            "hull diameter ≥ R_out − R_inn, t = 9500; agrees if ≤ 5 per run (0 included)",
-            "agrees" if big and big["mean"] is not None and big["mean"] <= 5 else "differs")
-        for key, rule in (("default", "2-cell slack (clusters.py default)"), ("literal", "literal rule, span_tol = 1e-9 kpc")):
-            frac = cl.get(f"spanning_{key}_fraction_of_runs")
-            verdict = "n/a" if frac is None else ("agrees" if frac == 1 else "in tension" if frac > 0 else "differs")
-            row(f"5c-{key}", f"each run has ≥ 1 spanning cluster at t = 9500 ({rule})", "every run (Fig. 6 text)",
-                f"{_f(100 * frac if frac is not None else None, 3)} % of {st['runs']} runs; largest radial span / "
-                f"GHZ width per run {_pm(cl.get('max_radial_span_over_width_per_run'), 2)}",
-                "a cluster spans if max r − min r of its cell centres ≥ R_out − R_inn − slack "
-                "(slack = 2 cells, or 1e-9 kpc for the literal rule)", verdict)
-        v = c["v_over_v0_now"]
-        verdict = "n/a" if v["mean"] is None else ("agrees" if v["mean"] <= 0.2 else
-                                                  "in tension" if v["mean"] <= 0.5 else "differs")
-        row("6a", "⟨V/V0⟩ ≪ 1", "≪ 1 (Fig. 11)", f"{_pm(v, 3)} at t_now",
-            "M_3 / V0 at t_now, mean ± sd over runs; ≪ 1 read as ≤ 0.2", verdict)
-        ratio = c["v_over_v0_ratio_now_over_2gyr_ago"]
-        slope = c["v_over_v0_slope_last_2gyr_per_gyr"]
-        r_ = ratio["mean"]
-        verdict = "n/a" if r_ is None else ("agrees" if 1.0 < r_ <= 2.0 and slope["mean"] > 0 else
-                                           "in tension" if 0.9 <= r_ <= 3.0 else "differs")
-        row("6b", "⟨V/V0⟩ rises slowly over the last 2 Gyr", "slow rise (Fig. 11)",
-            f"V/V0(t_now) / V/V0(t_now − 2000) = {_pm(ratio, 3)}; slope {_pm(slope, 2)} per Gyr",
-            "per run; agrees if the ratio is in (1, 2] and the slope > 0", verdict)
-    if se:
-        r = se["v_over_v0_paired_ratio"]
-        ab, ar = se["alpha_mle"]["baseline"], se["alpha_mle"]["raised"]
-        da = None if not (ab and ar) else ar["alpha"] - ab["alpha"]
-        ok_v = r["mean"] is not None and abs(r["mean"] - 1) <= 0.25
-        ok_a = da is None or abs(da) <= 0.1
-        mid_v = r["mean"] is not None and abs(r["mean"] - 1) <= 0.5
-        verdict = "agrees" if ok_v and ok_a else "in tension" if mid_v else "differs"
-        sset = se["setting"]
-        row("7", "clustering and V/V0 change little when P_230 is raised by ~0.5 dex",
-            "little change (§2 text)",
-            f"V/V0 ratio (raised / fiducial, paired runs) {_pm(r, 3)}: {_pm(se['v_over_v0_now']['raised'], 3)} vs "
-            f"{_pm(se['v_over_v0_now']['baseline'], 3)}; MLE α {_a(ar)} vs {_a(ab)}; least-squares α "
-            f"{_a(se['alpha_lsq']['raised'])} vs {_a(se['alpha_lsq']['baseline'])}; filling of the 10 largest "
-            f"clusters per run {_f(se['filling_top10_median']['raised'], 2)} vs "
-            f"{_f(se['filling_top10_median']['baseline'], 2)}; "
-            f"spanning runs {_f(se['spanning_default_fraction_of_runs']['raised'])} vs "
-            f"{_f(se['spanning_default_fraction_of_runs']['baseline'])}",
-            f"τ_230 = {_f(se['tau_230_myr']['baseline'])} → {_f(se['tau_230_myr']['raised'])} Myr (δτ kept) "
-            f"at R = {sset['cells_per_kpc']:g}, "
-            f"{sset['runs']} runs, baseline {se['baseline']}; agrees if V/V0 changes ≤ 25 % and α ≤ 0.1",
-            verdict)
-    if m and sw:
-        cl, c = m["clusters"], m["census"]
-        span_all = cl.get("spanning_default_fraction_of_runs") == 1.0
-        small = (c["v_over_v0_now"]["mean"] or 1) <= 0.2
-        tau_span = sw["largest_tau_with_spanning_in_every_run_myr"]
-        at = [q for q in sw["points"] if q["tau_col_myr"] == tau_span]
-        v_at = at[0]["v_over_v0_now"] if at else None
-        row("5c+6a", f"targets 5 and 6 together at the fiducial τ_col = {_f(nb.get('fiducial_tau_col_myr'))} Myr",
-            "spanning in every run and V/V0 ≪ 1",
-            f"fiducial: spanning in {_f(100 * (cl.get('spanning_default_fraction_of_runs') or 0), 3)} % of runs, "
-            f"V/V0 = {_pm(c['v_over_v0_now'], 3)}; "
-            + (f"every sweep run spans for τ_col ≤ {_f(tau_span)} Myr (R = {sw['setting']['cells_per_kpc']:g}), "
-               f"where V/V0 = {_pm(v_at, 3)}" if tau_span is not None else
-               f"no swept τ_col ({', '.join(_f(q['tau_col_myr']) for q in sw['points'])} Myr, "
-               f"R = {sw['setting']['cells_per_kpc']:g}) gives a spanning cluster in every run"),
-            "rows 5c-default and 6a of the main ensemble; the sweep (below) for the τ_col where all runs span",
-            "agrees" if span_all and small else "in tension")
-    if sw:
-        ss = sw["setting"]
-        for q in sw["points"]:
-            row(f"alt-τ{_f(q['tau_col_myr'])}", f"alternative, not a default: τ(P_134) = τ(P_234) = {_f(q['tau_col_myr'])} Myr",
-                "(the paper ran several τ in Fig. 11)",
-                f"V/V0 = {_pm(q['v_over_v0_now'], 3)}; ratio to 2 Gyr ago {_pm(q['v_over_v0_ratio_now_over_2gyr_ago'], 3)}; "
-                f"spanning in {_runs(q['spanning_default_fraction_of_runs'], q['runs'])} runs (literal rule "
-                f"{_runs(q['spanning_literal_fraction_of_runs'], q['runs'])}), largest span / width "
-                f"{_pm(q['max_radial_span_over_width'], 2)}; MLE α {_a(q['alpha_mle_pooled'])}, least-squares α "
-                f"{_a(q['alpha_lsq_pooled'])}; filling "
-                + (f"{_f(q['filling_large_median'], 2)} (S ≥ {nb['analysis']['large_mass']})"
-                   if (q['filling_large_n'] or 0) >= 10 else f"{_f(q['filling_top10_median'], 2)} (10 largest per run)")
-                + f"; lengthscale mode {_f(q['lengthscale_mode_kpc'])} kpc",
-                f"sweep at R = {ss['cells_per_kpc']:g}, {ss['runs']} runs; clusters at t = {sw.get('epoch')}",
-                "—")
-    rc = nb.get("resolution_check")
-    if rc:
-        row("res", "resolution dependence (not a paper claim)", "—",
-            f"fiducial V/V0: {_f(rc['v_over_v0_now']['main'])} at R = {rc['R_main']:g} vs "
-            f"{_f(rc['v_over_v0_now']['sweep'])} at R = {rc['R_sweep']:g}; lengthscale mode "
-            f"{_f(rc['lengthscale_mode_cells']['main'])} vs {_f(rc['lengthscale_mode_cells']['sweep'])} cells "
-            f"({_f(rc['lengthscale_mode_kpc']['main'])} vs {_f(rc['lengthscale_mode_kpc']['sweep'])} kpc); "
-            f"spanning runs {_f(rc['spanning_default_fraction_of_runs']['main'])} vs "
-            f"{_f(rc['spanning_default_fraction_of_runs']['sweep'])}",
-            "main ensemble against the sweep's fiducial point", "—")
+def _iqr(d: dict) -> str:
+    return ", ".join(f"{q:.2f}" for q in d["q25_q75"]) if d.get("q25_q75") else "n/a"
+
+
+def _rows_filling(m: dict) -> list[dict]:
+    """Claim 4: large clusters fill about half of their polygons."""
+    cl = m["clusters"]
+    fl = cl.get("filling_large") or {}
+    top = cl.get("filling_top10_per_run") or {}
+    use_top = fl.get("n", 0) < 10
+    med = top.get("median") if use_top else fl.get("median")
+    paper = PAPER["filling_large"]
+    agree, tension = (paper - 0.1, paper + 0.1), (paper - 0.2, paper + 0.2)
+    verdict = "n/a" if med is None else ("agrees" if agree[0] <= med <= agree[1] else
+                                        "in tension" if tension[0] <= med <= tension[1] else "differs")
+    large = cl["large_mass_cells"]
+    ours = (f"S ≥ {large}: median {_f(fl.get('median'), 2)} (IQR {_iqr(fl)}) of "
+            f"{fl.get('n', 0)} clusters; 10 largest of each run (S = {top.get('mass_range')}): median "
+            f"{_f(top.get('median'), 2)} (IQR {_iqr(top)}); largest cluster of each run "
+            f"{_pm(cl.get('filling_largest_per_run'), 2)}")
+    return [_row("4", f"large clusters fill ≈ {100 * paper:g} % of their polygons", f"≈ {paper:g} (Fig. 6)", ours,
+                 f"S / active cells inside or on the convex hull of the cell centres, t = {cl['epoch']}; verdict on "
+                 + (f"the 10 largest clusters of each run (fewer than 10 reach S ≥ {large})" if use_top
+                    else f"the clusters of S ≥ {large}")
+                 + f": agrees if the median is in [{agree[0]:g}, {agree[1]:g}], in tension in "
+                 f"[{tension[0]:g}, {tension[1]:g}]", verdict)]
+
+
+def _rows_lengthscale(m: dict) -> list[dict]:
+    """Claim 5, first half: lengthscales peak near 0.1 kpc, and clusters as long as the GHZ is
+    wide are marginal."""
+    cl = m["clusters"]
+    peak = PAPER["lengthscale_peak_kpc"]
+    mode = cl.get("lengthscale_mode_kpc")
+    verdict = "n/a" if mode is None else ("agrees" if peak / 2 <= mode <= 2 * peak else
+                                         "in tension" if peak / 3 <= mode <= 3 * peak else "differs")
+    rows = [_row("5a", f"cluster lengthscales peak near {peak:g} kpc", f"≈ {peak:g} kpc (Fig. 8)",
+                 f"mode {_f(mode)} kpc = {_f(cl.get('lengthscale_mode_cells'))} cells (the same cell count is "
+                 f"{_f(cl.get('lengthscale_mode_kpc_at_R100_same_cells'))} kpc at R = {PAPER['cells_per_kpc']:g}); "
+                 f"median {_f(cl.get('lengthscale_median_kpc_S_ge_2'))} kpc; "
+                 f"{_f(100 * (cl.get('single_cell_clusters_fraction') or 0), 3)} % "
+                 "of clusters are single cells (lengthscale 0)",
+                 "mode of the 0.1-dex histogram of hull diameters, clusters of ≥ 2 cells; agrees if within "
+                 f"a factor 2 of {peak:g} kpc, in tension within a factor 3", verdict)]
+    lin = cl.get("lengthscale_linear_0p1kpc_bins")
+    if lin:
+        rows.append(_row(
+            "5a-lin", f"lengthscale peak near {peak:g} kpc, read as linear 0.1-kpc bins", f"≈ {peak:g} kpc (Fig. 8)",
+            f"peak bin {lin['peak_bin_kpc'][0]:.1f}–{lin['peak_bin_kpc'][1]:.1f} kpc, holding "
+            f"{100 * lin['fraction_first_bin']:.3g} % of all clusters in 0–0.1 kpc; counts of the first bins "
+            f"{lin['counts_first_bins']}",
+            "histogram of all clusters' lengthscales in 0.1-kpc bins (the paper's binning is not stated); "
+            "agrees if the 0–0.1 kpc bin is the peak", "agrees" if lin["first_bin_is_peak"] else "differs"))
+    big = cl.get("clusters_lengthscale_ge_width_per_run")
+    rows.append(_row(
+        "5b", "clusters as large as the GHZ width are marginal", "marginal (Fig. 8)",
+        f"{_pm(big, 3)} clusters per run with lengthscale ≥ {cl.get('ghz_width_kpc'):g} kpc "
+        f"({_f(100 * (cl.get('fraction_clusters_lengthscale_ge_width') or 0), 2)} % of clusters); "
+        f"largest lengthscale {_pm(cl.get('max_lengthscale_kpc_per_run'), 3)} kpc",
+        f"hull diameter ≥ R_out − R_inn, t = {PAPER['epoch']}; agrees if ≤ 5 per run (0 included)",
+        "agrees" if big and big["mean"] is not None and big["mean"] <= 5 else "differs"))
     return rows
+
+
+def _rows_spanning(m: dict) -> list[dict]:
+    """Claim 5, second half: every run has a spanning cluster, by either spanning rule."""
+    st, cl = m["setting"], m["clusters"]
+    tol = _sci(gan.LITERAL_SPAN_TOL_KPC)
+    rows = []
+    for key, rule in (("default", "2-cell slack (clusters.py default)"), ("literal", f"literal rule, span_tol = {tol} kpc")):
+        frac = cl.get(f"spanning_{key}_fraction_of_runs")
+        verdict = "n/a" if frac is None else ("agrees" if frac == 1 else "in tension" if frac > 0 else "differs")
+        rows.append(_row(
+            f"5c-{key}", f"each run has ≥ 1 spanning cluster at t = {PAPER['epoch']} ({rule})", "every run (Fig. 6 text)",
+            f"{_f(100 * frac if frac is not None else None, 3)} % of {st['runs']} runs; largest radial span / "
+            f"GHZ width per run {_pm(cl.get('max_radial_span_over_width_per_run'), 2)}",
+            "a cluster spans if max r − min r of its cell centres ≥ R_out − R_inn − slack "
+            f"(slack = 2 cells, or {tol} kpc for the literal rule)", verdict))
+    return rows
+
+
+def _rows_v_over_v0(m: dict) -> list[dict]:
+    """Claim 6: ⟨V/V0⟩ ≪ 1, rising slowly over the last 2 Gyr."""
+    c = m["census"]
+    v = c["v_over_v0_now"]
+    verdict = "n/a" if v["mean"] is None else ("agrees" if v["mean"] <= 0.2 else
+                                              "in tension" if v["mean"] <= 0.5 else "differs")
+    rows = [_row("6a", "⟨V/V0⟩ ≪ 1", "≪ 1 (Fig. 11)", f"{_pm(v, 3)} at t_now",
+                 "M_3 / V0 at t_now, mean ± sd over runs; ≪ 1 read as ≤ 0.2", verdict)]
+    ratio = c["v_over_v0_ratio_now_over_2gyr_ago"]
+    slope = c["v_over_v0_slope_last_2gyr_per_gyr"]
+    r_ = ratio["mean"]
+    verdict = "n/a" if r_ is None else ("agrees" if 1.0 < r_ <= 2.0 and slope["mean"] > 0 else
+                                       "in tension" if 0.9 <= r_ <= 3.0 else "differs")
+    rows.append(_row("6b", "⟨V/V0⟩ rises slowly over the last 2 Gyr", "slow rise (Fig. 11)",
+                     f"V/V0(t_now) / V/V0(t_now − 2000) = {_pm(ratio, 3)}; slope {_pm(slope, 2)} per Gyr",
+                     "per run; agrees if the ratio is in (1, 2] and the slope > 0", verdict))
+    return rows
+
+
+def _rows_sensitivity(se: dict) -> list[dict]:
+    """Claim 7: raising P_230 by about half an order of magnitude changes little."""
+    r = se["v_over_v0_paired_ratio"]
+    ab, ar = se["alpha_mle"]["baseline"], se["alpha_mle"]["raised"]
+    da = None if not (ab and ar) else ar["alpha"] - ab["alpha"]
+    ok_v = r["mean"] is not None and abs(r["mean"] - 1) <= 0.25
+    ok_a = da is None or abs(da) <= 0.1
+    mid_v = r["mean"] is not None and abs(r["mean"] - 1) <= 0.5
+    verdict = "agrees" if ok_v and ok_a else "in tension" if mid_v else "differs"
+    sset = se["setting"]
+
+    def vs(key: str, fmt) -> str:
+        return f"{fmt(se[key]['raised'])} vs {fmt(se[key]['baseline'])}"
+
+    return [_row(
+        "7", f"clustering and V/V0 change little when P_230 is raised by ~{PAPER['p230_raise_dex']:g} dex",
+        "little change (§2 text)",
+        f"V/V0 ratio (raised / fiducial, paired runs) {_pm(r, 3)}: {vs('v_over_v0_now', lambda d: _pm(d, 3))}; "
+        f"MLE α {_a(ar)} vs {_a(ab)}; least-squares α {vs('alpha_lsq', _a)}; filling of the 10 largest "
+        f"clusters per run {vs('filling_top10_median', lambda x: _f(x, 2))}; "
+        f"spanning runs {vs('spanning_default_fraction_of_runs', _f)}",
+        f"τ_230 = {_f(se['tau_230_myr']['baseline'])} → {_f(se['tau_230_myr']['raised'])} Myr (δτ kept) "
+        f"at R = {sset['cells_per_kpc']:g}, "
+        f"{sset['runs']} runs, baseline {se['baseline']}; agrees if V/V0 changes ≤ 25 % and α ≤ 0.1",
+        verdict)]
+
+
+def _rows_targets(nb: dict) -> list[dict]:
+    """Targets 5 and 6 together: spanning in every run while V/V0 ≪ 1, at the fiducial τ_col and
+    along the sweep."""
+    m, sw = nb["main"], nb["sweep"]
+    cl, c = m["clusters"], m["census"]
+    span_all = cl.get("spanning_default_fraction_of_runs") == 1.0
+    small = (c["v_over_v0_now"]["mean"] or 1) <= 0.2
+    tau_span = sw["largest_tau_with_spanning_in_every_run_myr"]
+    at = [q for q in sw["points"] if q["tau_col_myr"] == tau_span]
+    v_at = at[0]["v_over_v0_now"] if at else None
+    R = sw["setting"]["cells_per_kpc"]
+    sweep_part = (f"every sweep run spans for τ_col ≤ {_f(tau_span)} Myr (R = {R:g}), where V/V0 = {_pm(v_at, 3)}"
+                  if tau_span is not None else
+                  f"no swept τ_col ({', '.join(_f(q['tau_col_myr']) for q in sw['points'])} Myr, "
+                  f"R = {R:g}) gives a spanning cluster in every run")
+    return [_row(
+        "5c+6a", f"targets 5 and 6 together at the fiducial τ_col = {_f(nb.get('fiducial_tau_col_myr'))} Myr",
+        "spanning in every run and V/V0 ≪ 1",
+        f"fiducial: spanning in {_f(100 * (cl.get('spanning_default_fraction_of_runs') or 0), 3)} % of runs, "
+        f"V/V0 = {_pm(c['v_over_v0_now'], 3)}; " + sweep_part,
+        "rows 5c-default and 6a of the main ensemble; the sweep (below) for the τ_col where all runs span",
+        "agrees" if span_all and small else "in tension")]
+
+
+def _rows_sweep(nb: dict) -> list[dict]:
+    """One row per swept colonization timescale: alternatives, not defaults."""
+    sw = nb["sweep"]
+    ss = sw["setting"]
+    rows = []
+    for q in sw["points"]:
+        filling = (f"{_f(q['filling_large_median'], 2)} (S ≥ {nb['analysis']['large_mass']})"
+                   if (q["filling_large_n"] or 0) >= 10 else f"{_f(q['filling_top10_median'], 2)} (10 largest per run)")
+        rows.append(_row(
+            f"alt-τ{_f(q['tau_col_myr'])}", f"alternative, not a default: τ(P_134) = τ(P_234) = {_f(q['tau_col_myr'])} Myr",
+            "(the paper ran several τ in Fig. 11)",
+            f"V/V0 = {_pm(q['v_over_v0_now'], 3)}; ratio to 2 Gyr ago {_pm(q['v_over_v0_ratio_now_over_2gyr_ago'], 3)}; "
+            f"spanning in {_runs(q['spanning_default_fraction_of_runs'], q['runs'])} runs (literal rule "
+            f"{_runs(q['spanning_literal_fraction_of_runs'], q['runs'])}), largest span / width "
+            f"{_pm(q['max_radial_span_over_width'], 2)}; MLE α {_a(q['alpha_mle_pooled'])}, least-squares α "
+            f"{_a(q['alpha_lsq_pooled'])}; filling {filling}; lengthscale mode {_f(q['lengthscale_mode_kpc'])} kpc",
+            f"sweep at R = {ss['cells_per_kpc']:g}, {ss['runs']} runs; clusters at t = {sw.get('epoch')}",
+            "—"))
+    return rows
+
+
+def _rows_resolution(rc: dict) -> list[dict]:
+    """The main ensemble against the sweep's fiducial point: not a paper claim."""
+    def both(key: str) -> str:
+        return f"{_f(rc[key]['main'])} vs {_f(rc[key]['sweep'])}"
+
+    return [_row(
+        "res", "resolution dependence (not a paper claim)", "—",
+        f"fiducial V/V0: {_f(rc['v_over_v0_now']['main'])} at R = {rc['R_main']:g} vs "
+        f"{_f(rc['v_over_v0_now']['sweep'])} at R = {rc['R_sweep']:g}; lengthscale mode "
+        f"{both('lengthscale_mode_cells')} cells ({both('lengthscale_mode_kpc')} kpc); "
+        f"spanning runs {both('spanning_default_fraction_of_runs')}",
+        "main ensemble against the sweep's fiducial point", "—")]
 
 
 def _runs(frac, runs) -> str:
@@ -757,6 +1008,7 @@ def _runs(frac, runs) -> str:
 
 
 def markdown_table(rows: list[dict]) -> str:
+    """The rows of :func:`table_rows` as a markdown table (``†``: to refresh with the full run)."""
     def esc(s) -> str:
         return str(s).replace("|", "\\|").replace("\n", " ")
 
@@ -773,6 +1025,13 @@ BEGIN, END = "<!-- BEGIN GENERATED TABLE (experiments/reproduce_paper.py) -->", 
 
 
 def splice_markdown(path: Path, table: str, settings: str) -> None:
+    """Put ``settings`` and ``table`` between the markers of a markdown file.
+
+    Args:
+        path: the markdown file (created, or given markers at its end, when it lacks them).
+        table: the markdown table (:func:`markdown_table`).
+        settings: the line above it (:func:`settings_line`).
+    """
     text = path.read_text() if path.exists() else f"{BEGIN}\n{END}\n"
     if BEGIN not in text or END not in text:
         text += f"\n{BEGIN}\n{END}\n"
@@ -782,6 +1041,7 @@ def splice_markdown(path: Path, table: str, settings: str) -> None:
 
 
 def settings_line(nb: dict) -> str:
+    """The line above the table: when, and from which ensembles, it was generated."""
     parts = []
     for k in ("main", "sweep", "sensitivity"):
         st = (nb.get(k) or {}).get("setting")
@@ -795,51 +1055,69 @@ def settings_line(nb: dict) -> str:
 
 
 # ----------------------------------------------------------------------------- report
-_FIG = None
+def analyse_all(main_ens, sweep_ens, sens_ens, kw: dict) -> dict:
+    """The analyses of :func:`numbers` and of the figures.
 
+    Args:
+        main_ens: the main ensemble.
+        sweep_ens: the sweep ensemble, or None.
+        sens_ens: the sensitivity ensemble, or None.
+        kw: the settings of :func:`ghz_jax.analysis.analyse`.
 
-def figmod():
-    global _FIG
-    if _FIG is None:
-        from ghz_jax import plots as figures
-
-        _FIG = figures
-    return _FIG
+    Returns:
+        ``{"main": Analysis, "sweep": [Analysis per point, no α(t)], "sensitivity": (baseline,
+        raised), "pairing": (baseline ensemble, baseline point, sensitivity point)}``, the
+        entries of absent ensembles (or of a sensitivity file with no baseline) left out.
+    """
+    t0 = time.perf_counter()
+    analyses: dict = {"main": gan.analyse(main_ens, 0, **kw)}
+    log(f"analysed the main ensemble in {time.perf_counter() - t0:.0f} s")
+    if sweep_ens is not None:
+        analyses["sweep"] = [gan.analyse(sweep_ens, p, **kw, alpha_epochs=False)
+                             for p in range(sweep_ens.census.shape[0])]
+    if sens_ens is None:
+        return analyses
+    pairing = gan.default_pairing(sens_ens, sweep_ens)
+    if pairing is None:
+        log("sensitivity: no fiducial baseline found (neither a 2-point file nor a matching sweep point)")
+        return analyses
+    base, bp, sp = pairing
+    an_b = (analyses["sweep"][bp] if base is sweep_ens and "sweep" in analyses
+            else gan.analyse(base, bp, **kw, alpha_epochs=False))
+    analyses["sensitivity"] = (an_b, gan.analyse(sens_ens, sp, **kw, alpha_epochs=False))
+    analyses["pairing"] = pairing
+    return analyses
 
 
 def report(args, exp, main_ens, sweep_ens, sens_ens, timings, t_start) -> int:
-    fm = figmod()
+    """Analyse the ensembles, write every figure, the numbers and the table.
+
+    Args:
+        args: the parsed command line.
+        exp: the experiment configuration (:func:`experiment_config`).
+        main_ens, sweep_ens, sens_ens: the three ensembles (each may be None).
+        timings: wall time of each stage simulated by this call, s.
+        t_start: :func:`time.perf_counter` at the start of the call.
+
+    Returns:
+        The exit status: 0, or 1 without a main ensemble.
+    """
+    from ghz_jax import plots  # matplotlib is loaded only when drawing
+
     a = exp["analysis"]
     kw = dict(epoch=int(a["epoch"]), connectivity=int(a["connectivity"]),
               large_mass=int(a["large_mass"]), n_boot=int(a["n_boot"]))
-    analyses: dict = {}
     if main_ens is None:
         log("no main ensemble: nothing to analyse")
         return 1
-    t0 = time.perf_counter()
-    analyses["main"] = fm.analyse(main_ens, 0, **kw)
-    log(f"analysed the main ensemble in {time.perf_counter() - t0:.0f} s")
-    if sweep_ens is not None:
-        analyses["sweep"] = [fm.analyse(sweep_ens, p, **kw, alpha_epochs=False)
-                             for p in range(sweep_ens.census.shape[0])]
-    pairing = None
-    if sens_ens is not None:
-        pairing = fm.default_pairing(sens_ens, sweep_ens)
-        if pairing is None:
-            log("sensitivity: no fiducial baseline found (neither a 2-point file nor a matching sweep point)")
-        else:
-            base, bp, sp = pairing
-            an_b = (analyses["sweep"][bp] if base is sweep_ens and "sweep" in analyses
-                    else fm.analyse(base, bp, **kw, alpha_epochs=False))
-            analyses["sensitivity"] = (an_b, fm.analyse(sens_ens, sp, **kw, alpha_epochs=False))
-            analyses["pairing"] = pairing
+    analyses = analyse_all(main_ens, sweep_ens, sens_ens, kw)
+    pairing = analyses.get("pairing")
     out = Path(args.out)
     small = Path(args.figures_dir) if args.figures_dir else None
-    paths = fm.write_figures(
+    paths = plots.write_paper_figures(
         main_ens, out / "figures", sweep_ens, sens_ens, analysis=analyses["main"],
         sweep_analyses=analyses.get("sweep"), sensitivity_analyses=analyses.get("sensitivity"),
-        sensitivity_pairing=pairing, small_dir=small, divisor=exp["sensitivity"]["p230_divisor"],
-        dpi=args.dpi, **kw)
+        sensitivity_pairing=pairing, small_dir=small, dpi=args.dpi, **kw)
     log(f"wrote {len(paths)} figure files to {out / 'figures'}" + (f" and {small}" if small else ""))
     nb = numbers(main_ens, sweep_ens, sens_ens, analyses, exp, timings, args)
     nb["timings_s"]["total_this_call"] = round(time.perf_counter() - t_start, 1)
@@ -862,6 +1140,7 @@ def report(args, exp, main_ens, sweep_ens, sens_ens, timings, t_start) -> int:
 
 # ----------------------------------------------------------------------------- main
 def main(argv: list[str] | None = None) -> int:
+    """Run the stages not given as results files, then :func:`report`; returns the exit status."""
     args = _parser().parse_args(argv)
     exp = experiment_config(args.config)
     cfgs = stage_configs(exp, args)
@@ -875,15 +1154,21 @@ def main(argv: list[str] | None = None) -> int:
     timings: dict[str, float] = {}
 
     def obtain(name: str, given, cfg: dict | None):
+        """A stage's ensemble.
+
+        Args:
+            name: the stage.
+            given: its results file(s) from the command line (several sweep files are merged).
+            cfg: its configuration, simulated when no file is given and the stage is asked for.
+
+        Returns:
+            The ensemble, or None for a stage skipped.
+        """
         if given:
             files = [given] if isinstance(given, str) else list(given)
             log(f"stage {name}: reusing {', '.join(files)}")
             loaded = [gio.load_results(f) for f in files]
-            if len(loaded) == 1:
-                return loaded[0]
-            from ghz_jax.plots import merge_sweeps
-
-            return merge_sweeps(loaded)
+            return gan.merge_sweeps(loaded)
         if name not in stages or cfg is None:
             log(f"stage {name}: skipped (not in --stages and no results file)")
             return None
@@ -900,7 +1185,7 @@ def main(argv: list[str] | None = None) -> int:
     sweep_ens = obtain("sweep", args.sweep_results, cfgs["sweep"])
     sens_cfg = None
     if not args.sensitivity_results and "sensitivity" in stages:
-        sweep_resolved = cfgmod.resolve(sweep_ens.config) if sweep_ens is not None else None
+        sweep_resolved = gio.resolve(sweep_ens.config) if sweep_ens is not None else None
         sens_cfg, paired = sensitivity_plan(cfgs["sensitivity"], sweep_resolved,
                                             exp["sensitivity"]["p230_divisor"])
         log("stage sensitivity: baseline = " + ("the sweep's fiducial point (paired seeds)" if paired

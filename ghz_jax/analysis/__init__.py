@@ -1,5 +1,6 @@
-"""Analysis of simulated histories (docs/model.md §6, §8): clusters of TCs and their
-statistics, and the Fermi-paradox constraints evaluated on states."""
+"""Analysis of simulated histories (docs/model.md §6–8): clusters of TCs and their
+statistics, the Fermi-paradox constraints evaluated on states, and the analysis behind the
+paper's figures and claims (its numbers, ensemble readers, :func:`analyse`)."""
 
 from . import _constraints as constraints
 from ._clusters import (
@@ -24,4 +25,27 @@ from ._constraints import (
     log_likelihood,
     nearby_sum,
     solar_ring,
+)
+from ._paper import (
+    LITERAL_SPAN_TOL_KPC,
+    MLE_ALPHA_MAX,
+    PAPER,
+    Analysis,
+    alpha_last_gyr,
+    analyse,
+    configured_tau_myr,
+    default_pairing,
+    disk_age_of,
+    disk_offset_gyr,
+    fiducial_tau_myr,
+    geometry_of,
+    last_gyr_mask,
+    lengthscale_edges_kpc,
+    lengthscale_mode_kpc,
+    log_bin_stat,
+    merge_sweeps,
+    spanning_by_point,
+    sweep_taus_myr,
+    tau_of,
+    trend,
 )

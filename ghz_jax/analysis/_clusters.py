@@ -500,7 +500,8 @@ def alpha_over_epochs(
     s_max: int | None = None,
     n_boot: int = 200,
     seed: int = 0,
-) -> list[tuple[int, PowerLawFit]]:
+    on_error: str = "raise",
+) -> list[tuple[int, PowerLawFit | None]]:
     """Mass exponent ``α`` of the ``state`` clusters at each epoch (docs/model.md §6).
 
     docs/model.md §6 asks for α every 100 Myr over the last Gyr. Only masses are needed, so the
@@ -509,7 +510,9 @@ def alpha_over_epochs(
     Parameters
     ----------
     snapshots : mapping epoch -> lattice, or sequence of (epoch, lattice)
-        Lattices are int arrays of shape (ny, nx); epochs are steps (Myr).
+        Lattices are int arrays of shape (ny, nx); epochs are steps (Myr). A lattice may also be
+        a stack of shape (k, ny, nx), e.g. the runs of one epoch: the clusters of each of the k
+        lattices are labelled apart and their masses pooled (in stack order) into one fit.
     active : bool array, shape (ny, nx)
         The GHZ annulus.
     state, connectivity :
@@ -520,31 +523,46 @@ def alpha_over_epochs(
         Fit range (cells), the same at every epoch.
     n_boot, seed :
         Bootstrap of the MLE (ignored by ``"lsq"``).
+    on_error : {"raise", "none"}
+        What an epoch with too few clusters in range gives: a ``ValueError`` (default), or
+        ``None`` in place of its fit.
 
     Returns
     -------
-    list of (epoch, PowerLawFit), ascending in epoch.
+    list of (epoch, PowerLawFit or None), ascending in epoch.
 
     Raises
     ------
     ValueError
-        For an unknown ``method``, or (naming the epoch) when a snapshot has too few clusters
-        in range to fit.
+        For an unknown ``method`` or ``on_error``, or (naming the epoch, with
+        ``on_error="raise"``) when a snapshot has too few clusters in range to fit.
     """
     if method not in ("mle", "lsq"):
         raise ValueError(f"method must be 'mle' or 'lsq', got {method!r}")
+    if on_error not in ("raise", "none"):
+        raise ValueError(f"on_error must be 'raise' or 'none', got {on_error!r}")
     items = snapshots.items() if isinstance(snapshots, Mapping) else snapshots
     active = np.asarray(active, dtype=bool)
     fits = []
     for epoch, lattice in sorted(items, key=lambda item: item[0]):
-        labels, n = label_clusters((np.asarray(lattice) == state) & active, connectivity)
-        masses = np.bincount(labels.ravel(), minlength=n + 1)[1:]
+        masses = _stack_masses(np.asarray(lattice), active, state, connectivity)
         try:
             if method == "mle":
                 fit = fit_alpha_mle(masses, s_min, s_max, n_boot=n_boot, seed=seed)
             else:
                 fit = fit_alpha_lsq(masses, s_min, s_max)
         except ValueError as err:
-            raise ValueError(f"epoch {epoch}: {err}") from err
+            if on_error == "raise":
+                raise ValueError(f"epoch {epoch}: {err}") from err
+            fit = None
         fits.append((int(epoch), fit))
     return fits
+
+
+def _stack_masses(lattice: np.ndarray, active: np.ndarray, state: int, connectivity: int) -> np.ndarray:
+    """Cluster masses of one lattice (ny, nx), or of each lattice of a stack (k, ny, nx) pooled."""
+    masses = []
+    for lat in lattice.reshape(-1, *lattice.shape[-2:]):
+        labels, n = label_clusters((lat == state) & active, connectivity)
+        masses.append(np.bincount(labels.ravel(), minlength=n + 1)[1:])
+    return np.concatenate(masses)

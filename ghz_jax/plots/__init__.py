@@ -1,14 +1,27 @@
-"""Figures (matplotlib): the census and V/V0 of a results file, and the paper's figures."""
+"""Figures (matplotlib): the census and V/V0 of a results file, and the paper's figures.
 
-from ._census import STATE_COLORS, STATE_LABELS, plot_census, plot_v_over_v0
-from ._census import write_figures as write_census_figures
-from ._paper import (
-    FIGURES,
+The analysis the paper's figures draw lives in :mod:`ghz_jax.analysis`; its names used here
+(:func:`~ghz_jax.analysis.analyse`, :data:`~ghz_jax.analysis.PAPER`,
+:func:`~ghz_jax.analysis.merge_sweeps`, ...) are re-exported for the callers of this module."""
+
+from ..analysis import (
     PAPER,
     Analysis,
     alpha_last_gyr,
     analyse,
     default_pairing,
+    geometry_of,
+    merge_sweeps,
+    spanning_by_point,
+    sweep_taus_myr,
+    tau_of,
+    trend,
+)
+from ._census import STATE_COLORS, STATE_LABELS, plot_census, plot_v_over_v0
+from ._census import write_figures as write_census_figures
+from ._paper import (
+    FIGURES,
+    NO_CLUSTERS,
     fig03_census,
     fig04_map,
     fig05_polygon,
@@ -20,10 +33,6 @@ from ._paper import (
     fig11_v_over_v0_sweep,
     fig12_p230_sensitivity,
     fig13_spanning_vs_tau,
-    merge_sweeps,
-    spanning_by_point,
-    sweep_taus_myr,
-    tau_of,
-    trend,
+    setting_text,
 )
 from ._paper import write_figures as write_paper_figures

@@ -15,9 +15,10 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from ..analysis import disk_offset_gyr, last_gyr_mask
 from ..ensemble import Ensemble
 from ..io import point_labels
-from ..model import DT_MYR, T_OFFSET_GYR, disk_age_gyr
+from ..model import disk_age_gyr
 
 STATE_LABELS = ("σ = 0, no life", "σ = 1, simple life", "σ = 2, complex life", "σ = 3, TC")
 STATE_COLORS = ("0.5", "tab:green", "tab:blue", "tab:red")
@@ -29,7 +30,7 @@ def _new_axes(ax: Axes | None) -> Axes:
 
 def _age_axis(ens: Ensemble, t_offset_gyr: float | None) -> tuple[np.ndarray, str]:
     if t_offset_gyr is None:
-        t_offset_gyr = ens.config.get("time", {}).get("t_offset_gyr", T_OFFSET_GYR)
+        t_offset_gyr = disk_offset_gyr(ens)
     label = f"thin-disk age [Gyr]  (t·dt + {t_offset_gyr:g} Gyr)"
     return disk_age_gyr(ens.t, t_offset_gyr), label
 
@@ -47,7 +48,17 @@ def _setting(ens: Ensemble) -> str:
 
 def plot_census(ensemble: Ensemble, ax: Axes | None = None, t_offset_gyr: float | None = None,
                 point: int = 0) -> Axes:
-    """``M_σ(t)`` of one tensor point: the mean over runs and its min–max band, per state."""
+    """``M_σ(t)`` of one tensor point: the mean over runs and its min–max band, per state.
+
+    Args:
+        ensemble: the ensemble; its census ``(points, runs, t_now + 1, 4)`` is drawn.
+        ax: the axes to draw on, or None for a new figure's.
+        t_offset_gyr: the thin-disk age (Gyr) at step 0; None: the ensemble's configured one.
+        point: the tensor point drawn.
+
+    Returns:
+        The axes: cells in each state against the thin-disk age (Gyr).
+    """
     ax = _new_axes(ax)
     age, xlabel = _age_axis(ensemble, t_offset_gyr)
     counts = ensemble.census[point]  # (runs, t, 4)
@@ -70,13 +81,24 @@ def plot_census(ensemble: Ensemble, ax: Axes | None = None, t_offset_gyr: float 
 
 def plot_v_over_v0(ensemble: Ensemble, ax: Axes | None = None, last_gyr: float | None = None,
                    labels: list[str] | None = None, t_offset_gyr: float | None = None) -> Axes:
-    """``V/V0(t)``: the mean over runs and a ±1σ band, one line per tensor point;
-    ``last_gyr`` restricts the axis to the last Gyr (the paper shows the last 2)."""
+    """``V/V0(t)``: the mean over runs and a ±1σ band, one line per tensor point.
+
+    Args:
+        ensemble: the ensemble.
+        ax: the axes to draw on, or None for a new figure's.
+        last_gyr: restrict the axis to the last ``last_gyr`` Gyr (the paper shows the last 2);
+            None: the whole history.
+        labels: one legend label per tensor point; None: from the configuration.
+        t_offset_gyr: the thin-disk age (Gyr) at step 0; None: the ensemble's configured one.
+
+    Returns:
+        The axes: ``V/V0`` (TC cells / GHZ cells) against the thin-disk age (Gyr).
+    """
     ax = _new_axes(ax)
     age, xlabel = _age_axis(ensemble, t_offset_gyr)
     keep = slice(None)
     if last_gyr is not None:
-        keep = ensemble.t >= ensemble.t[-1] - last_gyr * 1000.0 / DT_MYR
+        keep = last_gyr_mask(ensemble, last_gyr)
     labels = point_labels(ensemble.config, ensemble.census.shape[0]) if labels is None else labels
     v = ensemble.v_over_v0
     for p in range(v.shape[0]):

@@ -20,24 +20,18 @@ fig12      the P_230 × 10^0.5 sensitivity run against its fiducial baseline (§
 fig13      spanning clusters and V/V0 against the colonization timescale (docs/model.md §8)
 =========  ==========================================================================
 
-:func:`analyse` does the cluster work of one tensor point once (labels, polygons, fits at the
-analysis epoch; ``α`` at every snapshot epoch); the figure functions take its result.
-:func:`write_figures` draws them all for a main results file and, when given, a sweep and a
-sensitivity results file, as PNG and PDF (and small PNGs for a repository). The command line is
+The figures only draw: the cluster work is :func:`ghz_jax.analysis.analyse`, whose
+:class:`~ghz_jax.analysis.Analysis` the figure functions take, and the statistics they show
+come from :mod:`ghz_jax.analysis` too. :func:`write_figures` draws them all for a main results
+file and, when given, a sweep and a sensitivity results file, as PNG and PDF (and small PNGs
+for a repository). The command line is
 ``ghz-jax figures RESULTS --out DIR [--sweep SWEEP] [--sensitivity SENS]``.
-
-Polygons, filling factors, lengthscales and spans are those of :mod:`ghz_jax.clusters`: the
-spanning test uses its default slack of 2 cells; the literal docs/model.md §6 rule
-(``span_tol_kpc = 1e-9``) is reported beside it.
 """
 
 from __future__ import annotations
 
-import math
 import os
-import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -46,26 +40,35 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 from matplotlib.ticker import NullFormatter
 
-from ..analysis._clusters import _GAMMA_BOUNDS  # the MLE's search interval, marked on figure 9
 from ..analysis import (
-    Cluster,
-    PowerLawFit,
-    analyse_clusters,
-    choose_s_min_ks,
-    fit_alpha_lsq,
-    fit_alpha_mle,
+    MLE_ALPHA_MAX,
+    PAPER,
+    Analysis,
+    alpha_last_gyr,
+    analyse,
+    default_pairing,
+    disk_age_of,
+    disk_offset_gyr,
+    fiducial_tau_myr,
+    geometry_of,
     label_clusters,
+    last_gyr_mask,
+    lengthscale_edges_kpc,
+    lengthscale_mode_kpc,
+    log_bin_stat,
     mass_function,
+    spanning_by_point,
+    sweep_taus_myr,
+    tau_of,
+    trend,
 )
 from ..ensemble import Ensemble
-from ..model import DT_MYR, T_OFFSET_GYR, UNITS, Geometry, disk_age_gyr
+from ..model import DT_MYR, Geometry
 from ._census import STATE_COLORS, STATE_LABELS
 
 __all__ = [
     "FIGURES",
-    "PAPER",
-    "Analysis",
-    "analyse",
+    "NO_CLUSTERS",
     "fig03_census",
     "fig04_map",
     "fig05_polygon",
@@ -77,28 +80,10 @@ __all__ = [
     "fig11_v_over_v0_sweep",
     "fig12_p230_sensitivity",
     "fig13_spanning_vs_tau",
-    "geometry_of",
-    "merge_sweeps",
     "setting_text",
-    "sweep_taus_myr",
-    "tau_of",
     "write_figures",
 ]
 
-#: What the paper states (its section 2; docs/model.md §8).
-PAPER = {
-    "cells_per_kpc": 100.0,
-    "runs": 10,
-    "t_now": 10_000,
-    "epoch": 9500,
-    "alpha": 1.72,
-    "alpha_err": 0.01,
-    "filling_large": 0.5,
-    "lengthscale_peak_kpc": 0.1,
-    "tc_onset_step": 7000,
-}
-#: The literal spanning rule of docs/model.md §6 (no slack), reported beside the default.
-LITERAL_SPAN_TOL_KPC = 1e-9
 #: Figure names, in order, as written by :func:`write_figures`.
 FIGURES = (
     "fig03_census", "fig04_map", "fig05_polygon", "fig06_filling", "fig07_mass_function",
@@ -106,26 +91,11 @@ FIGURES = (
     "fig11_v_over_v0_sweep", "fig12_p230_sensitivity", "fig13_spanning_vs_tau",
 )
 NO_CLUSTERS = "no clusters of σ = 3"
-_GAMMA_MAX = _GAMMA_BOUNDS[1]  # upper bound of the MLE's density exponent γ (α = γ − 1)
 _MAP_COLORS = ("#e6e6e6", "#cce8c0", "#bcd4f0", "#d62728", "white")  # σ = 0..3, inert
+_RAISED = f"P_230 × 10^{PAPER['p230_raise_dex']:g}"  # the sensitivity run of figure 12
 
 
 # ----------------------------------------------------------------------------- helpers
-def geometry_of(ens: Ensemble) -> Geometry:
-    """The lattice geometry of an ensemble (from its configuration's ``[grid]``)."""
-    grid = ens.config.get("grid")
-    if grid:
-        return Geometry(grid["cells_per_kpc"], grid["r_inner_kpc"], grid["r_outer_kpc"])
-    if ens.snapshots:  # no configuration: the default radii, the box size from a snapshot
-        n = next(iter(ens.snapshots.values()))["lattice"].shape[-1]
-        return Geometry(n / (2 * Geometry().r_outer_kpc))
-    raise ValueError("ensemble has neither a [grid] configuration nor snapshots")
-
-
-def _t_offset(ens: Ensemble) -> float:
-    return float(ens.config.get("time", {}).get("t_offset_gyr", T_OFFSET_GYR))
-
-
 def setting_text(ens: Ensemble, extra: str = "") -> str:
     """``R = … cells/kpc (… pc cells), N runs, t_now = …`` and how it compares with the paper."""
     geo = geometry_of(ens)
@@ -138,11 +108,23 @@ def setting_text(ens: Ensemble, extra: str = "") -> str:
     if extra:
         text += f"; {extra}"
     if (geo.cells_per_kpc, runs) != (PAPER["cells_per_kpc"], PAPER["runs"]):
-        text += "\n[reduced run; paper: R = 100 cells/kpc, 10 runs]"
+        text += f"\n[reduced run; paper: R = {PAPER['cells_per_kpc']:g} cells/kpc, {PAPER['runs']} runs]"
     return text
 
 
 def _figure(title: str, ens: Ensemble, ncols: int = 1, size=(7.5, 4.6), extra: str = ""):
+    """A figure of one row of panels, titled with the ensemble's setting.
+
+    Args:
+        title: the first line of the title.
+        ens: the ensemble shown (its setting, :func:`setting_text`, is the second line).
+        ncols: the number of panels.
+        size: the figure size, inches.
+        extra: appended to the setting line.
+
+    Returns:
+        ``(figure, axes)``, the axes an array of shape ``(ncols,)``.
+    """
     fig = Figure(figsize=size, layout="constrained")
     axes = fig.subplots(1, ncols, squeeze=False)[0]
     fig.suptitle(f"{title}\n{setting_text(ens, extra)}", fontsize="medium")
@@ -150,8 +132,14 @@ def _figure(title: str, ens: Ensemble, ncols: int = 1, size=(7.5, 4.6), extra: s
 
 
 def _empty(ax, text: str = NO_CLUSTERS) -> None:
+    """Say in the middle of an empty panel why it is empty."""
     ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center",
             fontsize="large", color="0.3")
+
+
+def _no_clusters(an: Analysis) -> str:
+    """What an empty panel of the analysis epoch says."""
+    return f"{NO_CLUSTERS} at t = {an.epoch}" if an.epoch is not None else "no snapshots"
 
 
 def _legend(ax, **kw) -> None:
@@ -160,9 +148,15 @@ def _legend(ax, **kw) -> None:
         ax.legend(**kw)
 
 
+def _log_axes(ax) -> None:
+    """Logarithmic x and y axes."""
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+
+
 def _age_xaxis(ax, ens: Ensemble) -> None:
     """Thin-disk age on the bottom axis, the step t on the top axis (docs/model.md §1)."""
-    off = _t_offset(ens)
+    off = disk_offset_gyr(ens)
     ax.set_xlabel(f"thin-disk age [Gyr]  (t·dt/1000 + {off:g} Gyr)")
     top = ax.secondary_xaxis("top", functions=(lambda a: (a - off) * 1000.0 / DT_MYR,
                                                lambda t: t * DT_MYR / 1000.0 + off))
@@ -170,211 +164,19 @@ def _age_xaxis(ax, ens: Ensemble) -> None:
     top.tick_params(labelsize="small")
 
 
-def _safe_fit(fn, *args, **kw) -> PowerLawFit | None:
-    try:
-        return fn(*args, **kw)
-    except ValueError:
-        return None
-
-
-def _ks_candidates(masses: np.ndarray) -> np.ndarray:
-    """Candidate ``s_min`` for the KS choice: masses leaving a tail of ≥ max(10, min(50, n/4))."""
-    m = np.sort(masses)
-    u = np.unique(m)
-    if u.size < 2:
-        return u[:0]
-    tail = m.size - np.searchsorted(m, u)
-    return u[tail >= max(10, min(50, m.size // 4))]
-
-
-def _s_min_ks(masses: np.ndarray) -> int | None:
-    cand = _ks_candidates(masses)
-    if cand.size == 0:
-        return None
-    try:
-        return choose_s_min_ks(masses, cand)
-    except ValueError:
-        return None
-
-
-def sweep_taus_myr(ens: Ensemble) -> list[float] | None:
-    """The swept timescale of each tensor point in Myr, or None when the file has no sweep."""
-    sweep = ens.config.get("sweep", {})
-    taus = sweep.get("tau") or []
-    if not sweep.get("elements") or len(taus) != ens.census.shape[0]:
-        return None
-    unit = ens.config.get("tensor", {}).get("unit", "yr")
-    return [float(t) * UNITS[unit] for t in taus]
-
-
-def _late(ens: Ensemble, last_gyr: float) -> np.ndarray:
-    return ens.t >= ens.t[-1] - last_gyr * 1000.0 / DT_MYR
-
-
-def merge_sweeps(sweeps: Sequence[Ensemble]) -> Ensemble:
-    """Several sweep results files of the same elements and settings (grid, time, runs, seeds,
-    snapshot epochs, every other timescale) as one, tensor points ordered by the swept τ.
-
-    A sweep run in batches (e.g. the slow short-τ points apart) is analysed as one."""
-    sweeps = list(sweeps)
-    if len(sweeps) == 1:
-        return sweeps[0]
-    if not sweeps:
-        raise ValueError("merge_sweeps: need at least one ensemble")
-
-    def rest(e: Ensemble) -> dict:
-        cfg = {k: v for k, v in e.config.items() if k != "output"}
-        cfg["sweep"] = {k: v for k, v in cfg.get("sweep", {}).items() if k != "tau"}
-        cfg["run"] = {k: v for k, v in cfg.get("run", {}).items() if k != "memory_limit_gb"}
-        return cfg
-
-    first = sweeps[0]
-    for a, e in enumerate(sweeps[1:], 1):
-        if sweep_taus_myr(e) is None or rest(e) != rest(first) or e.census.shape[1:] != first.census.shape[1:] \
-                or sorted(e.snapshots) != sorted(first.snapshots):
-            raise ValueError(f"merge_sweeps: sweep file {a} differs from the first in more than sweep.tau")
-    taus = [t for e in sweeps for t in e.config["sweep"]["tau"]]
-    order = np.argsort(taus, kind="stable")
-    census = np.concatenate([e.census for e in sweeps])[order]
-    snaps = {ep: {k: np.concatenate([e.snapshots[ep][k] for e in sweeps])[order] for k in first.snapshots[ep]}
-             for ep in first.snapshots}
-    config = {**first.config, "sweep": {**first.config["sweep"], "tau": [taus[i] for i in order]}}
-    walls = [e.metadata.get("stage_wall_s", e.metadata.get("wall_s")) for e in sweeps]
-    metadata = {**first.metadata, "merged_from": len(sweeps),
-                "stage_wall_s": sum(w for w in walls if w is not None), "points": len(taus)}
-    return Ensemble(census, snaps, first.V0, config, metadata)
-
-
-# ----------------------------------------------------------------------------- analysis
-@dataclass
-class Analysis:
-    """The cluster analysis of one tensor point of an ensemble (docs/model.md §6).
-
-    ``epoch``: the analysis epoch (the stored snapshot nearest the one asked for; None without
-    snapshots). ``clusters``: per run, the :class:`~ghz_jax.clusters.Cluster` list at ``epoch``.
-    ``s_min``: the KS-chosen lower end of the MLE fit, pooled over runs (None: too few
-    clusters). ``fits``: pooled fits at ``epoch`` (``"lsq"`` from S = 1, ``"lsq_smin"`` and
-    ``"mle"`` from ``s_min``, ``"mle_s1"`` from S = 1); ``run_fits``: the same per run.
-    ``alpha_epochs``: every snapshot epoch; ``alpha_t[method]`` ``(runs, epochs)`` and
-    ``alpha_t_err``; ``alpha_t_pooled[method]`` ``(epochs,)`` (nan where a fit fails)."""
-
-    point: int
-    geometry: Geometry
-    runs: int
-    epoch: int | None
-    connectivity: int
-    large_mass: int
-    clusters: list[list[Cluster]] = field(default_factory=list)
-    s_min: int | None = None
-    fits: dict[str, PowerLawFit | None] = field(default_factory=dict)
-    run_fits: dict[str, list[PowerLawFit | None]] = field(default_factory=dict)
-    alpha_epochs: list[int] = field(default_factory=list)
-    alpha_t: dict[str, np.ndarray] = field(default_factory=dict)
-    alpha_t_err: dict[str, np.ndarray] = field(default_factory=dict)
-    alpha_t_pooled: dict[str, np.ndarray] = field(default_factory=dict)
-
-    def column(self, name: str, run: int | None = None) -> np.ndarray:
-        """A cluster attribute (``mass``, ``filling``, ``lengthscale_kpc``, ``radial_span_kpc``,
-        ``spanning``) at ``epoch``, pooled over runs or of one run."""
-        runs = self.clusters if run is None else [self.clusters[run]]
-        vals = [getattr(c, name) for cl in runs for c in cl]
-        dtype = bool if name == "spanning" else (np.int64 if name == "mass" else float)
-        return np.array(vals, dtype=dtype)
-
-    def spanning_literal(self, run: int | None = None) -> np.ndarray:
-        """The literal docs/model.md §6 spanning flags (no slack): radial span ≥ R_out − R_inn."""
-        width = self.geometry.r_outer_kpc - self.geometry.r_inner_kpc
-        return self.column("radial_span_kpc", run) >= width - LITERAL_SPAN_TOL_KPC
-
-    @property
-    def has_clusters(self) -> bool:
-        return any(self.clusters)
-
-
-def _nearest_epoch(ens: Ensemble, epoch: int) -> int | None:
-    if not ens.snapshots:
-        return None
-    return min(ens.snapshots, key=lambda e: (abs(e - epoch), -e))
-
-
-def analyse(ens: Ensemble, point: int = 0, epoch: int = PAPER["epoch"], connectivity: int = 8,
-            large_mass: int = 100, n_boot: int = 200, alpha_epochs: bool = True,
-            seed: int = 0) -> Analysis:
-    """Cluster analysis of tensor point ``point`` (docs/model.md §6): polygons and mass-function fits
-    at the snapshot nearest ``epoch``, and (``alpha_epochs``) ``α`` at every snapshot epoch.
-
-    Fits (pooled over runs, and per run): least squares on the cumulative from S = 1
-    (``"lsq"``) and from the KS ``s_min`` (``"lsq_smin"``); the discrete MLE from the KS
-    ``s_min`` (``"mle"``, bootstrap error, ``n_boot`` resamples) and from S = 1 (``"mle_s1"``).
-    The KS ``s_min`` of the analysis epoch is kept fixed over the epochs of ``α(t)``."""
-    geo = geometry_of(ens)
-    runs = ens.census.shape[1]
-    an = Analysis(point, geo, runs, _nearest_epoch(ens, epoch), connectivity, large_mass)
-    if an.epoch is None:
-        return an
-    active = geo.active
-    lattice = ens.snapshots[an.epoch]["lattice"][point]
-    an.clusters = [
-        analyse_clusters(lattice[r], active, geo.cell_kpc, geo.r_inner_kpc, geo.r_outer_kpc,
-                         connectivity=connectivity)
-        for r in range(runs)
-    ]
-    pooled = an.column("mass")
-    an.s_min = _s_min_ks(pooled)
-    an.fits, an.run_fits = _fits(pooled, [an.column("mass", r) for r in range(runs)], an.s_min,
-                                 n_boot, seed)
-    if alpha_epochs:
-        _alpha_over_epochs(ens, an, active, n_boot=min(n_boot, 100), seed=seed)
-    return an
-
-
-def _fits(pooled, per_run, s_min, n_boot, seed):
-    s = 1 if s_min is None else s_min
-    kinds = {
-        "lsq": lambda m: _safe_fit(fit_alpha_lsq, m, 1),
-        "lsq_smin": lambda m: _safe_fit(fit_alpha_lsq, m, s),
-        "mle": lambda m: _safe_fit(fit_alpha_mle, m, s, n_boot=n_boot, seed=seed),
-        "mle_s1": lambda m: _safe_fit(fit_alpha_mle, m, 1, n_boot=n_boot, seed=seed),
-    }
-    return ({k: f(pooled) for k, f in kinds.items()},
-            {k: [f(m) for m in per_run] for k, f in kinds.items()})
-
-
-def _alpha_over_epochs(ens, an: Analysis, active, n_boot: int, seed: int) -> None:
-    epochs = sorted(ens.snapshots)
-    s = 1 if an.s_min is None else an.s_min
-    methods = {"mle": lambda m: _safe_fit(fit_alpha_mle, m, s, n_boot=n_boot, seed=seed),
-               "lsq": lambda m: _safe_fit(fit_alpha_lsq, m, 1)}
-    shape = (an.runs, len(epochs))
-    an.alpha_epochs = epochs
-    for k in methods:
-        an.alpha_t[k] = np.full(shape, np.nan)
-        an.alpha_t_err[k] = np.full(shape, np.nan)
-        an.alpha_t_pooled[k] = np.full(len(epochs), np.nan)
-        an.alpha_t_pooled[k + "_err"] = np.full(len(epochs), np.nan)
-    for e, epoch in enumerate(epochs):
-        lat = ens.snapshots[epoch]["lattice"][an.point]
-        masses = []
-        for r in range(an.runs):
-            labels, n = label_clusters((lat[r] == 3) & active, an.connectivity)
-            masses.append(np.bincount(labels.ravel(), minlength=n + 1)[1:])
-        for k, fit in methods.items():
-            for r, m in enumerate(masses):
-                f = fit(m)
-                if f is not None:
-                    an.alpha_t[k][r, e], an.alpha_t_err[k][r, e] = f.alpha, f.alpha_err
-            f = fit(np.concatenate(masses))
-            if f is not None:
-                an.alpha_t_pooled[k][e], an.alpha_t_pooled[k + "_err"][e] = f.alpha, f.alpha_err
+def _largest(an: Analysis, run: int):
+    """The most massive cluster of a run at the analysis epoch."""
+    return max(an.clusters[run], key=lambda c: c.mass)
 
 
 # ----------------------------------------------------------------------------- figure 3
 def fig03_census(ens: Ensemble, point: int = 0) -> Figure:
     """Figure 3: ``M_σ(t)``, the run mean (line) and ±1σ over runs (band), linear and log."""
     fig, (lin, log) = _figure("Fig. 3: census M_σ(t) of the four states", ens, 2, (11, 4.6))
-    age = disk_age_gyr(ens.t, _t_offset(ens))
+    age = disk_age_of(ens, ens.t)
     counts = ens.census[point].astype(float)  # (runs, t, 4)
-    onset = disk_age_gyr(PAPER["tc_onset_step"], _t_offset(ens))
+    onset_step = PAPER["tc_onset_step"]
+    onset = disk_age_of(ens, onset_step)
     for ax in (lin, log):
         for s in range(4):
             mean, sd = counts[..., s].mean(0), counts[..., s].std(0)
@@ -382,9 +184,9 @@ def fig03_census(ens: Ensemble, point: int = 0) -> Figure:
             if counts.shape[0] > 1:
                 ax.fill_between(age, np.maximum(mean - sd, 0.5 if ax is log else 0), mean + sd,
                                 color=STATE_COLORS[s], alpha=0.3, lw=0)
-        if ens.t[-1] >= PAPER["tc_onset_step"]:
+        if ens.t[-1] >= onset_step:
             ax.axvline(onset, color="k", ls=":", lw=1)
-            ax.text(onset, 0.98, " t = 7000\n (paper: TCs appear)", transform=ax.get_xaxis_transform(),
+            ax.text(onset, 0.98, f" t = {onset_step}\n (paper: TCs appear)", transform=ax.get_xaxis_transform(),
                     va="top", fontsize="x-small")
         ax.set_xlim(age[0], age[-1])
         _age_xaxis(ax, ens)
@@ -399,19 +201,38 @@ def fig03_census(ens: Ensemble, point: int = 0) -> Figure:
 
 # ----------------------------------------------------------------------------- figure 4
 def _state_image():
+    """The colour map and norm of a lattice map: σ = 0..3 and inert cells (4)."""
     cmap = ListedColormap(_MAP_COLORS)
     norm = BoundaryNorm(np.arange(-0.5, 5.5), cmap.N)
     return cmap, norm
 
 
 def _draw_ghz(ax, geo: Geometry) -> None:
+    """The inner and outer GHZ radii as dashed circles (kpc)."""
     for r in (geo.r_inner_kpc, geo.r_outer_kpc):
         ax.add_patch(Circle((0, 0), r, fill=False, color="k", lw=0.7, ls="--"))
 
 
+def _kpc_axes(ax, geo: Geometry) -> None:
+    """The GHZ circles, equal aspect and kpc labels of a map."""
+    _draw_ghz(ax, geo)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [kpc]")
+    ax.set_ylabel("y [kpc]")
+
+
 def fig04_map(ens: Ensemble, an: Analysis, run: int = 0) -> Figure:
     """Figure 4: the lattice of one run at the analysis epoch (σ = 3 in red), with a zoom on
-    the largest cluster; axes in kpc."""
+    the largest cluster.
+
+    Args:
+        ens: the ensemble of the analysis.
+        an: its analysis.
+        run: the run shown.
+
+    Returns:
+        The figure, axes in kpc.
+    """
     title = "Fig. 4: technological civilizations (σ = 3, red) in the GHZ"
     if an.epoch is None:
         fig, (ax,) = _figure(title, ens)
@@ -421,81 +242,111 @@ def fig04_map(ens: Ensemble, an: Analysis, run: int = 0) -> Figure:
     geo = an.geometry
     lat = ens.snapshots[an.epoch]["lattice"][an.point, run]
     cmap, norm = _state_image()
-    ext = geo.extent_kpc()
     for ax in (full, zoom):
-        ax.imshow(lat, origin="lower", extent=ext, cmap=cmap, norm=norm, interpolation="nearest")
-        _draw_ghz(ax, geo)
-        ax.set_xlabel("x [kpc]")
-        ax.set_ylabel("y [kpc]")
-        ax.set_aspect("equal")
+        ax.imshow(lat, origin="lower", extent=geo.extent_kpc(), cmap=cmap, norm=norm, interpolation="nearest")
+        _kpc_axes(ax, geo)
     full.set_title(f"whole GHZ ({geo.r_inner_kpc:g}–{geo.r_outer_kpc:g} kpc, dashed)", fontsize="small")
     n_tc = int(np.count_nonzero(lat == 3))
     handles = [Polygon([[0, 0]], color=c, label=l) for c, l in zip(_MAP_COLORS[:4], STATE_LABELS)]
     full.legend(handles=handles, fontsize="x-small", loc="center", title=f"{n_tc:,} TC cells",
                 title_fontsize="x-small")
-    clusters = an.clusters[run]
-    if not clusters:
+    if not an.clusters[run]:
         _empty(zoom, f"{NO_CLUSTERS} at t = {an.epoch}")
         zoom.set_title("zoom", fontsize="small")
         return fig
-    big = max(clusters, key=lambda c: c.mass)
+    big = _largest(an, run)
     lo, hi = big.hull.min(0), big.hull.max(0)
     centre = (lo + hi) / 2
-    half = max(0.4, 0.6 * float((hi - lo).max()))
-    half = min(half, geo.r_outer_kpc)
+    half = min(max(0.4, 0.6 * float((hi - lo).max())), geo.r_outer_kpc)
     zoom.set_xlim(centre[0] - half, centre[0] + half)
     zoom.set_ylim(centre[1] - half, centre[1] + half)
     zoom.add_patch(Polygon(big.hull, closed=True, fill=False, color="k", lw=0.8))
     zoom.set_title(f"zoom on the largest cluster (S = {big.mass:,} cells, hull in black)",
                    fontsize="small")
-    full.add_patch(Polygon([[centre[0] - half, centre[1] - half], [centre[0] + half, centre[1] - half],
-                            [centre[0] + half, centre[1] + half], [centre[0] - half, centre[1] + half]],
-                           closed=True, fill=False, color="k", lw=0.8))
+    corners = centre + half * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]])
+    full.add_patch(Polygon(corners, closed=True, fill=False, color="k", lw=0.8))
     return fig
 
 
 # ----------------------------------------------------------------------------- figure 5
-def fig05_polygon(ens: Ensemble, an: Analysis, run: int = 0, which: str = "largest") -> Figure:
-    """Figure 5: one cluster (``which`` = "largest" or "median-large": the median of the
-    clusters of ≥ ``large_mass`` cells), its cells and its polygon (convex hull of the cell
-    centres), with S, filling factor, lengthscale and radial span."""
-    title = "Fig. 5: the polygonal representation of a σ = 3 cluster"
-    fig, (ax,) = _figure(title, ens, 1, (7.2, 6.6))
-    if an.epoch is None or not an.clusters[run]:
-        _empty(ax, "no snapshots" if an.epoch is None else f"{NO_CLUSTERS} at t = {an.epoch}")
-        return fig
-    clusters = an.clusters[run]
+def _pick_cluster(an: Analysis, run: int, which: str):
+    """The cluster figure 5 shows.
+
+    Args:
+        an: the analysis.
+        run: the run.
+        which: ``"largest"``, or ``"median-large"``: the median by mass of the run's clusters of
+            ≥ ``an.large_mass`` cells (the largest when there is none).
+
+    Returns:
+        The :class:`~ghz_jax.analysis.Cluster`.
+    """
     if which == "largest":
-        c = max(clusters, key=lambda c: c.mass)
-    else:
-        large = sorted((c for c in clusters if c.mass >= an.large_mass), key=lambda c: c.mass)
-        c = large[len(large) // 2] if large else max(clusters, key=lambda c: c.mass)
-    geo = an.geometry
+        return _largest(an, run)
+    large = sorted((c for c in an.clusters[run] if c.mass >= an.large_mass), key=lambda c: c.mass)
+    return large[len(large) // 2] if large else _largest(an, run)
+
+
+def _cluster_image(ens: Ensemble, an: Analysis, run: int, label: int) -> np.ndarray:
+    """The lattice of a run at the analysis epoch, the other TC cells told from the cluster's.
+
+    Args:
+        ens: the ensemble of the analysis.
+        an: its analysis.
+        run: the run.
+        label: the cluster's label (:func:`~ghz_jax.analysis.label_clusters`).
+
+    Returns:
+        The states σ as floats, shape ``(ny, nx)``, the TC cells outside the cluster set to 5.
+    """
     lat = ens.snapshots[an.epoch]["lattice"][an.point, run]
-    labels, _ = label_clusters((lat == 3) & geo.active, an.connectivity)
+    labels, _ = label_clusters((lat == 3) & an.geometry.active, an.connectivity)
     img = lat.astype(float).copy()
-    img[(lat == 3) & (labels != c.label)] = 5  # other TC cells
-    img[labels == c.label] = 3
-    cmap = ListedColormap(list(_MAP_COLORS) + ["#f5a3a3"])
-    norm = BoundaryNorm(np.arange(-0.5, 6.5), cmap.N)
-    ax.imshow(img, origin="lower", extent=geo.extent_kpc(), cmap=cmap, norm=norm,
-              interpolation="nearest")
-    hull = c.hull
+    img[(lat == 3) & (labels != label)] = 5  # other TC cells
+    img[labels == label] = 3
+    return img
+
+
+def _draw_hull(ax, hull: np.ndarray) -> None:
+    """A cluster's polygon, its vertices and its lengthscale (the hull diameter)."""
     if len(hull) >= 3:
         ax.add_patch(Polygon(hull, closed=True, fill=False, color="k", lw=1.2, label="polygon (convex hull)"))
     ax.plot(hull[:, 0], hull[:, 1], "k.", ms=4)
-    if len(hull) > 1:  # the lengthscale: the hull diameter
+    if len(hull) > 1:
         d = np.hypot(*(hull[:, None, :] - hull[None, :, :]).transpose(2, 0, 1))
         i, j = np.unravel_index(np.argmax(d), d.shape)
         ax.plot(hull[[i, j], 0], hull[[i, j], 1], "k--", lw=1, label="lengthscale (hull diameter)")
-    lo, hi = hull.min(0), hull.max(0)
+
+
+def fig05_polygon(ens: Ensemble, an: Analysis, run: int = 0, which: str = "largest") -> Figure:
+    """Figure 5: one cluster and its polygon (the convex hull of its cell centres).
+
+    Args:
+        ens: the ensemble of the analysis.
+        an: its analysis.
+        run: the run shown.
+        which: ``"largest"``, or ``"median-large"``: the median of the clusters of
+            ≥ ``an.large_mass`` cells.
+
+    Returns:
+        The figure: the cluster's cells and polygon, with S, filling factor, lengthscale (kpc)
+        and radial span (kpc).
+    """
+    fig, (ax,) = _figure("Fig. 5: the polygonal representation of a σ = 3 cluster", ens, 1, (7.2, 6.6))
+    if an.epoch is None or not an.clusters[run]:
+        _empty(ax, _no_clusters(an))
+        return fig
+    c, geo = _pick_cluster(an, run, which), an.geometry
+    cmap = ListedColormap(list(_MAP_COLORS) + ["#f5a3a3"])
+    norm = BoundaryNorm(np.arange(-0.5, 6.5), cmap.N)
+    ax.imshow(_cluster_image(ens, an, run, c.label), origin="lower", extent=geo.extent_kpc(), cmap=cmap,
+              norm=norm, interpolation="nearest")
+    _draw_hull(ax, c.hull)
+    lo, hi = c.hull.min(0), c.hull.max(0)
     pad = max(0.15 * float((hi - lo).max()), 4 * geo.cell_kpc)
     ax.set_xlim(lo[0] - pad, hi[0] + pad)
     ax.set_ylim(lo[1] - pad, hi[1] + pad)
-    _draw_ghz(ax, geo)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [kpc]")
-    ax.set_ylabel("y [kpc]")
+    _kpc_axes(ax, geo)
     info = (f"t = {an.epoch}, run {run}: S = {c.mass:,} cells\n"
             f"filling factor = {c.filling:.2f}\nlengthscale = {c.lengthscale_kpc:.3g} kpc\n"
             f"radial span = {c.radial_span_kpc:.3g} kpc"
@@ -510,71 +361,72 @@ def fig05_polygon(ens: Ensemble, an: Analysis, run: int = 0, which: str = "large
 
 
 # ----------------------------------------------------------------------------- figure 6
-def _log_bin_stat(x, y, stat=np.median, per_decade=4):
-    if x.size == 0:
-        return np.array([]), np.array([])
-    edges = 10 ** np.arange(0, np.log10(x.max()) + 1.0 / per_decade + 1e-9, 1.0 / per_decade)
-    idx = np.digitize(x, edges)
-    centres, vals = [], []
-    for b in np.unique(idx):
-        sel = idx == b
-        if sel.sum() >= 3:
-            centres.append(np.sqrt(edges[b - 1] * edges[min(b, edges.size - 1)]))
-            vals.append(stat(y[sel]))
-    return np.array(centres), np.array(vals)
+def _filling_scatter(ax, an: Analysis) -> None:
+    """Filling factor against mass of the clusters of ≥ 3 cells, the median per mass bin and
+    the paper's value."""
+    multi = an.column("mass") >= 3
+    mass, fill = an.column("mass")[multi], an.column("filling")[multi]
+    paper = PAPER["filling_large"]
+    ax.scatter(mass, fill, s=4, alpha=0.35, color="tab:red", lw=0, label="clusters (all runs)")
+    xc, med = log_bin_stat(mass, fill)
+    ax.plot(xc, med, "k-o", ms=3, lw=1.2, label="median per mass bin")
+    ax.axhline(paper, color="k", ls=":", lw=1)
+    ax.text(1.05 * mass.min(), paper + 0.02, f"paper: ≈ {100 * paper:g} % for large clusters",
+            fontsize="x-small")
+    ax.axvline(an.large_mass, color="0.5", ls="--", lw=0.8)
+    ax.set_xscale("log")
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("cluster mass S [cells]")
+    ax.set_ylabel("filling factor  (S / active cells in polygon)")
+    ax.legend(fontsize="x-small", loc="lower left")
+
+
+def _filling_hist(ax, an: Analysis) -> None:
+    """The filling factors of the clusters of ≥ 3 cells and of the large ones (or the 10
+    largest of every run, when fewer than 10 are large)."""
+    mass, fill = an.column("mass"), an.column("filling")
+    multi = mass >= 3
+    bins = np.linspace(0, 1, 21)
+    ax.hist(fill[multi], bins=bins, color="0.75", label=f"S ≥ 3 ({multi.sum():,} clusters)")
+    large = mass >= an.large_mass
+    if large.sum() >= 10:
+        ax.hist(fill[large], bins=bins, color="tab:red", alpha=0.8,
+                label=f"S ≥ {an.large_mass} ({large.sum():,}); median {np.median(fill[large]):.2f}")
+    else:
+        top = an.largest_per_run(10)
+        f_top = np.array([c.filling for c in top])
+        lo_m = min(c.mass for c in top)
+        ax.hist(f_top, bins=bins, color="tab:red", alpha=0.8,
+                label=f"10 largest of each run (S ≥ {lo_m}; {large.sum()} reach S ≥ {an.large_mass}); "
+                      f"median {np.median(f_top):.2f}")
+    ax.axvline(PAPER["filling_large"], color="k", ls=":", lw=1, label=f"paper: ≈ {PAPER['filling_large']:g}")
+    ax.set_yscale("log")
+    ax.set_xlabel("filling factor")
+    ax.set_ylabel("clusters per bin (all runs)")
+    ax.legend(fontsize="x-small", loc="upper left")
 
 
 def fig06_filling(ens: Ensemble, an: Analysis) -> Figure:
     """Figure 6: filling factors (S / active cells in the polygon) of the σ = 3 clusters at the
     analysis epoch: against mass, and the distribution of the large clusters."""
     fig, (sc, hist) = _figure(f"Fig. 6: filling factors of σ = 3 clusters at t = {an.epoch}", ens, 2, (11, 4.6))
-    mass, fill = an.column("mass"), an.column("filling")
-    multi = mass >= 3  # one or two cells fill their polygon by construction
-    if not multi.any():
+    if not (an.column("mass") >= 3).any():  # one or two cells fill their polygon by construction
         for ax in (sc, hist):
             _empty(ax, "no clusters of σ = 3 with ≥ 3 cells" if an.epoch is not None else "no snapshots")
         return fig
-    sc.scatter(mass[multi], fill[multi], s=4, alpha=0.35, color="tab:red", lw=0, label="clusters (all runs)")
-    xc, med = _log_bin_stat(mass[multi], fill[multi])
-    sc.plot(xc, med, "k-o", ms=3, lw=1.2, label="median per mass bin")
-    sc.axhline(PAPER["filling_large"], color="k", ls=":", lw=1)
-    sc.text(1.05 * mass[multi].min(), PAPER["filling_large"] + 0.02, "paper: ≈ 50 % for large clusters",
-            fontsize="x-small")
-    sc.axvline(an.large_mass, color="0.5", ls="--", lw=0.8)
-    sc.set_xscale("log")
-    sc.set_ylim(0, 1.02)
-    sc.set_xlabel("cluster mass S [cells]")
-    sc.set_ylabel("filling factor  (S / active cells in polygon)")
-    sc.legend(fontsize="x-small", loc="lower left")
-    bins = np.linspace(0, 1, 21)
-    hist.hist(fill[multi], bins=bins, color="0.75", label=f"S ≥ 3 ({multi.sum():,} clusters)")
-    large = mass >= an.large_mass
-    if large.sum() >= 10:
-        hist.hist(fill[large], bins=bins, color="tab:red", alpha=0.8,
-                  label=f"S ≥ {an.large_mass} ({large.sum():,}); median {np.median(fill[large]):.2f}")
-    else:  # too few large clusters: the 10 largest of every run
-        top = [c for cl in an.clusters for c in sorted(cl, key=lambda c: -c.mass)[:10]]
-        f_top = np.array([c.filling for c in top])
-        lo_m = min(c.mass for c in top)
-        hist.hist(f_top, bins=bins, color="tab:red", alpha=0.8,
-                  label=f"10 largest of each run (S ≥ {lo_m}; {large.sum()} reach S ≥ {an.large_mass}); "
-                        f"median {np.median(f_top):.2f}")
-    hist.axvline(PAPER["filling_large"], color="k", ls=":", lw=1, label="paper: ≈ 0.5")
-    hist.set_yscale("log")
-    hist.set_xlabel("filling factor")
-    hist.set_ylabel("clusters per bin (all runs)")
-    hist.legend(fontsize="x-small", loc="upper left")
+    _filling_scatter(sc, an)
+    _filling_hist(hist, an)
     return fig
 
 
 # ----------------------------------------------------------------------------- figure 7
 def fig07_mass_function(ens: Ensemble, an: Analysis) -> Figure:
     """Figure 7: ``N(>S)`` (as ``N(≥S)``) per run and pooled, with the least-squares fit from
-    S = 1 and the discrete MLE from the KS ``s_min``; the paper's α = 1.72 for reference."""
+    S = 1 and the discrete MLE from the KS ``s_min``; the paper's α for reference."""
     fig, (ax,) = _figure(f"Fig. 7: mass function of σ = 3 clusters at t = {an.epoch}", ens, 1, (7.5, 5.2))
     pooled = an.column("mass")
     if pooled.size == 0:
-        _empty(ax, f"{NO_CLUSTERS} at t = {an.epoch}" if an.epoch is not None else "no snapshots")
+        _empty(ax, _no_clusters(an))
         return fig
     runs = an.runs
     for r in range(runs):
@@ -597,9 +449,8 @@ def fig07_mass_function(ens: Ensemble, an: Analysis) -> Figure:
         ax.plot(xs, n0 * (xs / mle.s_min) ** -mle.alpha, "r-", lw=1.3,
                 label=f"discrete MLE, S ≥ {mle.s_min} (KS): α = {mle.alpha:.3f} ± {mle.alpha_err:.3f}")
     xs = np.array([1.0, S.max()])
-    ax.plot(xs, (N[0] / runs) * xs ** -PAPER["alpha"], "k:", lw=1, label="slope of the paper's α = 1.72")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
+    ax.plot(xs, (N[0] / runs) * xs ** -PAPER["alpha"], "k:", lw=1, label=f"slope of the paper's α = {PAPER['alpha']:g}")
+    _log_axes(ax)
     ax.set_xlabel("cluster mass S [cells]")
     ax.set_ylabel("N(≥S)  [clusters per run]")
     ax.set_ylim(0.5 / runs, None)
@@ -608,66 +459,109 @@ def fig07_mass_function(ens: Ensemble, an: Analysis) -> Figure:
 
 
 # ----------------------------------------------------------------------------- figure 8
+def _lengthscale_hist(ax, an: Analysis) -> None:
+    """The histogram of the lengthscales of the clusters of ≥ 2 cells, its mode, the GHZ width,
+    the paper's peak and one cell marked."""
+    L, multi = an.column("lengthscale_kpc"), an.column("mass") >= 2
+    geo = an.geometry
+    width = geo.r_outer_kpc - geo.r_inner_kpc
+    if multi.any():
+        ax.hist(L[multi], bins=lengthscale_edges_kpc(geo), color="tab:red", alpha=0.8,
+                label=f"S ≥ 2 ({multi.sum():,} clusters, all runs)")
+        peak = lengthscale_mode_kpc(L[multi], geo)
+        ax.axvline(peak, color="tab:red", ls="-.", lw=0.8)
+        ax.text(peak, 0.02, f" mode {peak:.3g} kpc", transform=ax.get_xaxis_transform(),
+                fontsize="x-small", color="tab:red", rotation=90, va="bottom")
+    ax.axvline(width, color="k", lw=1.2, label=f"GHZ width R_out − R_inn = {width:g} kpc")
+    ax.axvline(PAPER["lengthscale_peak_kpc"], color="k", ls=":", lw=1,
+               label=f"paper's peak ≈ {PAPER['lengthscale_peak_kpc']:g} kpc")
+    ax.axvline(geo.cell_kpc, color="0.5", ls="--", lw=0.8, label=f"one cell = {geo.cell_kpc:.3g} kpc")
+    _log_axes(ax)
+    ax.set_xlabel("lengthscale (polygon diameter) [kpc]")
+    ax.set_ylabel("clusters per bin (0.1 dex)")
+    ax.legend(fontsize="x-small", loc="upper right",
+              title=f"+ {int((~multi).sum()):,} single-cell clusters (lengthscale 0, not shown)",
+              title_fontsize="x-small")
+    top = ax.secondary_xaxis("top", functions=(lambda x: x / geo.cell_kpc, lambda c: c * geo.cell_kpc))
+    top.set_xlabel("lengthscale [cells]", fontsize="small")
+
+
+def _lengthscale_scatter(ax, an: Analysis) -> None:
+    """Mass against lengthscale, the spanning clusters circled, the GHZ width marked."""
+    L, mass = an.column("lengthscale_kpc"), an.column("mass")
+    multi = mass >= 2
+    if multi.any():
+        spanning = an.column("spanning")
+        ax.scatter(L[multi], mass[multi], s=4, alpha=0.35, lw=0, color="tab:red", label="clusters")
+        if spanning.any():
+            ax.scatter(L[spanning], mass[spanning], s=30, facecolor="none", edgecolor="k",
+                       label=f"spanning ({spanning.sum()})")
+        ax.legend(fontsize="x-small", loc="upper left")
+    ax.axvline(an.geometry.r_outer_kpc - an.geometry.r_inner_kpc, color="k", lw=1.2)
+    _log_axes(ax)
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_minor_formatter(NullFormatter())
+    ax.set_xlabel("lengthscale [kpc]")
+    ax.set_ylabel("cluster mass S [cells]")
+
+
 def fig08_lengthscale(ens: Ensemble, an: Analysis) -> Figure:
     """Figure 8: the lengthscales (polygon diameters) of the σ = 3 clusters at the analysis
     epoch; the GHZ width R_out − R_inn is the vertical line."""
     fig, (hist, sc) = _figure(f"Fig. 8: lengthscales of σ = 3 clusters at t = {an.epoch}", ens, 2, (11, 4.6))
-    geo = an.geometry
-    width = geo.r_outer_kpc - geo.r_inner_kpc
-    L, mass = an.column("lengthscale_kpc"), an.column("mass")
-    if L.size == 0:
+    if not an.has_clusters:
         for ax in (hist, sc):
-            _empty(ax, f"{NO_CLUSTERS} at t = {an.epoch}" if an.epoch is not None else "no snapshots")
+            _empty(ax, _no_clusters(an))
         return fig
-    multi = mass >= 2
-    single = int((~multi).sum())
-    lo = geo.cell_kpc
-    edges = lo * 10 ** np.arange(0, np.log10(2 * geo.r_outer_kpc / lo) + 0.1, 0.1)
-    if multi.any():
-        hist.hist(L[multi], bins=edges, color="tab:red", alpha=0.8,
-                  label=f"S ≥ 2 ({multi.sum():,} clusters, all runs)")
-        counts, _ = np.histogram(L[multi], edges)
-        peak = np.sqrt(edges[np.argmax(counts)] * edges[np.argmax(counts) + 1])
-        hist.axvline(peak, color="tab:red", ls="-.", lw=0.8)
-        hist.text(peak, 0.02, f" mode {peak:.3g} kpc", transform=hist.get_xaxis_transform(),
-                  fontsize="x-small", color="tab:red", rotation=90, va="bottom")
-    hist.axvline(width, color="k", lw=1.2, label=f"GHZ width R_out − R_inn = {width:g} kpc")
-    hist.axvline(PAPER["lengthscale_peak_kpc"], color="k", ls=":", lw=1, label="paper's peak ≈ 0.1 kpc")
-    hist.axvline(geo.cell_kpc, color="0.5", ls="--", lw=0.8, label=f"one cell = {geo.cell_kpc:.3g} kpc")
-    hist.set_xscale("log")
-    hist.set_yscale("log")
-    hist.set_xlabel("lengthscale (polygon diameter) [kpc]")
-    hist.set_ylabel("clusters per bin (0.1 dex)")
-    hist.legend(fontsize="x-small", loc="upper right",
-                title=f"+ {single:,} single-cell clusters (lengthscale 0, not shown)",
-                title_fontsize="x-small")
-    top = hist.secondary_xaxis("top", functions=(lambda x: x / geo.cell_kpc, lambda c: c * geo.cell_kpc))
-    top.set_xlabel("lengthscale [cells]", fontsize="small")
-    if multi.any():
-        spanning = an.column("spanning")
-        sc.scatter(L[multi], mass[multi], s=4, alpha=0.35, lw=0, color="tab:red", label="clusters")
-        if spanning.any():
-            sc.scatter(L[spanning], mass[spanning], s=30, facecolor="none", edgecolor="k",
-                       label=f"spanning ({spanning.sum()})")
-        sc.legend(fontsize="x-small", loc="upper left")
-    sc.axvline(width, color="k", lw=1.2)
-    sc.set_xscale("log")
-    sc.set_yscale("log")
-    for axis in (sc.xaxis, sc.yaxis):
-        axis.set_minor_formatter(NullFormatter())
-    sc.set_xlabel("lengthscale [kpc]")
-    sc.set_ylabel("cluster mass S [cells]")
+    _lengthscale_hist(hist, an)
+    _lengthscale_scatter(sc, an)
     return fig
 
 
 # ----------------------------------------------------------------------------- figures 9–10
-def _alpha_axes(ax, ens, an):
+def _alpha_axes(ax, ens: Ensemble, an: Analysis) -> None:
+    """The axes of an α(t) panel, with the paper's α at its epoch when the history reaches it.
+
+    Args:
+        ax: the panel.
+        ens: the ensemble (its time axis).
+        an: its analysis (no paper point without an analysis epoch).
+    """
     ax.set_ylabel("mass index α  (N(>S) ∝ S^−α)")
     _age_xaxis(ax, ens)
     if an.epoch is not None and PAPER["epoch"] <= ens.t[-1]:
-        age = disk_age_gyr(PAPER["epoch"], _t_offset(ens))
-        ax.errorbar([age], [PAPER["alpha"]], [PAPER["alpha_err"]], fmt="k*", ms=9,
-                    label="paper: α = 1.72 ± 0.01 at t = 9500")
+        ax.errorbar([disk_age_of(ens, PAPER["epoch"])], [PAPER["alpha"]], [PAPER["alpha_err"]], fmt="k*", ms=9,
+                    label=f"paper: α = {PAPER['alpha']:g} ± {PAPER['alpha_err']:g} at t = {PAPER['epoch']}")
+
+
+def _alpha_panel(ax, ens: Ensemble, an: Analysis, method: str) -> None:
+    """α of every run and of the runs pooled at every snapshot epoch, by one fit method.
+
+    Args:
+        ax: the panel.
+        ens: the ensemble of the analysis.
+        an: its analysis, with ``α`` at one or more epochs.
+        method: ``"mle"`` or ``"lsq"``.
+    """
+    age = disk_age_of(ens, np.array(an.alpha_epochs))
+    a = an.alpha_t[method]
+    if np.all(np.isnan(a)):
+        _empty(ax, NO_CLUSTERS + " at any epoch")
+    for r in range(a.shape[0]):
+        ax.plot(age, a[r], "-o", ms=2.5, lw=0.8, alpha=0.7, label=f"run {r}" if a.shape[0] <= 10 else None)
+    ax.plot(age, an.alpha_t_pooled[method], "k-", lw=2, label="all runs pooled")
+    if method == "mle":
+        ax.axhline(MLE_ALPHA_MAX, color="0.5", ls=":", lw=0.8)
+        ax.text(age[0], MLE_ALPHA_MAX, "MLE search bound (not power-law-like there)", fontsize="xx-small",
+                color="0.4", va="bottom")
+    _alpha_axes(ax, ens, an)
+    what = f"discrete MLE, S ≥ {an.s_min or 1}" if method == "mle" else "least squares on N(>S), S ≥ 1"
+    ax.set_title(what, fontsize="small")
+    if age.size > 1:
+        ax.set_xlim(age[0] - 0.02, age[-1] + 0.02)
+    if np.all(np.isnan(a)):
+        ax.set_ylim(0, 3)
+    _legend(ax, fontsize="xx-small", ncol=2)
 
 
 def fig09_alpha_late_epochs(ens: Ensemble, an: Analysis) -> Figure:
@@ -677,66 +571,9 @@ def fig09_alpha_late_epochs(ens: Ensemble, an: Analysis) -> Figure:
         for ax in (mle_ax, lsq_ax):
             _empty(ax, "no snapshots")
         return fig
-    age = disk_age_gyr(np.array(an.alpha_epochs), _t_offset(ens))
-    for ax, k, what in ((mle_ax, "mle", f"discrete MLE, S ≥ {an.s_min or 1}"),
-                        (lsq_ax, "lsq", "least squares on N(>S), S ≥ 1")):
-        a = an.alpha_t[k]
-        if np.all(np.isnan(a)):
-            _empty(ax, NO_CLUSTERS + " at any epoch")
-        for r in range(a.shape[0]):
-            ax.plot(age, a[r], "-o", ms=2.5, lw=0.8, alpha=0.7, label=f"run {r}" if a.shape[0] <= 10 else None)
-        ax.plot(age, an.alpha_t_pooled[k], "k-", lw=2, label="all runs pooled")
-        if k == "mle":
-            ax.axhline(_GAMMA_MAX - 1, color="0.5", ls=":", lw=0.8)
-            ax.text(age[0], _GAMMA_MAX - 1, "MLE search bound (not power-law-like there)", fontsize="xx-small",
-                    color="0.4", va="bottom")
-        _alpha_axes(ax, ens, an)
-        ax.set_title(what, fontsize="small")
-        if age.size > 1:
-            ax.set_xlim(age[0] - 0.02, age[-1] + 0.02)
-        if np.all(np.isnan(a)):
-            ax.set_ylim(0, 3)
-        _legend(ax, fontsize="xx-small", ncol=2)
+    _alpha_panel(mle_ax, ens, an, "mle")
+    _alpha_panel(lsq_ax, ens, an, "lsq")
     return fig
-
-
-def trend(x, y, yerr=None):
-    """Weighted straight-line fit ``y = a + b x``: ``(b, b_err)`` (nan when < 3 points)."""
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    ok = np.isfinite(y)
-    if yerr is not None:
-        yerr = np.asarray(yerr, float)
-        ok &= np.isfinite(yerr) & (yerr > 0)
-    if ok.sum() < 3:
-        return float("nan"), float("nan")
-    w = None if yerr is None else 1.0 / yerr[ok] ** 2
-    coef, cov = np.polyfit(x[ok], y[ok], 1, w=None if w is None else np.sqrt(w), cov="unscaled" if w is not None else True)
-    err = math.sqrt(cov[0, 0])
-    if w is not None:  # scale by the reduced chi² when it exceeds 1 (errors underestimated)
-        resid = y[ok] - np.polyval(coef, x[ok])
-        chi2 = float(np.sum(resid**2 * w)) / max(ok.sum() - 2, 1)
-        err *= math.sqrt(max(chi2, 1.0))
-    return float(coef[0]), err
-
-
-def alpha_last_gyr(an: Analysis, t_now: int, method: str = "mle"):
-    """``(epochs, mean, err)`` of α over the last Gyr: the run mean and its standard error
-    (run-to-run scatter / √runs, or the mean fit error when there is one run)."""
-    if not an.alpha_epochs:
-        return np.array([]), np.array([]), np.array([])
-    ep = np.array(an.alpha_epochs)
-    sel = ep >= t_now - 1000
-    a = an.alpha_t[method][:, sel]
-    n = np.sum(np.isfinite(a), 0)
-    with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-nan columns: no clusters there
-        mean = np.nanmean(a, 0)
-        if a.shape[0] > 1:
-            err = np.nanstd(a, 0, ddof=1) / np.sqrt(n)
-        else:
-            err = an.alpha_t_err[method][0, sel]
-    err = np.where(n >= 1, err, np.nan)
-    return ep[sel], mean, err
 
 
 def fig10_alpha_last_gyr(ens: Ensemble, an: Analysis) -> Figure:
@@ -751,9 +588,8 @@ def fig10_alpha_last_gyr(ens: Ensemble, an: Analysis) -> Figure:
         if ep.size == 0 or np.all(np.isnan(mean)):
             continue
         any_drawn = True
-        age = disk_age_gyr(ep, _t_offset(ens))
         slope, slope_err = trend(ep / 1000.0, mean, err if an.runs > 1 else None)
-        ax.errorbar(age, mean, err, fmt="o-", ms=4, capsize=2, color=color,
+        ax.errorbar(disk_age_of(ens, ep), mean, err, fmt="o-", ms=4, capsize=2, color=color,
                     label=f"{what}: trend {slope:+.3f} ± {slope_err:.3f} per Gyr")
     if not any_drawn:
         _empty(ax, NO_CLUSTERS + " in the last Gyr" if an.alpha_epochs else "no snapshots")
@@ -765,6 +601,7 @@ def fig10_alpha_last_gyr(ens: Ensemble, an: Analysis) -> Figure:
 
 # ----------------------------------------------------------------------------- figures 11–13
 def _tau_labels(ens: Ensemble) -> list[str]:
+    """A legend label per tensor point: its swept τ (Myr), else its index."""
     taus = sweep_taus_myr(ens)
     if taus is None:
         return [f"point {p}" for p in range(ens.census.shape[0])]
@@ -772,27 +609,55 @@ def _tau_labels(ens: Ensemble) -> list[str]:
     return [f"τ({names}) = {t:g} Myr" for t in taus]
 
 
+def _v_band(ax, ens: Ensemble, point: int, last_gyr: float, label: str, color=None, floor: float = -np.inf):
+    """``V/V0(t)`` of one tensor point over the last Gyr: the run mean and a ±1σ band.
+
+    Args:
+        ax: the panel.
+        ens: the ensemble.
+        point: its tensor point.
+        last_gyr: how many of the last Gyr are drawn.
+        label: the legend label (today's value is appended).
+        color: the colour; None: the next of the axes' cycle.
+        floor: the least lower edge of the band (above 0 on a log axis).
+
+    Returns:
+        The run mean of ``V/V0``, shape ``(steps drawn,)``.
+    """
+    keep = last_gyr_mask(ens, last_gyr)
+    v = ens.v_over_v0[point][:, keep]
+    age = disk_age_of(ens, ens.t)[keep]
+    mean, sd = v.mean(0), v.std(0)
+    (line,) = ax.plot(age, mean, color=color, lw=1.5, label=f"{label}: {mean[-1]:.3g} today")
+    if v.shape[0] > 1:
+        ax.fill_between(age, np.maximum(mean - sd, floor), mean + sd, color=line.get_color(), alpha=0.25, lw=0)
+    return mean
+
+
 def fig11_v_over_v0_sweep(sweep: Ensemble, main: Ensemble | None = None, last_gyr: float = 2.0) -> Figure:
-    """Figure 11: ``⟨V/V0⟩(t)`` over the last ``last_gyr`` Gyr for each colonization timescale of
-    a sweep (mean over runs, band ±1σ); the main ensemble's fiducial curve dashed when given."""
+    """Figure 11: ``⟨V/V0⟩(t)`` for each colonization timescale of a sweep.
+
+    Args:
+        sweep: the sweep ensemble.
+        main: the main ensemble, whose fiducial curve is dashed; None: not drawn.
+        last_gyr: how many of the last Gyr are drawn.
+
+    Returns:
+        The figure: the mean over runs with a ±1σ band per tensor point, log scale.
+    """
     fig, (ax,) = _figure(f"Fig. 11: ⟨V/V0⟩ over the last {last_gyr:g} Gyr for several colonization timescales",
                          sweep, 1, (10.0, 5.4))
-    keep = _late(sweep, last_gyr)
-    age = disk_age_gyr(sweep.t, _t_offset(sweep))[keep]
-    v = sweep.v_over_v0[:, :, keep]
+    keep = last_gyr_mask(sweep, last_gyr)
+    age = disk_age_of(sweep, sweep.t)[keep]
     for p, label in enumerate(_tau_labels(sweep)):
-        mean, sd = v[p].mean(0), v[p].std(0)
-        (line,) = ax.plot(age, mean, lw=1.5, label=f"{label}: {mean[-1]:.3g} today")
-        if v.shape[1] > 1:
-            ax.fill_between(age, np.maximum(mean - sd, 1e-7), mean + sd, color=line.get_color(), alpha=0.25, lw=0)
+        _v_band(ax, sweep, p, last_gyr, label, floor=1e-7)
     if main is not None:
-        km = _late(main, last_gyr)
-        vm = main.v_over_v0[0][:, km].mean(0)
+        km = last_gyr_mask(main, last_gyr)
         gm = geometry_of(main)
-        ax.plot(disk_age_gyr(main.t, _t_offset(main))[km], vm, "k--", lw=1.2,
+        ax.plot(disk_age_of(main, main.t)[km], main.v_over_v0[0][:, km].mean(0), "k--", lw=1.2,
                 label=f"main ensemble, fiducial ({gm.cells_per_kpc:g} cells/kpc, {main.census.shape[1]} runs)")
     ax.set_yscale("log")
-    means = v.mean(1)
+    means = sweep.v_over_v0[:, :, keep].mean(1)
     positive = means[means > 0]
     if positive.size:
         ax.set_ylim(max(0.5 * positive.min(), 1e-3 * positive.max()), 2 * positive.max())
@@ -804,66 +669,67 @@ def fig11_v_over_v0_sweep(sweep: Ensemble, main: Ensemble | None = None, last_gy
     return fig
 
 
-def fig12_p230_sensitivity(sens: Ensemble, base: Ensemble, base_point: int = 0, sens_point: int = 0,
-                           an_base: Analysis | None = None, an_sens: Analysis | None = None,
-                           divisor: float = math.sqrt(10.0)) -> Figure:
-    """P_230 × 10^0.5 (its τ divided by √10) against the fiducial baseline: ``V/V0(t)`` over the
-    last 2 Gyr and the mass functions at the analysis epoch."""
-    fig, (vax, max_) = _figure("P_230 × 10^0.5 sensitivity run against the fiducial tensor", sens, 2, (11, 4.6))
-    t_b, t_s = tau_of(base, base_point, "P_230"), tau_of(sens, sens_point, "P_230")
-    for ens, p, label, color in ((base, base_point, f"fiducial (τ_230 = {t_b:.3g} Myr)", "k"),
-                                 (sens, sens_point, f"P_230 × 10^0.5 (τ_230 = {t_s:.3g} Myr)", "tab:orange")):
-        keep = _late(ens, 2.0)
-        v = ens.v_over_v0[p][:, keep]
-        age = disk_age_gyr(ens.t, _t_offset(ens))[keep]
-        vax.plot(age, v.mean(0), color=color, lw=1.5, label=f"{label}: {v.mean(0)[-1]:.3g} today")
-        if v.shape[0] > 1:
-            vax.fill_between(age, v.mean(0) - v.std(0), v.mean(0) + v.std(0), color=color, alpha=0.25, lw=0)
-    vax.set_ylabel("⟨V/V0⟩  (TC cells / GHZ cells)")
-    _age_xaxis(vax, sens)
-    vax.legend(fontsize="x-small", title="mean over runs (band: ±1σ)", title_fontsize="x-small")
+def _mass_functions(ax, analyses) -> None:
+    """The pooled mass functions (per run) of ``(analysis, label, colour)`` triples, with their MLE."""
     drawn = False
-    for an, label, color in ((an_base, "fiducial", "k"), (an_sens, "P_230 × 10^0.5", "tab:orange")):
+    for an, label, color in analyses:
         if an is None or not an.has_clusters:
             continue
         drawn = True
         S, N = mass_function(an.column("mass"))
         fit = an.fits.get("mle")
         txt = f", MLE α = {fit.alpha:.3f} ± {fit.alpha_err:.3f} (S ≥ {fit.s_min})" if fit else ""
-        max_.step(S, N / an.runs, where="post", color=color, label=f"{label}{txt}")
+        ax.step(S, N / an.runs, where="post", color=color, label=f"{label}{txt}")
     if not drawn:
-        _empty(max_, NO_CLUSTERS + " (or no snapshots)")
+        _empty(ax, NO_CLUSTERS + " (or no snapshots)")
     else:
-        max_.set_xscale("log")
-        max_.set_yscale("log")
-        max_.legend(fontsize="x-small")
-    max_.set_xlabel("cluster mass S [cells]")
-    max_.set_ylabel("N(≥S)  [clusters per run]")
+        _log_axes(ax)
+        ax.legend(fontsize="x-small")
+    ax.set_xlabel("cluster mass S [cells]")
+    ax.set_ylabel("N(≥S)  [clusters per run]")
+
+
+def fig12_p230_sensitivity(sens: Ensemble, base: Ensemble, base_point: int = 0, sens_point: int = 0,
+                           an_base: Analysis | None = None, an_sens: Analysis | None = None) -> Figure:
+    """The P_230 × 10^0.5 run (its τ divided by √10) against the fiducial baseline.
+
+    Args:
+        sens: the sensitivity ensemble.
+        base: the ensemble holding the fiducial baseline (``sens`` itself for a 2-point file).
+        base_point, sens_point: the tensor points of the baseline and of the raised P_230.
+        an_base, an_sens: their analyses (None: no mass function drawn for it).
+
+    Returns:
+        The figure: ``V/V0(t)`` over the last 2 Gyr, and the mass functions at the analysis epoch.
+    """
+    fig, (vax, max_) = _figure(f"{_RAISED} sensitivity run against the fiducial tensor", sens, 2, (11, 4.6))
+    t_b, t_s = tau_of(base, base_point, "P_230"), tau_of(sens, sens_point, "P_230")
+    _v_band(vax, base, base_point, 2.0, f"fiducial (τ_230 = {t_b:.3g} Myr)", "k")
+    _v_band(vax, sens, sens_point, 2.0, f"{_RAISED} (τ_230 = {t_s:.3g} Myr)", "tab:orange")
+    vax.set_ylabel("⟨V/V0⟩  (TC cells / GHZ cells)")
+    _age_xaxis(vax, sens)
+    vax.legend(fontsize="x-small", title="mean over runs (band: ±1σ)", title_fontsize="x-small")
+    _mass_functions(max_, ((an_base, "fiducial", "k"), (an_sens, _RAISED, "tab:orange")))
     epoch = an_sens.epoch if an_sens is not None else None
     max_.set_title(f"mass functions at t = {epoch}", fontsize="small")
     return fig
 
 
-def spanning_by_point(sweep: Ensemble, analyses: Sequence[Analysis]) -> dict[str, np.ndarray]:
-    """Per tensor point: the fraction of runs with a spanning cluster (default slack and
-    literal), the largest radial span / GHZ width (run mean), and today's mean V/V0."""
-    frac, frac_lit, span = [], [], []
-    for an in analyses:
-        width = an.geometry.r_outer_kpc - an.geometry.r_inner_kpc
-        if an.epoch is None:
-            frac.append(np.nan), frac_lit.append(np.nan), span.append(np.nan)
-            continue
-        frac.append(np.mean([bool(an.column("spanning", r).any()) for r in range(an.runs)]))
-        frac_lit.append(np.mean([bool(an.spanning_literal(r).any()) for r in range(an.runs)]))
-        span.append(np.mean([an.column("radial_span_kpc", r).max(initial=0.0) / width for r in range(an.runs)]))
-    return {"spanning_fraction": np.array(frac), "spanning_fraction_literal": np.array(frac_lit),
-            "max_span_over_width": np.array(span), "v_over_v0_now": sweep.v_over_v0[:, :, -1].mean(1)}
-
-
 def fig13_spanning_vs_tau(sweep: Ensemble, analyses: Sequence[Analysis],
                           fiducial_tau_myr: float | None = 110.0) -> Figure:
-    """Spanning clusters at the analysis epoch and today's ⟨V/V0⟩ against the colonization
-    timescale (the tension of docs/model.md §8 targets 5 and 6)."""
+    """Spanning clusters at the analysis epoch and today's ⟨V/V0⟩ against the colonization timescale.
+
+    The tension of docs/model.md §8 targets 5 and 6.
+
+    Args:
+        sweep: the sweep ensemble.
+        analyses: the analysis of each of its tensor points.
+        fiducial_tau_myr: the fiducial timescale (Myr), marked when in range; None: not marked.
+
+    Returns:
+        The figure: fractions of runs with a spanning cluster (both rules) and the largest span /
+        GHZ width on the left axis, today's ⟨V/V0⟩ on the right, against τ (Myr).
+    """
     epoch = analyses[0].epoch if analyses else None
     fig, (ax,) = _figure(f"Spanning σ = 3 clusters at t = {epoch} and ⟨V/V0⟩ against τ_col", sweep, 1, (7.8, 5.0))
     taus = sweep_taus_myr(sweep) or list(range(sweep.census.shape[0]))
@@ -892,6 +758,21 @@ def fig13_spanning_vs_tau(sweep: Ensemble, analyses: Sequence[Analysis],
 # ----------------------------------------------------------------------------- writing
 def _save(fig: Figure, name: str, out: Path, small: Path | None, dpi: int, small_dpi: int,
           small_max_bytes: int) -> list[Path]:
+    """Write one figure as PNG and PDF, and a small PNG.
+
+    Args:
+        fig: the figure.
+        name: the file name without its extension.
+        out: the folder of the full-size files.
+        small: the folder of the small PNG, or None for none.
+        dpi: the resolution of the full-size PNG.
+        small_dpi: the first resolution tried for the small PNG, lowered by 20 % until the file is
+            under ``small_max_bytes`` (or down to 30 dpi).
+        small_max_bytes: the size the small PNG should stay under, bytes.
+
+    Returns:
+        The files written.
+    """
     paths = []
     for ext in ("png", "pdf"):
         p = out / f"{name}.{ext}"
@@ -909,6 +790,36 @@ def _save(fig: Figure, name: str, out: Path, small: Path | None, dpi: int, small
     return paths
 
 
+def _main_figures(main: Ensemble, an: Analysis) -> dict[str, Figure]:
+    """Figures 3–10, by name."""
+    drawn = (fig04_map, fig05_polygon, fig06_filling, fig07_mass_function, fig08_lengthscale,
+             fig09_alpha_late_epochs, fig10_alpha_last_gyr)
+    return {"fig03_census": fig03_census(main), **{fn.__name__: fn(main, an) for fn in drawn}}
+
+
+def _sensitivity_figure(sens: Ensemble, sweep: Ensemble | None, pairing, analyses, kw: dict) -> Figure | None:
+    """Figure 12 of a sensitivity ensemble.
+
+    Args:
+        sens: the sensitivity ensemble.
+        sweep: the sweep ensemble, or None.
+        pairing: ``(baseline ensemble, baseline point, sensitivity point)``; None: the
+            :func:`~ghz_jax.analysis.default_pairing`.
+        analyses: ``(baseline, sensitivity)`` analyses; None: computed with ``kw``.
+        kw: the settings of :func:`~ghz_jax.analysis.analyse`.
+
+    Returns:
+        The figure, or None when no baseline pairs with the file.
+    """
+    pairing = pairing or default_pairing(sens, sweep)
+    if pairing is None:
+        return None
+    base, bp, sp = pairing
+    if analyses is None:
+        analyses = (analyse(base, bp, **kw, alpha_epochs=False), analyse(sens, sp, **kw, alpha_epochs=False))
+    return fig12_p230_sensitivity(sens, base, bp, sp, *analyses)
+
+
 def write_figures(main: Ensemble, out_dir: str | os.PathLike, sweep: Ensemble | None = None,
                   sensitivity: Ensemble | None = None, *, analysis: Analysis | None = None,
                   sweep_analyses: Sequence[Analysis] | None = None,
@@ -916,93 +827,48 @@ def write_figures(main: Ensemble, out_dir: str | os.PathLike, sweep: Ensemble | 
                   sensitivity_pairing: tuple[Ensemble, int, int] | None = None,
                   epoch: int = PAPER["epoch"], connectivity: int = 8, large_mass: int = 100,
                   n_boot: int = 200, dpi: int = 150, small_dir: str | os.PathLike | None = None,
-                  small_dpi: int = 72, small_max_bytes: int = 300_000,
-                  divisor: float = math.sqrt(10.0)) -> list[Path]:
-    """Draw every figure as PNG and PDF into ``out_dir`` (and small PNGs into ``small_dir``,
-    each under ``small_max_bytes``); returns the files written.
+                  small_dpi: int = 72, small_max_bytes: int = 300_000) -> list[Path]:
+    """Draw every figure as PNG and PDF into ``out_dir`` (and small PNGs into ``small_dir``).
 
-    ``main``: figures 3–10. ``sweep``: figures 11 and 13. ``sensitivity``: figure 12, against
-    ``sensitivity_pairing = (baseline ensemble, baseline point, sensitivity point)`` — by
-    default point 0 of a 2-point sensitivity file against its point 1, or the sweep's point at
-    the fiducial τ (110 Myr) against a 1-point file. Analyses not given are computed."""
+    Analyses not given are computed with :func:`~ghz_jax.analysis.analyse`.
+
+    Args:
+        main: the main ensemble: figures 3–10.
+        out_dir: where the full-size PNG and PDF files go (created).
+        sweep: a colonization sweep: figures 11 and 13.
+        sensitivity: the P_230 sensitivity ensemble: figure 12, against
+            ``sensitivity_pairing = (baseline ensemble, baseline point, sensitivity point)``;
+            by default point 0 of a 2-point sensitivity file against its point 1, or the sweep's
+            point at the fiducial τ against a 1-point file.
+        analysis, sweep_analyses, sensitivity_analyses: the analyses of ``main``, of every
+            point of ``sweep``, and of the (baseline, sensitivity) points.
+        sensitivity_pairing: see ``sensitivity``.
+        epoch, connectivity, large_mass, n_boot: the settings of the analyses computed here.
+        dpi: resolution of the full-size PNGs.
+        small_dir: where the small PNGs go (created), or None for none.
+        small_dpi, small_max_bytes: their resolution, lowered until each is under the size.
+
+    Returns:
+        The files written, figure by figure in the order of :data:`FIGURES`.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     small = None if small_dir is None else Path(small_dir)
     if small is not None:
         small.mkdir(parents=True, exist_ok=True)
     kw = dict(epoch=epoch, connectivity=connectivity, large_mass=large_mass, n_boot=n_boot)
-    an = analysis if analysis is not None else analyse(main, **kw)
-    figs: dict[str, Figure] = {
-        "fig03_census": fig03_census(main),
-        "fig04_map": fig04_map(main, an),
-        "fig05_polygon": fig05_polygon(main, an),
-        "fig06_filling": fig06_filling(main, an),
-        "fig07_mass_function": fig07_mass_function(main, an),
-        "fig08_lengthscale": fig08_lengthscale(main, an),
-        "fig09_alpha_late_epochs": fig09_alpha_late_epochs(main, an),
-        "fig10_alpha_last_gyr": fig10_alpha_last_gyr(main, an),
-    }
+    figs = _main_figures(main, analysis if analysis is not None else analyse(main, **kw))
     if sweep is not None:
         figs["fig11_v_over_v0_sweep"] = fig11_v_over_v0_sweep(sweep, main)
         if sweep_analyses is None:
-            sweep_analyses = [analyse(sweep, p, **kw, alpha_epochs=False)
-                              for p in range(sweep.census.shape[0])]
-        figs["fig13_spanning_vs_tau"] = fig13_spanning_vs_tau(sweep, sweep_analyses, _fiducial_tau(main, sweep))
+            sweep_analyses = [analyse(sweep, p, **kw, alpha_epochs=False) for p in range(sweep.census.shape[0])]
+        figs["fig13_spanning_vs_tau"] = fig13_spanning_vs_tau(sweep, sweep_analyses, fiducial_tau_myr(main, sweep))
     if sensitivity is not None:
-        pairing = sensitivity_pairing or default_pairing(sensitivity, sweep)
-        if pairing is not None:
-            base, bp, sp = pairing
-            if sensitivity_analyses is None:
-                sensitivity_analyses = (analyse(base, bp, **kw, alpha_epochs=False),
-                                        analyse(sensitivity, sp, **kw, alpha_epochs=False))
-            figs["fig12_p230_sensitivity"] = fig12_p230_sensitivity(
-                sensitivity, base, bp, sp, *sensitivity_analyses, divisor=divisor)
+        fig = _sensitivity_figure(sensitivity, sweep, sensitivity_pairing, sensitivity_analyses, kw)
+        if fig is not None:
+            figs["fig12_p230_sensitivity"] = fig
     paths = []
     for name in FIGURES:
         if name in figs:
             paths += _save(figs[name], name, out, small, dpi, small_dpi, small_max_bytes)
     return paths
-
-
-def tau_of(ens: Ensemble, point: int, element: str) -> float | None:
-    """The timescale τ (Myr) of ``element`` at tensor point ``point`` of an ensemble: the swept
-    value when the file sweeps it, else its configured value."""
-    tens = ens.config.get("tensor", {})
-    sweep = ens.config.get("sweep", {})
-    taus = sweep_taus_myr(ens)
-    if taus is not None and element in sweep.get("elements", []):
-        return taus[point]
-    tau = tens.get("timescales", {}).get(element, [None])[0]
-    return None if tau is None else float(tau) * UNITS[tens.get("unit", "yr")]
-
-
-def _fiducial_tau(main: Ensemble, sweep: Ensemble) -> float | None:
-    """The main ensemble's timescale (Myr) of the sweep's first element."""
-    tens = main.config.get("tensor", {})
-    element = (sweep.config.get("sweep", {}).get("elements") or [None])[0]
-    tau = tens.get("timescales", {}).get(element, [None])[0]
-    return None if tau is None else float(tau) * UNITS[tens.get("unit", "yr")]
-
-
-def default_pairing(sens: Ensemble, sweep: Ensemble | None) -> tuple[Ensemble, int, int] | None:
-    """``(baseline ensemble, baseline point, sensitivity point)`` of a sensitivity file: a
-    2-point file (a sweep of P_230) pairs its own points 0 (fiducial) and 1; a 1-point file
-    pairs with the sweep's point at the fiducial colonization timescale (same settings)."""
-    if sens.census.shape[0] >= 2:
-        return sens, 0, 1
-    if sweep is None:
-        return None
-    taus = sweep_taus_myr(sweep)
-    if taus is None:
-        return None
-    tens = sens.config.get("tensor", {})
-    unit = UNITS[tens.get("unit", "yr")]
-    element = sweep.config["sweep"]["elements"][0]
-    fid = tens.get("timescales", {}).get(element, [None])[0]
-    if fid is None:
-        return None
-    for p, t in enumerate(taus):
-        if math.isclose(t, fid * unit, rel_tol=1e-9):
-            if sweep.census.shape[1:] == sens.census.shape[1:]:
-                return sweep, p, 0
-    return None

@@ -1,4 +1,4 @@
-"""The figure pipeline of the paper reproduction (ghz_jax.figures, `ghz-jax figures`,
+"""The figure pipeline of the paper reproduction (ghz_jax.plots, `ghz-jax figures`,
 experiments/reproduce_paper.py) end to end on tiny results files (docs/model.md §6, §8)."""
 
 from __future__ import annotations
@@ -12,10 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ghz_jax import cli
+from ghz_jax import analysis, cli
 from ghz_jax import io as gio
 from ghz_jax import plots as figures
-from ghz_jax import io as cfgmod
 from ghz_jax.ensemble import Ensemble, simulate
 from ghz_jax.model import TransitionTensor, stack
 
@@ -34,7 +33,7 @@ TINY = [
 
 
 def _config(extra=()):
-    return cfgmod.apply_overrides(cfgmod.default_config("quick"), [*TINY, *extra])
+    return gio.apply_overrides(gio.default_config("quick"), [*TINY, *extra])
 
 
 def _subset(ens: Ensemble, points, config) -> Ensemble:
@@ -47,10 +46,10 @@ def make_tiny_results(directory: Path) -> dict[str, Path]:
     """One simulate call (4 tensor points: the colonization sweep and P_230 × 10^0.5) split
     into the three results files of the reproduction: main, sweep, sensitivity (2 points)."""
     sweep_cfg = _config(['sweep.elements=["P_134","P_234"]', f"sweep.tau={TAUS_COL}"])
-    resolved = cfgmod.resolve(sweep_cfg)
-    main_cfg = cfgmod.resolve(_config()).config
-    raised = cfgmod.resolve(_config([f"tensor.timescales.P_230=[{TAU_230 / DIVISOR!r}, 5.0]"]))
-    base = cfgmod.resolve(_config()).tensor
+    resolved = gio.resolve(sweep_cfg)
+    main_cfg = gio.resolve(_config()).config
+    raised = gio.resolve(_config([f"tensor.timescales.P_230=[{TAU_230 / DIVISOR!r}, 5.0]"]))
+    base = gio.resolve(_config()).tensor
     tensors = stack([*(TransitionTensor.from_dict({**resolved.config["tensor"], "timescales": {
         **resolved.config["tensor"]["timescales"], "P_134": [t, 1.0], "P_234": [t, 1.0]}})
         for t in TAUS_COL), raised.tensor])
@@ -203,10 +202,18 @@ def test_sensitivity_pairs_with_the_sweeps_fiducial_point(tiny):
 
 
 def test_sensitivity_plan_runs_one_point_when_the_sweep_holds_the_baseline(script):
-    sweep = cfgmod.resolve(_config(['sweep.elements=["P_134","P_234"]', f"sweep.tau={TAUS_COL}"]))
+    sweep = gio.resolve(_config(['sweep.elements=["P_134","P_234"]', f"sweep.tau={TAUS_COL}"]))
     cfg, paired = script.sensitivity_plan(_config(), sweep, DIVISOR)
     assert paired and "sweep" not in cfg
     assert cfg["tensor"]["timescales"]["P_230"] == [pytest.approx(TAU_230 / DIVISOR), 5.0]
-    other = cfgmod.resolve(_config(['sweep.elements=["P_134","P_234"]', "sweep.tau=[3.0, 8.0]"]))
+    other = gio.resolve(_config(['sweep.elements=["P_134","P_234"]', "sweep.tau=[3.0, 8.0]"]))
     cfg, paired = script.sensitivity_plan(_config(), other, DIVISOR)
     assert not paired and cfg["sweep"] == {"elements": ["P_230"], "tau": [TAU_230, pytest.approx(TAU_230 / DIVISOR)]}
+
+
+def test_plots_reexports_the_analysis_it_draws():
+    """The names moved to ghz_jax.analysis are still reachable from ghz_jax.plots, as the same objects."""
+    for name in ("PAPER", "Analysis", "analyse", "alpha_last_gyr", "default_pairing", "geometry_of",
+                 "merge_sweeps", "spanning_by_point", "sweep_taus_myr", "tau_of", "trend"):
+        assert getattr(figures, name) is getattr(analysis, name), name
+    assert callable(figures.write_paper_figures) and callable(figures.write_census_figures)
