@@ -5,6 +5,7 @@ read only through its public fields (``elements``, ``tau_myr``, ``conversion``).
 * :func:`moore_counts` — brute-force Moore neighbour counts (docs/model.md §1).
 * :func:`chebyshev_bfs` — graph distance through 8-connected cells.
 * :func:`bfs_labels` — cluster labels by breadth-first flood fill.
+* :func:`cell_distances_kpc` — distances between cell centres.
 * :func:`competing_hazards` — one cell's category law for given slot hazards (§3 step 3).
 * :func:`intrinsic_hazards`, :func:`cell_markov_matrix`, :func:`distribution_after`,
   :func:`stationary` — the per-step Markov chain of one isolated cell (intrinsic channels only,
@@ -81,6 +82,13 @@ def bfs_labels(mask: np.ndarray, connectivity: int) -> tuple[np.ndarray, int]:
                         labels[v] = n
                         queue.append(v)
     return labels, n
+
+
+def cell_distances_kpc(n: int, cell_kpc: float, cell: tuple[int, int]) -> np.ndarray:
+    """``(n, n)`` distances (kpc) from the centre of ``cell`` = (row, column) to every cell
+    centre of an ``n × n`` box of ``cell_kpc`` cells."""
+    c = (np.arange(n) + 0.5) * cell_kpc
+    return np.hypot(c[:, None] - c[cell[0]], c[None, :] - c[cell[1]])
 
 
 # --------------------------------------------------------------------------- one cell

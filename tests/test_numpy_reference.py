@@ -5,31 +5,17 @@ against ghz_jax's reference step, within 5 standard errors per state and epoch."
 
 import numpy as np
 
+import oracles
 from benchmarks.numpy_reference import NumpyModel, moore_counts
 from ghz_jax import Galaxy, Geometry, Habitability, Resets, RunSpec, TransitionTensor, simulate
 from ghz_jax.model import INERT
-
-N_SE = 5.0
-NO_RESETS = Resets(sn_rate=0.0, grb_rate=0.0)
-
-
-def brute_force_counts(lattice, state):
-    n_y, n_x = lattice.shape
-    out = np.zeros(lattice.shape, int)
-    for y in range(n_y):
-        for x in range(n_x):
-            for dy in (-1, 0, 1):
-                for dx in (-1, 0, 1):
-                    yy, xx = y + dy, x + dx
-                    if (dy or dx) and 0 <= yy < n_y and 0 <= xx < n_x and lattice[yy, xx] == state:
-                        out[y, x] += 1
-    return out
+from helpers import NO_RESETS, assert_two_sample_close
 
 
 def test_moore_counts_match_brute_force():
     lattice = np.random.default_rng(0).integers(0, 5, size=(13, 17))  # 4 = INERT
     for s in range(4):
-        np.testing.assert_array_equal(moore_counts(lattice == s), brute_force_counts(lattice, s))
+        np.testing.assert_array_equal(moore_counts(lattice == s), oracles.moore_counts(lattice, s))
 
 
 def test_certain_colonization_is_a_chebyshev_ball():
@@ -75,6 +61,4 @@ def test_census_distribution_matches_the_exact_step():
     epochs = [20, 40, 60, 80, 100]
     a, b = got[:, epochs].astype(float), ref[:, epochs].astype(float)
     assert np.all(b[:, -1].mean(0) > 50)  # every state is well populated by the end
-    se = np.sqrt((a.var(0, ddof=1) + b.var(0, ddof=1)) / runs)
-    z = (a.mean(0) - b.mean(0)) / se
-    assert np.all(np.abs(z) < N_SE), f"z-scores (epoch × state):\n{np.round(z, 2)}"
+    assert_two_sample_close(a, b, what="census (epoch × state), NumPy vs exact step")

@@ -1,7 +1,5 @@
 """Tests of ghz_jax.clusters: labelling, polygons and mass-function fits (docs/model.md §6, §9)."""
 
-from collections import deque
-
 import numpy as np
 import pytest
 from scipy import special, stats
@@ -20,34 +18,11 @@ from ghz_jax.analysis import (
     label_clusters,
     mass_function,
 )
+from oracles import bfs_labels
 
 PC_4 = 0.592746  # site percolation threshold, square lattice, 4-connected (docs/model.md §9)
 PC_8 = 0.407254  # 8-connected (the matching lattice: 1 - PC_4)
 CELL = 0.01  # kpc, the default 10-pc cell
-
-
-def _bfs_labels(mask, connectivity):
-    """Reference labelling by breadth-first flood fill."""
-    steps = [(-1, 0), (1, 0), (0, -1), (0, 1)]
-    if connectivity == 8:
-        steps += [(-1, -1), (-1, 1), (1, -1), (1, 1)]
-    labels = np.zeros(mask.shape, dtype=int)
-    n = 0
-    for start in zip(*np.nonzero(mask)):
-        if labels[start]:
-            continue
-        n += 1
-        labels[start] = n
-        queue = deque([start])
-        while queue:
-            y, x = queue.popleft()
-            for dy, dx in steps:
-                v = (y + dy, x + dx)
-                if 0 <= v[0] < mask.shape[0] and 0 <= v[1] < mask.shape[1]:
-                    if mask[v] and not labels[v]:
-                        labels[v] = n
-                        queue.append(v)
-    return labels, n
 
 
 def _spans_top_bottom(mask, connectivity):
@@ -85,7 +60,7 @@ def test_labels_match_bfs_flood_fill(connectivity):
     for _ in range(5):
         mask = rng.random((30, 30)) < 0.5
         labels, n = label_clusters(mask, connectivity)
-        ref, n_ref = _bfs_labels(mask, connectivity)
+        ref, n_ref = bfs_labels(mask, connectivity)
         assert labels.dtype == np.int32 and labels.shape == mask.shape
         assert n == n_ref
         assert np.array_equal(labels > 0, mask)
@@ -125,7 +100,10 @@ def test_spanning_probability_crosses_half_at_pc(connectivity, p_c):
     i = int(np.argmax(prob > 0.5))  # first p above 1/2; prob[0] < 0.5 so i ≥ 1
     crossing = ps[i - 1] + (0.5 - prob[i - 1]) / (prob[i] - prob[i - 1]) * (ps[i] - ps[i - 1])
     # Binomial error of each P is ≤ 0.035 (200 samples): a crossing error of ≲ 0.01 in p.
-    assert abs(crossing - p_c) < 0.03
+    # Measured: this estimator over 30 seeds (2024 + connectivity + 1000 k, k = 0..29) gives
+    # crossing − p_c = −0.0010 ± 0.0023 (4-connected) and −0.0005 ± 0.0022 (8-connected),
+    # mean ± sd, extremes ±0.005; 0.012 is 5 sd (with the small finite-size shift).
+    assert abs(crossing - p_c) < 0.012
 
 
 def _periodic_masses(mask):
@@ -149,14 +127,22 @@ def test_cluster_number_exponent_at_pc():
     (0.93 over [10, 1000] at L = 1024). What remains are corrections to scaling (the local
     density exponent is ≈ 1.87 at S ≈ 12, ≈ 2.0-2.05 at S ≈ 100-500) and the O(1) giant clusters
     per sample, both pulling the fit low: 1.035 (LSQ) and 1.012 (MLE) with this seed.
+
+    Measured spread: this estimator (10 lattices of 2048², same fits) over seeds 0–39 gives
+    LSQ 1.0356 ± 0.0129 and MLE 1.0147 ± 0.0060 (mean ± sd). LSQ is 1.5 sd below the law:
+    tolerance 5 sd around 96/91. The MLE is biased low by 0.040 (6.7 sd) at this size, by the
+    corrections to scaling on [30, 1000]: it is checked at 5 sd around the law minus that
+    measured bias, and must lie below the law.
     """
+    law = 96 / 91
     rng = np.random.default_rng(7)
     masses = np.concatenate([_periodic_masses(rng.random((2048, 2048)) < PC_4) for _ in range(10)])
     lsq = fit_alpha_lsq(masses, s_min=10, s_max=1000)
-    assert abs(lsq.alpha - 96 / 91) < 0.1
+    assert abs(lsq.alpha - law) < 5 * 0.0129, lsq.alpha
     # The truncated MLE fits the density on [30, 1000]; its alpha = γ - 1 is the same exponent.
     mle = fit_alpha_mle(masses, s_min=30, s_max=1000, n_boot=50)
-    assert abs(mle.alpha - 96 / 91) < 0.1
+    assert abs(mle.alpha - (law - 0.040)) < 5 * 0.0060, mle.alpha
+    assert mle.alpha < law
 
 
 # --- polygons --------------------------------------------------------------------------------

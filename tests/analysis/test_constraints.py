@@ -17,6 +17,7 @@ from ghz_jax.analysis import (
     solar_ring,
 )
 from ghz_jax.model import INERT
+from oracles import cell_distances_kpc
 
 GEO = Geometry(cells_per_kpc=5.0)  # 0.2-kpc cells, 100 × 100 box
 
@@ -41,9 +42,8 @@ def test_solar_ring_is_the_cells_within_half_a_cell_of_8_kpc():
 def test_nearby_sum_matches_brute_force_distances():
     w = np.asarray(jax.random.uniform(jax.random.PRNGKey(0), GEO.shape)) * GEO.active
     got = np.asarray(nearby_sum(w, GEO, 0.45))
-    c = (np.arange(GEO.n) + 0.5) * GEO.cell_kpc
     for (i, j) in [(0, 0), (10, 50), (50, 93), (99, 99)]:
-        d = np.hypot(c[:, None] - c[i], c[None, :] - c[j])
+        d = cell_distances_kpc(GEO.n, GEO.cell_kpc, (i, j))
         np.testing.assert_allclose(got[i, j], w[d <= 0.45 + 1e-9].sum(), rtol=1e-5)
 
 
@@ -58,8 +58,7 @@ def test_local_silence_counts_only_old_tcs_within_the_radius():
     age[i, j] = 5  # old enough: its own cell (r = 0.1 kpc < one cell) hears it
     np.testing.assert_allclose(float(local_silence_hard(lattice, age, GEO)), 1 - 1 / n_ring, rtol=1e-6)
     # a larger radius hears it from every ring cell whose centre is within 0.5 kpc
-    c = (np.arange(GEO.n) + 0.5) * GEO.cell_kpc
-    d = np.hypot(c[:, None] - c[i], c[None, :] - c[j])
+    d = cell_distances_kpc(GEO.n, GEO.cell_kpc, (i, j))
     loud = (ring & (d <= 0.5 + 1e-9)).sum()
     got = float(local_silence_hard(lattice, age, GEO, radius_kpc=0.5))
     np.testing.assert_allclose(got, 1 - loud / n_ring, rtol=1e-6)

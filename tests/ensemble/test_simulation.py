@@ -11,6 +11,7 @@ import ghz_jax.ensemble as sim
 import ghz_jax.ensemble._driver as driver
 from ghz_jax import Galaxy, Geometry, Resets, RunSpec, TransitionTensor, simulate, stack
 from ghz_jax.model import INERT
+from helpers import assert_same_ensemble
 
 KERNELS = ["clock", "exact"]
 SLOW = pytest.mark.slow
@@ -66,14 +67,6 @@ def run(galaxy, spec, tensor=None, **kw):
                     progress=False, **kw)
 
 
-def assert_same(a, b):
-    np.testing.assert_array_equal(a.census, b.census)
-    assert sorted(a.snapshots) == sorted(b.snapshots)
-    for e in a.snapshots:
-        for k in ("lattice", "tc_age"):
-            np.testing.assert_array_equal(a.snapshots[e][k], b.snapshots[e][k], err_msg=f"{e} {k}")
-
-
 def spec(**kw):
     base = dict(runs=3, seed=11, chunk_steps=CHUNK, snapshot_epochs=EPOCHS)
     base.update(kw)
@@ -110,7 +103,7 @@ def test_reference_is_not_trivial(reference, galaxy):
 def test_same_seed_same_census_different_seed_differs(reference, galaxy):
     kernel, ens = reference
     again = run(galaxy, spec(kernel=kernel))
-    assert_same(ens, again)
+    assert_same_ensemble(ens, again)
     other = run(galaxy, spec(kernel=kernel, seed=12))
     assert not np.array_equal(ens.census, other.census)
 
@@ -139,7 +132,7 @@ def test_batched_runs_equal_single_runs(references, galaxy, kernel):
 )
 def test_chunk_size_changes_nothing(references, galaxy, kernel, chunk):
     ens = references(kernel)  # chunk_steps = 21
-    assert_same(ens, run(galaxy, spec(kernel=kernel, chunk_steps=chunk)))
+    assert_same_ensemble(ens, run(galaxy, spec(kernel=kernel, chunk_steps=chunk)))
 
 
 # --------------------------------------------------------------------------- checkpoints
@@ -176,14 +169,14 @@ def test_resumed_run_equals_uninterrupted(reference, galaxy, tmp_path, monkeypat
         assert stopper.calls == 2
     assert path.exists()  # saved after the second chunk (t = 42)
     resumed = run(galaxy, s, checkpoint=path)
-    assert_same(ens, resumed)
+    assert_same_ensemble(ens, resumed)
     assert not path.exists()  # removed on completion
     # Interrupt right after a snapshot epoch (t = 21): the snapshot is restored from the file.
     with monkeypatch.context() as m:
         _Interrupt(m, after=1)
         with pytest.raises(KeyboardInterrupt):
             run(galaxy, s, checkpoint=path)
-    assert_same(ens, run(galaxy, s, checkpoint=path))
+    assert_same_ensemble(ens, run(galaxy, s, checkpoint=path))
 
 
 def test_checkpoint_of_other_config_is_refused(galaxy, tmp_path, monkeypatch):
@@ -265,7 +258,7 @@ def test_vectorised_batching_equals_one_by_one(galaxy, kernel):
     tensors = stack([fast_tensor(col=4.0), fast_tensor(col=8.0)])
     one_by_one = run(galaxy, spec(kernel=kernel, batching="map"), tensor=tensors)
     vectorised = run(galaxy, spec(kernel=kernel, batching="vmap"), tensor=tensors)
-    assert_same(one_by_one, vectorised)
+    assert_same_ensemble(one_by_one, vectorised)
     assert sim.resolve_batching("auto", "cpu") == "map"
     assert sim.resolve_batching("auto", "gpu") == "vmap"
 

@@ -9,11 +9,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ghz_jax import Galaxy, Geometry, Habitability, Resets, TransitionTensor
+from scipy import stats
+
+from ghz_jax import Galaxy, Geometry, Habitability, TransitionTensor
 from ghz_jax import inference as inf
 from ghz_jax.inference import ParameterSpace
+from helpers import NO_RESETS, assert_sample_mean, assert_within_se
 
-NO_RESETS = Resets(sn_rate=0.0, grb_rate=0.0)
 #: Shortened timescales (Myr): TCs appear within tens of steps; colonization sets V/V0.
 TAUS_MYR = {"P_010": 20.0, "P_120": 30.0, "P_230": 150.0, "P_134": 20.0, "P_234": 20.0, "P_310": 10.0}
 
@@ -58,7 +60,10 @@ def test_prior_bounds_and_sampling():
     np.testing.assert_allclose(np.trapezoid(dens, x), 1.0, rtol=1e-3)  # truncated, normalized
     s = np.asarray(gau.sample_prior(jax.random.PRNGKey(0), 4000))
     assert s.shape == (4000, 1) and np.all((s >= 6.0) & (s <= 8.0))
-    assert abs(s.mean() - 7.2) < 0.03
+    # The mean of N(7.2, 0.3) truncated to [6, 8] (7.1966: the upper cut is nearer), within
+    # 5 standard errors (0.3/√4000 ≈ 0.005).
+    truncated_mean = stats.truncnorm((6.0 - 7.2) / 0.3, (8.0 - 7.2) / 0.3, loc=7.2, scale=0.3).mean()
+    assert_sample_mean(s[:, 0], truncated_mean, what="truncated Gaussian prior")
 
 
 def test_bad_parameter_space_names_every_problem():
@@ -71,24 +76,55 @@ def test_bad_parameter_space_names_every_problem():
 
 
 # ------------------------------------------------------------------ optimistix
+#: Tolerance (dex) between a boundary root and the independent root of the same Monte Carlo
+#: objective (dense grid scan, below). Measured with this set-up over seeds 0–19: Newton − grid
+#: root has mean +0.001, sd 0.0035, max |·| 0.0067 dex (bisection − grid: sd ≈ 0.002), so 0.015
+#: is ≈ 4 sd; the spread of the root itself between independent seed batches is 0.018 dex.
+ROOT_TOL_DEX = 0.015
+
+
+def grid_roots(f, threshold, lower, upper, step=0.01):
+    """Every crossing of ``f = threshold`` on a dense θ grid, by linear interpolation between
+    neighbouring grid points: an independent root of the same objective (no solver, no
+    derivative)."""
+    grid = np.round(np.arange(lower, upper + step / 2, step), 6)
+    v = np.asarray(f(jnp.asarray(grid)[:, None]), float) - threshold
+    i = np.nonzero((v[:-1] * v[1:] <= 0) & (v[:-1] != v[1:]))[0]
+    return grid[i] + v[i] / (v[i] - v[i + 1]) * step
+
+
 def test_newton_boundary_on_relaxed_agrees_with_bisection_on_exact():
     """Threshold V/V0(t_now) = 0.3 on a 20 × 20 box: Newton (relaxed, forward-mode) and
-    Bisection (exact), same run keys per seed, 3 seeds × 12 runs. They must agree within the
-    Monte Carlo error (3 combined standard errors over seeds), and the Newton root must also
-    solve the *exact* model's equation (the straight-through forward pass is exact)."""
+    Bisection (exact), same run keys per seed, 3 seeds × 12 runs.
+
+    With common random numbers the objective is a fine, rough staircase in θ (at 12 runs the
+    relative residual |f/0.3 − 1| varies by several 1e-2 within 0.01 dex of a root), so the
+    stopping rule is a θ step (or bracket) below ytol = 0.01 dex and a residual below
+    ftol = 0.05: with these Newton converges on every one of seeds 0–19 (with ytol = 1e-3 it
+    ran out of its 20 steps on half of them). Each root must lie within ROOT_TOL_DEX of
+    a root of the *exact* model's objective with the same keys, found independently by a grid
+    scan (the straight-through forward pass is the exact step, so they share their roots);
+    the two methods' means must agree within the Monte Carlo error (3 combined standard
+    errors over seeds)."""
     galaxy, base = world()
     space = ParameterSpace(base, ["P_134=P_234"], lower=6.5, upper=8.5)
-    ftol = 0.02
-    res = inf.boundary_by_seed_batches(galaxy, NO_RESETS, space, 0.3, seeds=range(3), runs=12,
-                                       theta0=7.4, lower=7.0, upper=8.2, ftol=ftol)
+    threshold, lower, upper, runs = 0.3, 7.0, 8.2, 12
+    res = inf.boundary_by_seed_batches(galaxy, NO_RESETS, space, threshold, seeds=range(3), runs=runs,
+                                       theta0=7.4, lower=lower, upper=upper, ytol=0.01, ftol=0.05)
+    assert all(r.ok for r in res.newton_roots), res.newton_roots
+    assert all(r.ok for r in res.bisection_roots), res.bisection_roots
+    exact = inf.history_fn(galaxy, NO_RESETS, space, kernel="exact")
+    curve = jax.jit(jax.vmap(lambda th, keys: exact(th, keys)[1][:, -1, 3].mean() / galaxy.geometry.V0,
+                             (0, None)))
+    for seed, newton, bisection in zip(res.seeds, res.newton, res.bisection):
+        keys = inf.keys_for(seed, runs)
+        roots = grid_roots(lambda th: curve(th, keys), threshold, lower, upper)
+        assert roots.size >= 1, seed  # the threshold is crossed inside the bracket
+        for name, root in (("Newton", newton), ("Bisection", bisection)):
+            dist = np.min(np.abs(roots - root))
+            assert dist < ROOT_TOL_DEX, (seed, name, root, roots)
     (mn, sn), (mb, sb) = res.newton_mean_sem, res.bisection_mean_sem
-    assert 7.0 < mn < 8.2 and 7.0 < mb < 8.2
-    assert abs(mn - mb) <= 3 * np.hypot(sn, sb) + 1e-3, (res.newton, res.bisection)
-    assert all(r.ok for r in res.bisection_roots)
-    f = jax.jit(inf.mean_v_over_v0_fn(galaxy, NO_RESETS, space, inf.keys_for(0, 12), kernel="exact"))
-    root = res.newton_roots[0]
-    if root.ok:
-        assert abs(float(f(jnp.asarray([root.theta]))) / 0.3 - 1) < ftol
+    assert_within_se(mn, mb, np.hypot(sn, sb), n_se=3, atol=1e-3, what="Newton vs bisection")
 
 
 def test_least_squares_recovers_known_timescales():

@@ -1,23 +1,30 @@
 """Tests of ghz_jax.step: perceive, the exact competing-hazards sampler and the laws of docs/model.md §9.
 
-Statistical checks use fixed seeds and a tolerance of 5 binomial standard errors (a false
-failure probability of ~6e-7 per comparison for a correct implementation)."""
-
-from collections import deque
+Statistical checks use fixed seeds and a tolerance of helpers.N_SE = 5 binomial standard
+errors (a false failure probability of ~6e-7 per comparison for a correct implementation);
+the references (Markov chain of one cell, brute-force counts, graph distances) are in
+tests/oracles.py."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ghz_jax import Galaxy, Geometry, Resets, RunSpec, TransitionTensor, simulate
+from ghz_jax import Galaxy, Geometry, RunSpec, TransitionTensor, simulate
 from ghz_jax.model import INERT, InputCurve
 from ghz_jax.kernels import CellState, make_model
 from ghz_jax.model import perceive, sample_exact, table_hazards, tc_age
 from ghz_jax.model import PAPER_TABLE2_YR
+from helpers import NO_RESETS, assert_binomial_counts
+from oracles import (
+    cell_markov_matrix,
+    chebyshev_bfs,
+    competing_hazards,
+    distribution_after,
+    moore_counts,
+    stationary,
+)
 
-N_SE = 5.0  # tolerance of every statistical comparison, in standard errors
-NO_RESETS = Resets(sn_rate=0.0, grb_rate=0.0)
 INTRINSIC = ("P_010", "P_120", "P_230", "P_310")  # the forcing-free elements of Table 2
 
 
@@ -40,47 +47,6 @@ def galaxy_habitable_at_start(geometry: Geometry, t_now: int) -> Galaxy:
     pfr = g.pfr()
     assert pfr[0] == 1.0 and np.all(pfr[1:] == 0.0)
     return g
-
-
-def one_step_matrix(taus_myr, conversion="exp") -> np.ndarray:
-    """Exact 4×4 one-step matrix of the intrinsic chain 0→1→2→3→1 (one channel per state)."""
-    Q = np.zeros((4, 4))
-    for (i, j), tau in zip([(0, 1), (1, 2), (2, 3), (3, 1)], taus_myr):
-        # competing hazards with a single channel: P(leave) = 1 − exp(−h), h = −ln(1 − p)
-        p = 1.0 - np.exp(-1.0 / tau) if conversion == "exp" else 1.0 / tau
-        Q[i, j], Q[i, i] = p, 1.0 - p
-    return Q
-
-
-def stationary(Q: np.ndarray) -> np.ndarray:
-    w, v = np.linalg.eig(Q.T)
-    pi = np.real(v[:, np.argmin(np.abs(w - 1.0))])
-    return pi / pi.sum()
-
-
-def assert_census_matches(observed, probs, n, label):
-    """``observed`` counts vs ``n · probs`` within N_SE binomial standard errors, per state."""
-    expected = n * probs
-    se = np.sqrt(n * probs * (1.0 - probs))
-    dev = np.abs(observed - expected)
-    assert np.all(dev <= N_SE * se + 1e-9), (label, observed, expected, se)
-
-
-def chebyshev_bfs(active: np.ndarray, start: tuple[int, int]) -> np.ndarray:
-    """Graph distance through 8-connected active cells (−1: unreachable)."""
-    dist = -np.ones(active.shape, int)
-    dist[start] = 0
-    q = deque([start])
-    n_y, n_x = active.shape
-    while q:
-        y, x = q.popleft()
-        for dy in (-1, 0, 1):
-            for dx in (-1, 0, 1):
-                yy, xx = y + dy, x + dx
-                if 0 <= yy < n_y and 0 <= xx < n_x and active[yy, xx] and dist[yy, xx] < 0:
-                    dist[yy, xx] = dist[y, x] + 1
-                    q.append((yy, xx))
-    return dist
 
 
 def certain_colonization_tensor(p034=False, conversion="exp"):
@@ -112,21 +78,6 @@ def run_steps(model, tensor, state, steps):
 
 
 # --------------------------------------------------------------------------- perceive
-def brute_force_counts(lattice: np.ndarray, state: int) -> np.ndarray:
-    n_y, n_x = lattice.shape
-    out = np.zeros((n_y, n_x), int)
-    for y in range(n_y):
-        for x in range(n_x):
-            for dy in (-1, 0, 1):
-                for dx in (-1, 0, 1):
-                    if (dy, dx) == (0, 0):
-                        continue
-                    yy, xx = y + dy, x + dx
-                    if 0 <= yy < n_y and 0 <= xx < n_x and lattice[yy, xx] == state:
-                        out[y, x] += 1
-    return out
-
-
 @pytest.mark.parametrize("seed", [0, 1])
 def test_perceive_matches_brute_force_random_box(seed):
     rng = np.random.default_rng(seed)
@@ -135,10 +86,10 @@ def test_perceive_matches_brute_force_random_box(seed):
     got = np.asarray(perceive(jnp.asarray(lattice), counted))
     assert got.shape == (4, 13, 17)
     for c, s in enumerate(counted):
-        np.testing.assert_array_equal(got[c], brute_force_counts(lattice, s))
+        np.testing.assert_array_equal(got[c], moore_counts(lattice, s))
     # A subset of states, in the order given.
     got = np.asarray(perceive(jnp.asarray(lattice), (3,)))
-    np.testing.assert_array_equal(got[0], brute_force_counts(lattice, 3))
+    np.testing.assert_array_equal(got[0], moore_counts(lattice, 3))
     assert perceive(jnp.asarray(lattice), ()).shape == (0, 13, 17)
 
 
@@ -148,7 +99,7 @@ def test_perceive_on_annulus_mask():
     lattice = np.where(geo.active, rng.integers(0, 4, geo.shape), INERT).astype(np.uint8)
     got = np.asarray(perceive(jnp.asarray(lattice), (0, 1, 2, 3)))
     for s in range(4):
-        ref = brute_force_counts(lattice, s)
+        ref = moore_counts(lattice, s)
         np.testing.assert_array_equal(got[s], ref)
     # Cells touching the inner hole or the outer edge exist and have fewer than 8 live
     # neighbours: inert cells never count as any state.
@@ -178,11 +129,8 @@ def test_sample_exact_distribution(hazards):
     u = jnp.asarray(rng.random(n), jnp.float32)
     h = jnp.broadcast_to(jnp.asarray(hazards, jnp.float32)[:, None], (len(hazards), n))
     moved, slot = (np.asarray(x) for x in sample_exact(u, h))
-    H = float(np.sum(hazards))
-    p_stay = np.exp(-H)
-    p_slot = (1.0 - p_stay) * np.asarray(hazards) / H
     observed = np.array([np.sum(~moved)] + [np.sum(moved & (slot == s)) for s in range(len(hazards))])
-    assert_census_matches(observed, np.concatenate([[p_stay], p_slot]), n, hazards)
+    assert_binomial_counts(observed, competing_hazards(hazards), n, what=str(hazards))
     # A zero-hazard slot (leading or trailing) is never chosen.
     for s, hs in enumerate(hazards):
         if hs == 0.0:
@@ -209,14 +157,21 @@ def test_sample_exact_edge_uniforms_never_pick_a_zero_slot():
 SCALED_TAU_MYR = (50.0, 150.0, 30.0, 10.0)  # P_010, P_120, P_230, P_310: mixes in ~few hundred steps
 
 
+def fiducial_intrinsic_tensor(conversion="exp"):
+    """Table 2's intrinsic elements (mean timescales), no forcing."""
+    return TransitionTensor.from_timescales({n: PAPER_TABLE2_YR[n][0] for n in INTRINSIC}, unit="yr",
+                                            spread="none", conversion=conversion)
+
+
 def test_fiducial_stationary_shares_exact():
     taus = [PAPER_TABLE2_YR[n][0] / 1e6 for n in INTRINSIC]  # Myr
     target = np.array([0.0, 3000.0, 600.0, 20.0]) / 3620.0  # docs/model.md §9
     # With p = dt/τ (the "linear" option) the cycle 1→2→3→1 has π_i ∝ 1/p_i = τ_i exactly.
-    np.testing.assert_allclose(stationary(one_step_matrix(taus, "linear")), target, atol=1e-12)
+    np.testing.assert_allclose(stationary(cell_markov_matrix(fiducial_intrinsic_tensor("linear"))),
+                               target, atol=1e-12)
     # With the default p = 1 − e^{−dt/τ}: π_i ∝ 1/p_i = τ_i + dt/2 + O(dt/τ), so the shares
     # differ from (0, 3000, 600, 20)/3620 by up to 2.5 % (σ = 3); state it exactly.
-    Q = one_step_matrix(taus, "exp")
+    Q = cell_markov_matrix(fiducial_intrinsic_tensor("exp"))
     inv_p = 1.0 / (1.0 - np.exp(-1.0 / np.array(taus[1:])))
     np.testing.assert_allclose(stationary(Q), np.concatenate([[0.0], inv_p / inv_p.sum()]), atol=1e-12)
     np.testing.assert_allclose(stationary(Q), target, rtol=0.03, atol=1e-12)
@@ -240,15 +195,13 @@ def test_intrinsic_only_census_is_markov_chain(kernel, conversion):
     n = spec.runs * galaxy.geometry.V0
     census = ens.census[0].sum(0)  # (t_now + 1, 4), summed over runs
     assert np.all(census.sum(1) == n)
-    Q = one_step_matrix(SCALED_TAU_MYR, conversion)
-    e0 = np.array([1.0, 0.0, 0.0, 0.0])
+    Q = cell_markov_matrix(tensor)
     for t in (10, 100, 500, 1000):
-        probs = e0 @ np.linalg.matrix_power(Q, t)
-        assert_census_matches(census[t], probs, n, f"t={t}")
+        assert_binomial_counts(census[t], distribution_after(Q, t), n, what=f"t={t}")
     # Long run: the census has reached the stationary shares of Q (|e0 Q^1000 − π| < 1e-8).
     pi = stationary(Q)
-    np.testing.assert_allclose(e0 @ np.linalg.matrix_power(Q, t_now), pi, atol=1e-8)
-    assert_census_matches(census[t_now], pi, n, "stationary")
+    np.testing.assert_allclose(distribution_after(Q, t_now), pi, atol=1e-8)
+    assert_binomial_counts(census[t_now], pi, n, what="stationary")
 
 
 @pytest.mark.slow
@@ -256,20 +209,16 @@ def test_intrinsic_only_census_is_markov_chain(kernel, conversion):
 def test_intrinsic_only_census_fiducial_timescales(kernel):
     t_now = 10_000
     galaxy = galaxy_habitable_at_start(Geometry(cells_per_kpc=6), t_now)
-    taus = [PAPER_TABLE2_YR[n][0] / 1e6 for n in INTRINSIC]
-    tensor = TransitionTensor.from_timescales(
-        {n: PAPER_TABLE2_YR[n][0] for n in INTRINSIC}, unit="yr", spread="none"
-    )
+    tensor = fiducial_intrinsic_tensor()
     spec = RunSpec(runs=4, seed=5, chunk_steps=2500, snapshot_epochs=(), kernel=kernel)
     ens = simulate(galaxy, tensor, NO_RESETS, spec, progress=False)
     n = spec.runs * galaxy.geometry.V0
     census = ens.census[0].sum(0)
-    Q = one_step_matrix(taus)
-    e0 = np.array([1.0, 0.0, 0.0, 0.0])
+    Q = cell_markov_matrix(tensor)
     for t in (100, 1000, 3000, 10_000):
-        assert_census_matches(census[t], e0 @ np.linalg.matrix_power(Q, t), n, f"t={t}")
+        assert_binomial_counts(census[t], distribution_after(Q, t), n, what=f"t={t}")
     # (Not yet stationary in σ = 0: e^{−10} of the cells are still lifeless at t = 10 000.)
-    assert_census_matches(census[t_now, 1:], stationary(Q)[1:], n, "stationary, sigma 1..3")
+    assert_binomial_counts(census[t_now, 1:], stationary(Q)[1:], n, what="stationary, sigma 1..3")
 
 
 # --------------------------------------------------------------------------- certain colonization

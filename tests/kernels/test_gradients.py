@@ -2,8 +2,10 @@
 
 1. Exact: on a 3 × 3 box whose active cells form a plus (V0 = 5, every cell a Moore neighbour
    of the centre, 4^5 = 1024 joint states), the expected census is ``e0 · Q^t`` of the joint
-   chain built from ``step.slot_hazards`` (forced colonization included). Its autodiff
-   gradient is the truth; the relaxed estimator's mean over runs must match it.
+   chain built from ``step.slot_hazards`` (forced colonization included), checked against the
+   independent float64 chain of tests/oracles.py (values, and the autodiff gradient against
+   the oracle's central differences). Its autodiff gradient is the truth; the relaxed
+   estimator's mean over runs must match it.
    Tolerance at the default temperature (0.25): cosine ≥ 0.98 and every component within
    ``0.2 ‖g‖ + 3 SE``. Measured at 8192 runs (experiments/inference_results.md): bias
    (0.01, −0.04, 0.11)‖g‖ (|bias| = 0.12‖g‖), cosine 0.994; the SE at the 2048 runs used
@@ -14,17 +16,19 @@
 """
 
 import functools
+import types
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ghz_jax import Galaxy, Geometry, Habitability, Resets, TransitionTensor
+from ghz_jax import Galaxy, Geometry, Habitability, TransitionTensor
 from ghz_jax.inference import history_fn, joint_chain_census, keys_for, mean_v_over_v0_fn
 from ghz_jax.inference import ParameterSpace
+from helpers import NO_RESETS, assert_sample_mean
+import oracles
 
-NO_RESETS = Resets(sn_rate=0.0, grb_rate=0.0)
 PLUS = Geometry(cells_per_kpc=0.13, r_inner_kpc=0.0, r_outer_kpc=10.0)  # centre + 4 edges
 T_NOW = 60
 TAUS_MYR = {"P_010": 10.0, "P_120": 15.0, "P_230": 30.0, "P_134": 20.0, "P_234": 20.0, "P_310": 20.0}
@@ -50,11 +54,36 @@ def chain_value_and_grad():
     return theta0, f, *f(theta0)
 
 
-def test_joint_chain_gradient_matches_its_finite_differences():
-    theta0, f, _, g = chain_value_and_grad()
-    eps = 1e-2
-    fd = [(f(theta0.at[a].add(eps))[0] - f(theta0.at[a].add(-eps))[0]) / (2 * eps) for a in range(3)]
-    np.testing.assert_allclose(np.asarray(fd), np.asarray(g), rtol=2e-2, atol=2e-3)
+def oracle_census(theta):
+    """The oracle's float64 joint-chain census at θ = log10 τ/yr of (P_134 = P_234, P_310,
+    P_230), the space of :func:`plus_world` written out by hand."""
+    col, life, p230 = (10.0 ** (np.asarray(theta, np.float64) - 6.0)).tolist()
+    taus = dict(TAUS_MYR, P_134=col, P_234=col, P_310=life, P_230=p230)
+    tensor = types.SimpleNamespace(elements=tuple(taus), tau_myr=np.array(list(taus.values())),
+                                   conversion="exp")
+    return oracles.joint_chain_census(PLUS.active, tensor, T_NOW)
+
+
+@pytest.mark.parametrize("theta", [None, (7.8, 6.7, 7.0)])
+def test_joint_chain_census_matches_the_oracle(theta):
+    """Library (float32, through slot_hazards) against the oracle (float64, from the rules):
+    measured agreement 1.5e-5 absolute, 5e-6 relative at θ0."""
+    galaxy, space = plus_world()
+    theta = space.from_tensor() if theta is None else jnp.asarray(theta)
+    got = np.asarray(joint_chain_census(galaxy, space, theta, T_NOW))
+    want = oracle_census(np.asarray(theta))
+    assert want[-1, 3] > 0.5 and want[-1, 0] < 0.1  # TCs and colonization are exercised
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+
+
+def test_joint_chain_gradient_matches_oracle_finite_differences():
+    """Autodiff through the library's chain against central differences (±1e-3 dex) of the
+    oracle's float64 chain: measured agreement 2e-6 of ‖g‖."""
+    theta0, _, _, g = chain_value_and_grad()
+    th, eps = np.asarray(theta0, np.float64), 1e-3
+    fd = [(oracle_census(th + eps * e)[-1, 3] - oracle_census(th - eps * e)[-1, 3]) / (2 * eps) / PLUS.V0
+          for e in np.eye(3)]
+    np.testing.assert_allclose(np.asarray(g), fd, rtol=1e-4, atol=1e-4 * np.linalg.norm(fd))
 
 
 def test_relaxed_mean_gradient_matches_exact_chain_gradient():
@@ -71,7 +100,7 @@ def test_relaxed_mean_gradient_matches_exact_chain_gradient():
     jac = jax.jit(jax.vmap(jax.jacfwd(per_run, has_aux=True), (None, 0)))
     J, v = (np.asarray(a) for a in jac(theta0, keys_for(0, runs)))
     # the forward pass is the exact simulator: its mean is the chain's expectation
-    assert abs(v.mean() - float(v_exact)) <= 5 * v.std() / np.sqrt(runs)
+    assert_sample_mean(v, float(v_exact), what="V/V0(t_now), relaxed forward vs chain")
     m, se = J.mean(0), J.std(0, ddof=1) / np.sqrt(runs)
     norm = np.linalg.norm(g_exact)
     cos = m @ g_exact / (np.linalg.norm(m) * norm)

@@ -9,7 +9,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from scipy import stats
 
 from ghz_jax import Galaxy, Geometry, Resets, TransitionTensor, make_model
 from ghz_jax.inference import keys_for
@@ -22,21 +21,15 @@ from ghz_jax.kernels import (
     rollout,
     sample_categories,
 )
+from helpers import N_SE, NO_RESETS, assert_chi_square_fits, assert_two_sample_close
+from oracles import competing_hazards
 
-N_SE = 5.0
 T_NOW = 60
 RUNS = 64
 TAUS_MYR = {"P_010": (15.0, 10.0), "P_120": (20.0, 5.0), "P_230": (30.0, 10.0),
             "P_134": (6.0, 2.0), "P_234": (6.0, 2.0), "P_310": (15.0, 5.0)}
 #: Fixed slot hazards (S = 2) spanning rare, common, one-slot, saturated and frozen cells.
 HAZARDS = np.array([[0.05, 0.02], [0.5, 0.0], [0.0, 0.3], [1.5, 2.0], [0.0, 0.0]], np.float32)
-
-
-def category_probs(h):
-    """Exact (stay, slot 1, slot 2) probabilities of docs/model.md §3 step 3."""
-    H = h.sum()
-    q = -np.expm1(-H)
-    return np.concatenate([[np.exp(-H)], q * h / H if H > 0 else np.zeros_like(h)])
 
 
 def draws(mode, n, seed):
@@ -55,12 +48,12 @@ def test_category_frequencies_chi_square(mode):
     n = 20_000
     k, y = draws(mode, n, seed=11)
     for row, h in enumerate(HAZARDS):
-        p = category_probs(h.astype(np.float64))
+        p = competing_hazards(h.astype(np.float64))  # (stay, slot 1, slot 2), docs/model.md §3
         counts = np.bincount(k[row], minlength=3)
         assert np.all(counts[p == 0] == 0), (h, counts)
         keep = p > 0
         if keep.sum() > 1:
-            assert stats.chisquare(counts[keep], n * p[keep]).pvalue > 1e-4, (mode, h, counts)
+            assert_chi_square_fits(counts[keep], n * p[keep], 1e-4, f"{mode} {h}")
         if mode == "st":  # the forward value is exactly one-hot of the hard draw
             np.testing.assert_array_equal(y[row], np.eye(3, dtype=np.float32)[k[row]].T)
 
@@ -88,8 +81,8 @@ def test_conditional_gumbel_has_the_gumbel_softmax_law():
     for c2 in range(3):
         xa = np.asarray(soft_st * (k_st == c2))  # (3, rows, n)
         xb = np.asarray(soft_free * (k_free == c2))
-        se = np.sqrt(xa.var(-1) / n + xb.var(-1) / n) + 1e-7
-        assert np.all(np.abs(xa.mean(-1) - xb.mean(-1)) <= N_SE * se), (c2, xa.mean(-1), xb.mean(-1))
+        # (a standard-error floor of 1e-7 for float32 means of constant samples)
+        assert_two_sample_close(xa, xb, axis=-1, atol=N_SE * 1e-7, what=f"k = {c2}")
 
 
 # ------------------------------------------------------------------ whole-lattice histories
@@ -129,16 +122,14 @@ def test_census_distribution_matches_exact_over_seeds():
     rl = np.asarray(histories("relaxed")[0](keys_for(1, RUNS))[1])
     ex = np.asarray(histories("exact")[0](keys_for(2, RUNS))[1])
     for t in (T_NOW // 3, 2 * T_NOW // 3, T_NOW):
-        a, b = rl[:, t], ex[:, t]
-        se = np.sqrt(a.var(0, ddof=1) / RUNS + b.var(0, ddof=1) / RUNS) + 1e-9
-        assert np.all(np.abs(a.mean(0) - b.mean(0)) <= N_SE * se), (t, a.mean(0), b.mean(0), se)
+        assert_two_sample_close(rl[:, t], ex[:, t], what=f"census at t={t}")
 
 
 def test_spread_run_gradient_is_finite_and_nonzero():
     """Spread "run" (τ = τ̄ + δτ(2u − 1) per run) is reparameterized: d M_3 / d log τ exists."""
     tensor = TransitionTensor.from_timescales(TAUS_MYR, unit="Myr", spread="run")
     galaxy = Galaxy(Geometry(cells_per_kpc=0.13, r_inner_kpc=0.0, r_outer_kpc=10.0), t_now=T_NOW)
-    model = make_relaxed_model(galaxy, Resets(sn_rate=0.0, grb_rate=0.0), tensor)
+    model = make_relaxed_model(galaxy, NO_RESETS, tensor)
     key = keys_for(3, 1)[0]
 
     def m3_final(log_tau):
