@@ -1,24 +1,42 @@
-"""Inference on the transition tensor (docs/model.md §13): the parameter space, ensemble
-functions of θ for any kernel, boundaries by optimistix, census fits, and emcee sampling
-under Fermi constraints. Needs the ``inference`` extra (optimistix, emcee, corner)."""
+"""Inference on the transition tensor (docs/model.md §13; needs the ``inference`` extra:
+optimistix, emcee, corner).
 
-from ._drivers import (
+Everything here is a function of a :class:`~ghz_jax.inference.ParameterSpace` vector θ
+(log10 τ / yr) and a fixed set of run keys, so every evaluation of an ensemble observable
+uses the same random numbers (common random numbers across θ: a deterministic objective for
+the solvers and for MCMC). Run keys are :func:`ghz_jax.ensemble.run_keys`'s.
+
+* :func:`history_fn` — θ ↦ ensemble histories with the exact step (docs/model.md §3) or the relaxed
+  one (:class:`ghz_jax.kernels.RelaxedKernel`); differentiable in θ for the latter.
+* :func:`boundary_newton` / :func:`boundary_bisection` — the 1-D Fermi boundary: the θ where
+  the ensemble mean ``V/V0(t_now)`` equals a threshold, by ``optimistix.Newton`` (relaxed model,
+  forward-mode derivatives) and ``optimistix.Bisection`` (exact model);
+  :func:`boundary_by_seed_batches` repeats both over independent seed batches for the Monte
+  Carlo uncertainty.
+* :func:`fit_census` — ``optimistix.least_squares`` (Levenberg–Marquardt or Gauss–Newton) of
+  the log-timescales to a target census curve.
+* :func:`make_log_prob`, :func:`run_emcee`, :func:`posterior_summary` — an emcee posterior
+  under a Fermi constraint (:mod:`ghz_jax.analysis.constraints`) and the space's prior.
+* :func:`joint_chain_census` — the exact expected census of a tiny lattice from its joint
+  Markov chain (4^V0 states), for validating gradients.
+* :func:`gradient_cost` — time and memory of one gradient through a long horizon.
+"""
+
+from ._boundary import (
     BoundaryResult,
-    FermiConstraint,
     Root,
     boundary_bisection,
     boundary_by_seed_batches,
     boundary_newton,
-    census_curve,
+)
+from ._fit import census_curve, fit_census
+from ._history import history_fn, keys_for, mean_v_over_v0_fn
+from ._params import DTAU_MODES, PRIORS, ParameterSpace
+from ._sampling import (
+    FermiConstraint,
     corner_plot,
-    fit_census,
-    gradient_cost,
-    history_fn,
-    joint_chain_census,
-    keys_for,
     make_log_prob,
-    mean_v_over_v0_fn,
     posterior_summary,
     run_emcee,
 )
-from ._params import DTAU_MODES, PRIORS, ParameterSpace
+from ._validation import gradient_cost, joint_chain_census

@@ -12,11 +12,21 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import oracles
 import pytest
+from helpers import NO_RESETS, assert_two_sample_close, assert_within_se
 from scipy import stats
 
 import ghz_jax.kernels._clock as clock
-from ghz_jax import Galaxy, Geometry, Habitability, Resets, RunSpec, TransitionTensor, simulate
+from ghz_jax import (
+    Galaxy,
+    Geometry,
+    Habitability,
+    Resets,
+    RunSpec,
+    TransitionTensor,
+    simulate,
+)
 from ghz_jax.kernels import ClockKernel
 
 FAST = dict(P_010=(30, 30), P_120=(60, 10), P_230=(40, 10), P_310=(10, 5), P_134=(5, 1), P_234=(3, 1))
@@ -28,16 +38,11 @@ def _census(kernel, tensor, resets, runs, t_now=240, cells_per_kpc=5, seed=0, **
     return simulate(galaxy, tensor, resets, spec, progress=False).census[0]
 
 
-def _z(a, b):
-    se = np.sqrt(a.var(0, ddof=1) / len(a) + b.var(0, ddof=1) / len(b))
-    return (a.mean(0) - b.mean(0)) / np.where(se > 0, se, 1.0)
-
-
 @pytest.mark.parametrize(
     "name, timescales, resets, spread",
     [
         ("forced+resets+entry", FAST, Resets(3e-3, 3e-3, 0.5), "entry"),
-        ("forced, run spread, no resets", FAST, Resets(0.0, 0.0), "run"),
+        ("forced, run spread, no resets", FAST, NO_RESETS, "run"),
         # P_034 alone: forcing of σ = 0 cells, gated by their onset, on the sparse forced path.
         ("onset-gated sparse forcing", dict(FAST, P_034=(20, 5)), Resets(2e-3, 0.0), "entry"),
         # P_034 and panspermia P_012: several forced slots per state -> the general clock path.
@@ -50,8 +55,8 @@ def test_clock_matches_exact_step_in_distribution(name, timescales, resets, spre
     clock_c = _census("clock", tensor, resets, runs, seed=1)
     exact_c = _census("exact", tensor, resets, runs, seed=2)
     for t in (20, 60, 120, 240):
-        z = _z(clock_c[:, t].astype(float), exact_c[:, t].astype(float))
-        assert np.all(np.abs(z) < 5), (name, t, z)
+        assert_two_sample_close(clock_c[:, t].astype(float), exact_c[:, t].astype(float),
+                                what=f"{name}, t = {t}")
     # Runs are independent (cells within a run are not): the distribution of the per-run
     # final counts must agree too (two-sample Kolmogorov-Smirnov, each state).
     for state in range(4):
@@ -64,21 +69,13 @@ def test_clock_reproduces_markov_chain_with_onset_gating():
     tensor = TransitionTensor.from_timescales(
         dict(P_010=50.0, P_120=150.0, P_230=30.0, P_310=10.0), unit="Myr", spread="none"
     )
-    c = _census("clock", tensor, Resets(0.0, 0.0), runs=64, t_now=200, onset="immediate")
-    h = np.zeros((4, 4))
-    for name, tau in zip(tensor.elements, np.asarray(tensor.tau_myr)):
-        h[int(name[2]), int(name[3])] = 1.0 / tau
-    Q = np.zeros((4, 4))
-    for i in range(4):
-        H = h[i].sum()
-        Q[i] = (1 - np.exp(-H)) * h[i] / H if H > 0 else 0
-        Q[i, i] = np.exp(-H)
+    c = _census("clock", tensor, NO_RESETS, runs=64, t_now=200, onset="immediate")
+    Q = oracles.cell_markov_matrix(tensor)
     V0 = c[0, 0].sum()
     for t in (10, 50, 200):
-        p = np.linalg.matrix_power(Q, t)[0]
-        mean = c[:, t].mean(0)
-        se = np.sqrt(V0 * p * (1 - p) / c.shape[0])
-        assert np.all(np.abs(mean - V0 * p) < 5 * se + 1e-9), (t, mean, V0 * p)
+        p = oracles.distribution_after(Q, t)
+        assert_within_se(c[:, t].mean(0), V0 * p, np.sqrt(V0 * p * (1 - p) / c.shape[0]),
+                         what=f"t = {t}", atol=1e-9)
 
 
 @pytest.mark.parametrize("density", [0.0, 0.003, 0.3, 1.0])
