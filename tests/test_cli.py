@@ -217,7 +217,7 @@ def test_run_prints_where_it_wrote_and_a_summary(tiny_run):
     assert code == 0
     lines = stdout.splitlines()
     assert lines[0] == "wrote ghz_results.h5"
-    assert lines[1].startswith("final V/V0 (t = 50, fiducial tensor): 0 ± 0 (mean ± std over 2 runs)")
+    assert lines[1].startswith("final V/V0 (t = 50, fiducial (Table 2)): 0 ± 0 (mean ± std over 2 runs)")
     assert len(lines) == 2
     assert "1 tensor point(s) x 2 runs, 50 steps, 40 x 40 lattice (V0 = 816 cells)" in stderr
 
@@ -255,7 +255,7 @@ def test_interrupted_sweep_resumes_from_its_checkpoint(tiny_run, capsys, tmp_pat
     code, stdout, err = run_cli(capsys, *argv)
     assert code == 0 and f"resuming from the checkpoint {tmp_path / 'ck.h5'}" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.h5"]
-    assert stdout.count("final V/V0") == 2 and "τ(P_010) = 1e+07 yr" in stdout
+    assert stdout.count("final V/V0") == 2 and "τ_010 = 10 Myr" in stdout
     ens = gio.load_results(tmp_path / "sweep.h5")
     assert ens.census.shape == (2, 2, 51, 4)
     # Point 0 is the fiducial tensor: with common random numbers it is the tiny run exactly.

@@ -1,8 +1,8 @@
-"""The user-facing configuration: one documented TOML schema for a whole run.
+"""The user-facing configuration: one documented TOML schema for a whole run (docs/model.md §12.3).
 
 Sections map onto the model's parts: ``[grid]`` and ``[time]`` (docs/model.md §1), ``[habitability]``
 (§4), ``[resets]`` (§5), ``[tensor]`` and ``[sweep]`` (§2), ``[run]`` and ``[output]`` (how to run
-an ensemble and where its results go, §6). A configuration is layered: the schema defaults (the
+an ensemble and where its results go, §6, §10–§12). A configuration is layered: the schema defaults (the
 values of docs/model.md, i.e. the ``paper`` preset), then a preset, then a TOML file, then
 ``section.key=value`` overrides; :func:`resolve` fills what is missing, checks every value by
 building the model objects, and names the offending TOML key in a one-line :class:`ConfigError`:
@@ -50,6 +50,7 @@ from ..model import (
     parse_element,
     stack,
 )
+from ..model import point_labels as tensor_point_labels
 
 
 #: The presets, as overrides of the schema defaults (which are docs/model.md's values). ``quick`` is
@@ -294,12 +295,15 @@ def toml_key(kind: str, param: str) -> str | None:
 
 
 def point_labels(cfg: Mapping, points: int) -> list[str]:
-    """One label per tensor point: the swept timescale of ``[sweep]`` (docs/model.md §2)."""
-    sweep = cfg.get("sweep", {})
-    if sweep.get("elements") and len(sweep.get("tau", [])) == points:
-        names = "/".join(sweep["elements"])
-        return [f"τ({names}) = {tau:g} {cfg['tensor']['unit']}" for tau in sweep["tau"]]
-    return ["fiducial tensor"] if points == 1 else [f"point {p}" for p in range(points)]
+    """One label per tensor point of a configuration, naming what differs from the paper's
+    Table 2 (:func:`ghz_jax.model.point_labels`; docs/model.md §2); ``point p`` for a
+    configuration that does not describe ``points`` points."""
+    try:
+        full = _fill(cfg)
+        labels = tensor_point_labels(_build_tensor(full["tensor"], full["sweep"]))
+    except (ConfigError, ParameterError, KeyError):
+        labels = []
+    return labels if len(labels) == points else [f"point {p}" for p in range(points)]
 
 
 # ----------------------------------------------------------------------------- layering
@@ -505,11 +509,21 @@ def _building(fallback: str, lead: str | None = None):
 # ----------------------------------------------------------------------------- resolving
 @dataclass(frozen=True, eq=False)
 class Resolved:
-    """A validated configuration and the objects it describes.
+    """A validated configuration and the objects it describes (built by :func:`resolve`).
 
-    ``tensor`` is batched (:func:`ghz_jax.model.stack`, one point per ``sweep.tau``) when a
-    sweep is given, a single tensor otherwise. ``output``: ``path``, ``checkpoint`` (``None``
-    for none), ``progress``. ``config``: the complete configuration, every key filled in."""
+    Attributes:
+        galaxy: the :class:`~ghz_jax.model.Galaxy` of ``[grid]``, ``[time]`` and
+            ``[habitability]``.
+        tensor: the :class:`~ghz_jax.model.TransitionTensor` of ``[tensor]``; batched
+            (:func:`~ghz_jax.model.stack`, one point per ``sweep.tau``) when a sweep is given,
+            a single tensor otherwise.
+        resets: the :class:`~ghz_jax.model.Resets` of ``[resets]``.
+        spec: the :class:`~ghz_jax.ensemble.RunSpec` of ``[run]``.
+        output: ``{"path", "checkpoint" (None for none), "progress"}`` of ``[output]``.
+        config: the complete configuration, every key filled in.
+        memory_limit_bytes: ``run.memory_limit_gb`` in bytes, or ``None`` for the memory
+            available.
+    """
 
     galaxy: Galaxy
     tensor: TransitionTensor
@@ -532,7 +546,7 @@ class Resolved:
 
 def resolve(cfg: Mapping) -> Resolved:
     """Validate a (possibly partial) configuration and build the model objects (all sections,
-    docs/model.md §1–6). Raises :class:`ConfigError`, one line naming the TOML key."""
+    docs/model.md §1–§6, §12.3). Raises :class:`ConfigError`, one line naming the TOML key."""
     cfg = _fill(cfg)
     g, tm, hb = cfg["grid"], cfg["time"], cfg["habitability"]
 

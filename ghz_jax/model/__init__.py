@@ -52,6 +52,7 @@ from ._tensor import (
     fiducial,
     hazard_from_tau,
     parse_element,
+    point_labels,
     probability_from_tau,
     stack,
     tau_from_probability,

@@ -60,6 +60,17 @@ def parse_element(name: str) -> tuple[int, int, int]:
 
 
 def element_name(i: int, j: int, k: int) -> str:
+    """The name of element ``P_ijk``, inverse of :func:`parse_element`: ``(1, 3, 4)`` →
+    ``"P_134"``.
+
+    Args:
+        i: the source state, 0–3.
+        j: the target state, 0–3.
+        k: the channel, 0–5 (docs/model.md §2).
+
+    Returns:
+        The name ``"P_ijk"``.
+    """
     return f"P_{i}{j}{k}"
 
 
@@ -152,13 +163,27 @@ class TransitionTensor(eqx.Module):
         spread: str = "entry",
         conversion: str = "exp",
     ) -> TransitionTensor:
-        """Tensor from ``{"P_ijk": τ or (τ, δτ)}`` for k = 0..4, in ``unit`` ("yr", "Myr",
-        "Gyr"; required, never guessed). ``resets``: a preset name (``"sterilize"``,
-        ``"simple_life_survives"``) or ``{"P_ij5": probability}``.
+        """Tensor from timescales of the k = 0..4 elements (docs/model.md §2).
 
-        Raises :class:`ParameterError` (kind ``"TransitionTensor"``) naming every bad element
-        (param ``"P_ijk"``) and option (``"unit"``, ``"resets"``, ``"spread"``,
-        ``"conversion"``) at once."""
+        Args:
+            timescales: ``{"P_ijk": τ or (τ, δτ)}`` for k = 0..4, off-diagonal, in ``unit``;
+                ``τ = inf`` switches an element off.
+            unit: ``"yr"``, ``"Myr"`` or ``"Gyr"``; required, never guessed.
+            resets: the reset response (k = 5): a preset name (``"sterilize"``,
+                ``"simple_life_survives"``) or ``{"P_ij5": probability}`` (row sums ≤ 1),
+                docs/model.md §5.
+            spread: ``"entry"``, ``"run"`` or ``"none"``.
+            conversion: ``"exp"`` or ``"linear"`` (the latter needs ``τ ≥ dt = 1 Myr``).
+
+        Returns:
+            The tensor, elements sorted by ``(i, j, k)``, ``tau_myr`` and ``dtau_myr``
+            ``(n_elements,)`` float32 in Myr, ``reset`` ``(4, 4)`` float32.
+
+        Raises:
+            ParameterError: kind ``"TransitionTensor"``, naming every bad element (param
+                ``"P_ijk"``) and option (``"unit"``, ``"resets"``, ``"spread"``,
+                ``"conversion"``) at once.
+        """
         problems: list[Problem] = []
         if unit not in UNITS:
             problems.append(Problem("unit", f"allowed {tuple(UNITS)}", unit, str(tuple(UNITS))))
@@ -225,8 +250,22 @@ class TransitionTensor(eqx.Module):
     ) -> TransitionTensor:
         """Tensor from a dense ``(4, 4, 6)`` per-step probability array (no spreads).
 
-        Nonzero off-diagonal k = 0..4 entries become elements; ``P[..., 5]`` is the reset
-        response. Diagonal entries must be 0 (they are not inputs)."""
+        Nonzero off-diagonal k = 0..4 entries become elements, their timescales the inverse
+        of the conversion; ``P[..., 5]`` is the reset response. Diagonal entries must be 0
+        (they are not inputs).
+
+        Args:
+            P: ``(4, 4, 6)`` probabilities per step, each in ``[0, 1]``.
+            spread: the spread mode (default ``"none"``; the timescales carry ``δτ = 0``).
+            conversion: ``"exp"`` or ``"linear"``, used to turn ``p`` into ``τ``.
+
+        Returns:
+            The tensor, as :meth:`from_timescales` builds it.
+
+        Raises:
+            ParameterError: kind ``"TransitionTensor"``, for a wrong shape or every entry
+                outside ``[0, 1]`` or on the diagonal.
+        """
         P = np.asarray(P, dtype=np.float64)
         if P.shape != (N_STATES, N_STATES, N_KINDS):
             raise ParameterError("TransitionTensor", Problem(
@@ -362,8 +401,16 @@ class TransitionTensor(eqx.Module):
 
 
 def draw_tau(tau_myr, dtau_myr, u):
-    """τ drawn uniformly on ``[τ − δτ, τ + δτ]`` from ``u ∈ [0, 1)``, clipped below at dt
-    (docs/model.md §2)."""
+    """τ drawn uniformly on ``[τ − δτ, τ + δτ]`` from ``u``, clipped below at dt (docs/model.md §2).
+
+    Args:
+        tau_myr: mean timescales τ, Myr.
+        dtau_myr: spreads δτ, Myr, broadcasting with ``tau_myr``.
+        u: uniforms in ``[0, 1)``, broadcasting with both.
+
+    Returns:
+        The drawn timescales, Myr, at least ``dt = 1`` Myr, of the broadcast shape.
+    """
     return jnp.maximum(tau_myr + dtau_myr * (2.0 * u - 1.0), DT_MYR)
 
 
@@ -425,8 +472,18 @@ def fiducial(
     *, spread: str = "entry", conversion: str = "exp", resets: str = "sterilize",
     p034: bool = False,
 ) -> TransitionTensor:
-    """The paper's Table 2 (docs/model.md §2). ``p034=True`` adds ``P_034 = P_134`` (paper,
-    discussion)."""
+    """The paper's Table 2 (docs/model.md §2).
+
+    Args:
+        spread: ``"entry"`` (default), ``"run"`` or ``"none"``.
+        conversion: ``"exp"`` (default) or ``"linear"``.
+        resets: the reset response preset, ``"sterilize"`` (default) or
+            ``"simple_life_survives"`` (docs/model.md §5).
+        p034: add ``P_034 = P_134`` (the paper's discussion).
+
+    Returns:
+        The tensor of the six Table 2 elements (seven with ``p034``).
+    """
     table = dict(PAPER_TABLE2_YR)
     if p034:
         table["P_034"] = table["P_134"]
@@ -454,3 +511,41 @@ def stack(tensors: Iterable[TransitionTensor]) -> TransitionTensor:
     if problems:
         raise ParameterError("TransitionTensor", problems)
     return jax.tree.map(lambda *xs: jnp.stack(xs), *tensors)
+
+
+def _duration(myr: float) -> str:
+    """A timescale in the unit that reads best: ``50 Myr``, ``1.2 Gyr``, ``0.5 Myr``."""
+    if myr == np.inf:
+        return "off"
+    return f"{myr / 1e3:.3g} Gyr" if myr >= 1e3 else f"{myr:.3g} Myr"
+
+
+def point_labels(tensor: TransitionTensor) -> list[str]:
+    """One label per point of a tensor (or batch) naming what differs from the paper's
+    Table 2 (docs/model.md §2), e.g. ``"τ_134 = τ_234 = 50 Myr"``; elements with equal
+    changes are grouped, a changed spread δτ is given as ``± δτ``, an element switched off as
+    ``off``; a spread, conversion or reset response other than the default is named too.
+    ``"fiducial (Table 2)"`` only for a tensor that is the paper's in every respect."""
+    taus = np.atleast_2d(np.asarray(tensor.tau_myr, np.float64))
+    dtaus = np.atleast_2d(np.asarray(tensor.dtau_myr, np.float64))
+    table = {n: (t * UNITS["yr"], d * UNITS["yr"]) for n, (t, d) in PAPER_TABLE2_YR.items()}
+    labels = []
+    for tau, dtau in zip(taus, dtaus):
+        groups: dict[str, list[str]] = {}
+        for name in sorted(set(table) | set(tensor.elements)):
+            have = (float(tau[tensor.elements.index(name)]), float(dtau[tensor.elements.index(name)])) \
+                if name in tensor.elements else (np.inf, 0.0)
+            want = table.get(name, (np.inf, 0.0))
+            if np.allclose(have, want, rtol=1e-5, atol=0.0) or have == want:
+                continue
+            value = _duration(have[0])
+            if have[0] != np.inf and not np.isclose(have[1], want[1], rtol=1e-5):
+                value += f" ± {_duration(have[1])}"
+            groups.setdefault(value, []).append("τ_" + name[2:])
+        parts = [" = ".join(names) + f" = {v}" for v, names in groups.items()]
+        parts += [f"{k} {v}" for k, v in (("spread", tensor.spread), ("conversion", tensor.conversion))
+                  if v != {"spread": "entry", "conversion": "exp"}[k]]
+        if not np.allclose(np.asarray(tensor.reset).reshape(-1, 4, 4)[0], _reset_matrix("sterilize", [])):
+            parts.append("reset response changed")
+        labels.append(", ".join(parts) or "fiducial (Table 2)")
+    return labels

@@ -128,7 +128,21 @@ def test_sweep_gives_one_tensor_point_per_tau():
         np.testing.assert_allclose(tau, [50.0, 110.0, 200.0])
         np.testing.assert_allclose(dtau, [10.0] * 3)  # δτ kept
     np.testing.assert_allclose(r.tensor.timescale("P_230")[0], [600.0] * 3)
-    assert config.point_labels(r.config, 3)[0] == "τ(P_134/P_234) = 5e+07 yr"
+    assert config.point_labels(r.config, 3) == ["τ_134 = τ_234 = 50 Myr", "fiducial (Table 2)",
+                                                 "τ_134 = τ_234 = 200 Myr"]
+
+
+def test_a_changed_tensor_is_never_labelled_fiducial():
+    """A point's label names what differs from Table 2 (issue: honest labels)."""
+    from ghz_jax.model import point_labels
+
+    fid = fiducial()
+    assert point_labels(fid) == ["fiducial (Table 2)"]
+    assert point_labels(fid.replace(P_310=(20.0, 5.0))) == ["τ_310 = 20 Myr ± 5 Myr"]
+    assert point_labels(fiducial(spread="none")) == ["spread none"]
+    assert point_labels(fiducial(resets="simple_life_survives")) == ["reset response changed"]
+    changed = config.resolve(config.apply_overrides({}, ["tensor.timescales.P_230=[3e8, 1e8]"]))
+    assert config.point_labels(changed.config, 1) == ["τ_230 = 300 Myr"]
 
 
 @pytest.mark.parametrize("override, message", [
