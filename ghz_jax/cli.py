@@ -3,7 +3,7 @@
 * ``ghz-jax config`` prints the complete resolved configuration as documented TOML;
 * ``ghz-jax run`` simulates an ensemble and writes one results file (:mod:`ghz_jax.io`);
 * ``ghz-jax run --distributed`` runs one host's block of a multi-host ensemble, and
-  ``ghz-jax merge PARTS --out PATH`` joins the parts;
+  ``ghz-jax merge PARTS --out PATH`` joins the parts (docs/model.md §12.1);
 * ``ghz-jax plot RESULTS --out DIR`` draws the census and V/V0 figures (docs/model.md §6);
 * ``ghz-jax figures RESULTS --out DIR [--sweep SWEEP] [--sensitivity SENS]`` redraws the
   paper's figures 3–11 (:mod:`ghz_jax.plots`).
@@ -24,7 +24,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from . import io
-from .ensemble import n_points, process_share, simulate
+from .ensemble import n_points, process_share, simulate, use_compilation_cache
 from .io import ConfigError
 from .model import ParameterError
 
@@ -85,6 +85,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", metavar="PATH",
                    help="save the state after every chunk; rerun the same command to resume")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   help="do not keep compiled programs on disk (default: keep them in "
+                   "$GHZ_JAX_CACHE_DIR or ~/.cache/ghz_jax/jax, so a second run starts fast; "
+                   "results are the same either way)")
     p.add_argument("--cpu-devices", type=int, default=0, metavar="N",
                    help="JAX CPU devices, each advancing its own runs at the same time (default 0: "
                    "one per available core; ignored on a GPU, when XLA_FLAGS sets a host device "
@@ -165,6 +169,8 @@ def _use_cpu_devices(n: int):
 
 def _run(args) -> int:
     _use_cpu_devices(args.cpu_devices)  # before anything touches a JAX backend
+    if not args.no_compile_cache:
+        use_compilation_cache()
     flags = {"path": args.out, "checkpoint": args.checkpoint, "progress": False if args.no_progress else None}
     cfg = io.merge(_layered(args), {"output": {k: v for k, v in flags.items() if v is not None}})
     if args.distributed:  # before anything touches a JAX backend

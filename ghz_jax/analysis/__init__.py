@@ -1,6 +1,8 @@
-"""Analysis of simulated histories (docs/model.md §6–8): clusters of TCs and their
-statistics, the Fermi-paradox constraints evaluated on states, and the analysis behind the
-paper's figures and claims (its numbers, ensemble readers, :func:`analyse`)."""
+"""Analysis of simulated histories (docs/model.md §6–8).
+
+Clusters of TCs and their statistics, the Fermi-paradox constraints evaluated on states, and
+the analysis behind the paper's figures and claims (its numbers, ensemble readers,
+:func:`analyse`)."""
 
 from . import _constraints as constraints
 from ._clusters import (

@@ -53,20 +53,17 @@ _HULL_TOL_CELLS = 1e-9
 def label_clusters(mask: np.ndarray, connectivity: int = 8) -> tuple[np.ndarray, int]:
     """Label the connected clusters of a boolean lattice (docs/model.md §6).
 
-    Parameters
-    ----------
-    mask : bool array, shape (ny, nx)
-        Occupied cells, e.g. ``(lattice == 3) & active``.
-    connectivity : {8, 4}
-        8: Moore neighbourhood (default, the model's neighbourhood, docs/model.md §1);
-        4: von Neumann neighbourhood.
+    Args:
+        mask: ``(ny, nx)`` bool occupied cells, e.g. ``(lattice == 3) & active``.
+        connectivity: 8, the Moore neighbourhood (default, the model's neighbourhood,
+            docs/model.md §1), or 4, the von Neumann neighbourhood.
 
-    Returns
-    -------
-    labels : int32 array, shape (ny, nx)
-        0 for empty cells, ``1..n`` for the clusters (open boundaries, no wrap-around).
-    n : int
-        Number of clusters.
+    Returns:
+        ``(labels, n)``: ``labels`` ``(ny, nx)`` int32, 0 for empty cells and ``1..n`` for the
+        clusters (open boundaries, no wrap-around); ``n`` (int) the number of clusters.
+
+    Raises:
+        ValueError: ``connectivity`` is not 4 or 8, or ``mask`` is not 2-D.
     """
     if connectivity not in (4, 8):
         raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
@@ -84,27 +81,21 @@ class Cluster:
 
     ``eq=False``: clusters compare by identity, since ``hull`` is an array.
 
-    Attributes
-    ----------
-    label : int
-        Its label in :func:`label_clusters` output.
-    mass : int
-        ``S``, the number of cells.
-    hull : float array, shape (k, 2), kpc
-        Columns ``(x, y)``. Vertices of the convex hull of the cell centres, counter-clockwise
-        (k ≥ 3); for collinear cells the two end points of the segment (k = 2); for one cell
-        its centre (k = 1). Read-only.
-    filling : float
-        ``S`` / number of active cells whose centre lies inside or on the hull (≤ 1; 1 for a
-        single cell).
-    lengthscale_kpc : float
-        Largest distance between hull vertices (the hull diameter); 0 for a single cell.
-    r_min_kpc, r_max_kpc : float
-        Smallest and largest galactocentric radius of the cell centres.
-    radial_span_kpc : float
-        ``r_max_kpc - r_min_kpc``.
-    spanning : bool
-        ``radial_span_kpc >= r_outer - r_inner - span_tol_kpc`` (see :func:`analyse_clusters`).
+    Attributes:
+        label: its label (int) in the output of :func:`~ghz_jax.analysis.label_clusters`.
+        mass: ``S``, the number of cells.
+        hull: ``(k, 2)`` float64, kpc, columns ``(x, y)``: the vertices of the convex hull of
+            the cell centres, counter-clockwise (k ≥ 3); for collinear cells the two end
+            points of the segment (k = 2); for one cell its centre (k = 1). Read-only.
+        filling: ``S`` / number of active cells whose centre lies inside or on the hull (≤ 1;
+            1 for a single cell).
+        lengthscale_kpc: largest distance between hull vertices (the hull diameter), kpc; 0
+            for a single cell.
+        r_min_kpc: smallest galactocentric radius of the cell centres, kpc.
+        r_max_kpc: largest galactocentric radius of the cell centres, kpc.
+        radial_span_kpc: ``r_max_kpc - r_min_kpc``, kpc.
+        spanning: ``radial_span_kpc >= r_outer - r_inner - span_tol_kpc`` (see
+            :func:`~ghz_jax.analysis.analyse_clusters`).
     """
 
     label: int
@@ -175,41 +166,38 @@ def analyse_clusters(
 ) -> list[Cluster]:
     """Clusters of ``state`` among the active cells and their polygons (docs/model.md §6).
 
-    Parameters
-    ----------
-    lattice : int array, shape (ny, nx)
-        States σ of one snapshot.
-    active : bool array, shape (ny, nx)
-        The GHZ annulus (docs/model.md §1). Only active cells can belong to a cluster, and only
-        active cells count in the filling factor's denominator.
-    cell_kpc : float
-        Cell side, kpc (``1 / R``).
-    r_inner_kpc, r_outer_kpc : float
-        GHZ radii, kpc; ``r_outer_kpc - r_inner_kpc`` is the width a spanning cluster must cover.
-    state : int
-        The state whose clusters are analysed (σ = 3, technological civilizations).
-    connectivity : {8, 4}
-        See :func:`label_clusters`.
-    min_mass : int
-        Clusters with fewer cells are skipped (their polygons are not built).
-    span_tol_kpc : float or None
-        Slack of the spanning test ``radial_span >= (r_outer - r_inner) - span_tol_kpc``
-        **[assumed]**. The centres of active cells lie in ``[r_inner, r_outer)`` and never on
-        both edges, so with no slack no cluster could ever span: a digital radial bar through
-        the whole default GHZ falls 0.1-1.8 cells short of the width. ``None`` (default) means
-        ``2 * cell_kpc``: one cell at each edge, so a cluster reaching the innermost and the
-        outermost layer of active cells spans. Pass ``1e-9`` for the literal docs/model.md §6 rule.
-
-    Returns
-    -------
-    list of Cluster
-        Ordered by label (raster order of each cluster's first cell).
-
-    Notes
-    -----
     Per-cluster work is confined to its bounding box (``scipy.ndimage.find_objects``), and the
     hull's point count is done per row with prefix sums of ``active``: about 40 µs per cluster
     (2 × 10^4 clusters on the default 2000 × 2000 lattice in ≈ 1 s).
+
+    Args:
+        lattice: ``(ny, nx)`` int states σ of one snapshot (uint8 in a results file).
+        active: ``(ny, nx)`` bool, the GHZ annulus (docs/model.md §1). Only active cells can
+            belong to a cluster, and only active cells count in the filling factor's
+            denominator.
+        cell_kpc: cell side, kpc (``1 / R``).
+        r_inner_kpc: inner GHZ radius, kpc.
+        r_outer_kpc: outer GHZ radius, kpc; ``r_outer_kpc - r_inner_kpc`` is the width a
+            spanning cluster must cover.
+        state: the state whose clusters are analysed (default σ = 3, technological
+            civilizations).
+        connectivity: 8 (default) or 4; see :func:`~ghz_jax.analysis.label_clusters`.
+        min_mass: clusters with fewer cells are skipped (their polygons are not built).
+        span_tol_kpc: slack of the spanning test
+            ``radial_span >= (r_outer - r_inner) - span_tol_kpc``, kpc **[assumed]**. The
+            centres of active cells lie in ``[r_inner, r_outer)`` and never on both edges, so
+            with no slack no cluster could ever span: a digital radial bar through the whole
+            default GHZ falls 0.1-1.8 cells short of the width. ``None`` (default) means
+            ``2 * cell_kpc``: one cell at each edge, so a cluster reaching the innermost and
+            the outermost layer of active cells spans. Pass ``1e-9`` for the literal
+            docs/model.md §6 rule.
+
+    Returns:
+        list of :class:`~ghz_jax.analysis.Cluster`, ordered by label (raster order of each
+        cluster's first cell).
+
+    Raises:
+        ValueError: ``lattice`` and ``active`` are not 2-D of one shape.
     """
     lattice = np.asarray(lattice)
     active = np.asarray(active, dtype=bool)
@@ -259,11 +247,10 @@ def analyse_clusters(
 def cluster_table(clusters: Sequence[Cluster]) -> dict[str, np.ndarray]:
     """Columns of a cluster list for writing or plotting (docs/model.md §6).
 
-    Returns
-    -------
-    dict of 1-D arrays, each of length ``len(clusters)``
-        ``mass`` (int64, cells), ``filling`` (float), ``lengthscale_kpc`` (float, kpc),
-        ``radial_span_kpc`` (float, kpc), ``spanning`` (bool).
+    Returns:
+        dict of 1-D arrays, each ``(len(clusters),)``: ``mass`` (int64, cells), ``filling``
+        (float64), ``lengthscale_kpc`` (float64, kpc), ``radial_span_kpc`` (float64, kpc),
+        ``spanning`` (bool).
     """
     return {
         "mass": np.array([c.mass for c in clusters], dtype=np.int64),
@@ -289,16 +276,14 @@ def mass_function(masses) -> tuple[np.ndarray, np.ndarray]:
     cumulative count ``N(≥S)``, so that ``N_ge[0]`` is the number of clusters; on a log-log
     plot the two differ by one step in ``S`` only.
 
-    Parameters
-    ----------
-    masses : array of positive int, shape (n_clusters,)
+    ``masses`` is ``(n_clusters,)`` positive integers (cells).
 
-    Returns
-    -------
-    S : int64 array, shape (m,)
-        The distinct masses, ascending.
-    N_ge : int64 array, shape (m,)
-        Number of clusters with mass ≥ ``S``; non-increasing.
+    Returns:
+        ``(S, N_ge)``: ``S`` ``(m,)`` int64 the distinct masses, ascending; ``N_ge`` ``(m,)``
+        int64 the number of clusters with mass ≥ ``S``, non-increasing.
+
+    Raises:
+        ValueError: a mass that is not a positive integer.
     """
     m = np.sort(_as_masses(masses))
     S = np.unique(m)
@@ -309,21 +294,16 @@ def mass_function(masses) -> tuple[np.ndarray, np.ndarray]:
 class PowerLawFit:
     """A fit of the mass exponent ``α`` of ``N(>S) ∝ S^-α`` (docs/model.md §6).
 
-    Attributes
-    ----------
-    alpha : float
-        The cumulative exponent ``α``.
-    alpha_err : float
-        Its standard error (regression error for ``"lsq"``, bootstrap for the MLE).
-    s_min : int
-        Lower end of the fit range (cells).
-    s_max : int
-        Upper end: the ``s_max`` asked for, else the largest mass in the sample.
-    n_used : int
-        ``"lsq"``: number of distinct masses (regression points); MLE: number of clusters.
-    method : str
-        ``"lsq"``, ``"mle"`` (untruncated discrete power law) or ``"mle_truncated"``
-        (normalised on ``[s_min, s_max]``).
+    Attributes:
+        alpha: the cumulative exponent ``α``.
+        alpha_err: its standard error (regression error for ``"lsq"``, bootstrap for the MLE).
+        s_min: lower end of the fit range (cells).
+        s_max: upper end (cells): the ``s_max`` asked for, else the largest mass in the sample
+            (``"lsq"``: in the range).
+        n_used: ``"lsq"``: number of distinct masses (regression points); MLE: number of
+            clusters.
+        method: ``"lsq"``, ``"mle"`` (untruncated discrete power law) or ``"mle_truncated"``
+            (normalised on ``[s_min, s_max]``).
     """
 
     alpha: float
@@ -342,16 +322,16 @@ def fit_alpha_lsq(masses, s_min: int = 1, s_max: int | None = None) -> PowerLawF
     standard error of the slope; the points of a cumulative are correlated, so it
     underestimates the true uncertainty.
 
-    Parameters
-    ----------
-    masses : array of positive int, shape (n_clusters,)
-    s_min, s_max : int
-        Fit range in cells (inclusive); ``s_max=None`` means no upper limit.
+    Args:
+        masses: ``(n_clusters,)`` positive integers (cells).
+        s_min: lower end of the fit range, cells (inclusive).
+        s_max: upper end, cells (inclusive); ``None`` means no upper limit.
 
-    Raises
-    ------
-    ValueError
-        If fewer than 2 distinct masses lie in the range.
+    Returns:
+        The :class:`~ghz_jax.analysis.PowerLawFit`, ``method = "lsq"``.
+
+    Raises:
+        ValueError: fewer than 2 distinct masses lie in the range.
     """
     S, N = mass_function(masses)
     sel = (S >= s_min) & (S <= (np.inf if s_max is None else s_max))
@@ -411,23 +391,20 @@ def fit_alpha_mle(
     the untruncated law at large S), so it is comparable with :func:`fit_alpha_lsq` and with the
     paper's ``α``.
 
-    Parameters
-    ----------
-    masses : array of positive int, shape (n_clusters,)
-    s_min : int
-        Smallest mass fitted (cells); see :func:`choose_s_min_ks`.
-    s_max : int or None
-        Largest mass fitted; ``None`` fits the untruncated law.
-    n_boot : int
-        Bootstrap resamples (with replacement, of the masses in range) for ``alpha_err``;
-        0 gives ``alpha_err = nan``.
-    seed : int
-        Seed of ``np.random.default_rng`` for the bootstrap.
+    Args:
+        masses: ``(n_clusters,)`` positive integers (cells).
+        s_min: smallest mass fitted, cells; see :func:`~ghz_jax.analysis.choose_s_min_ks`.
+        s_max: largest mass fitted, cells; ``None`` fits the untruncated law.
+        n_boot: bootstrap resamples (with replacement, of the masses in range) for
+            ``alpha_err``; fewer than 2 give ``alpha_err = nan``.
+        seed: seed of ``np.random.default_rng`` for the bootstrap.
 
-    Raises
-    ------
-    ValueError
-        If fewer than 2 masses lie in range.
+    Returns:
+        The :class:`~ghz_jax.analysis.PowerLawFit`, ``method`` ``"mle"`` or
+        ``"mle_truncated"`` (with ``s_max``).
+
+    Raises:
+        ValueError: fewer than 2 masses lie in range.
     """
     m = _tail(masses, s_min, s_max, "fit_alpha_mle")
     log_m = np.log(m)
@@ -450,22 +427,16 @@ def choose_s_min_ks(masses, candidates=None) -> int:
     For each candidate, fits the untruncated discrete law to the masses ≥ it and measures the
     exact supremum distance between the empirical and the model CDFs over the integers.
 
-    Parameters
-    ----------
-    masses : array of positive int, shape (n_clusters,)
-    candidates : iterable of int, optional
-        Candidate ``s_min`` values; default: every distinct mass but the largest. Candidates
-        leaving fewer than 2 masses are skipped.
+    Args:
+        masses: ``(n_clusters,)`` positive integers (cells).
+        candidates: candidate ``s_min`` values (cells); default: every distinct mass but the
+            largest. Candidates leaving fewer than 2 masses are skipped.
 
-    Returns
-    -------
-    int
-        The chosen ``s_min``.
+    Returns:
+        The chosen ``s_min`` (int, cells).
 
-    Raises
-    ------
-    ValueError
-        If no candidate leaves at least 2 masses.
+    Raises:
+        ValueError: no candidate leaves at least 2 masses.
     """
     m = np.sort(_as_masses(masses))
     if candidates is None:
@@ -507,35 +478,30 @@ def alpha_over_epochs(
     docs/model.md §6 asks for α every 100 Myr over the last Gyr. Only masses are needed, so the
     polygons are not built.
 
-    Parameters
-    ----------
-    snapshots : mapping epoch -> lattice, or sequence of (epoch, lattice)
-        Lattices are int arrays of shape (ny, nx); epochs are steps (Myr). A lattice may also be
-        a stack of shape (k, ny, nx), e.g. the runs of one epoch: the clusters of each of the k
-        lattices are labelled apart and their masses pooled (in stack order) into one fit.
-    active : bool array, shape (ny, nx)
-        The GHZ annulus.
-    state, connectivity :
-        As in :func:`analyse_clusters`.
-    method : {"mle", "lsq"}
-        :func:`fit_alpha_mle` or :func:`fit_alpha_lsq`.
-    s_min, s_max : int
-        Fit range (cells), the same at every epoch.
-    n_boot, seed :
-        Bootstrap of the MLE (ignored by ``"lsq"``).
-    on_error : {"raise", "none"}
-        What an epoch with too few clusters in range gives: a ``ValueError`` (default), or
-        ``None`` in place of its fit.
+    Args:
+        snapshots: a mapping epoch → lattice, or a sequence of ``(epoch, lattice)``. Lattices
+            are ``(ny, nx)`` int arrays; epochs are steps (Myr). A lattice may also be a stack
+            ``(k, ny, nx)``, e.g. the runs of one epoch: the clusters of each of the k
+            lattices are labelled apart and their masses pooled (in stack order) into one fit.
+        active: ``(ny, nx)`` bool, the GHZ annulus.
+        state: the state whose clusters are fitted (default σ = 3), as in
+            :func:`~ghz_jax.analysis.analyse_clusters`.
+        connectivity: 8 (default) or 4, as in :func:`~ghz_jax.analysis.analyse_clusters`.
+        method: ``"mle"`` (:func:`~ghz_jax.analysis.fit_alpha_mle`, default) or ``"lsq"``
+            (:func:`~ghz_jax.analysis.fit_alpha_lsq`).
+        s_min: lower end of the fit range (cells), the same at every epoch.
+        s_max: upper end (cells), or ``None``.
+        n_boot: bootstrap resamples of the MLE (ignored by ``"lsq"``).
+        seed: seed of the MLE's bootstrap (ignored by ``"lsq"``).
+        on_error: what an epoch with too few clusters in range gives: ``"raise"`` a
+            ``ValueError`` (default), or ``"none"`` ``None`` in place of its fit.
 
-    Returns
-    -------
-    list of (epoch, PowerLawFit or None), ascending in epoch.
+    Returns:
+        list of ``(epoch, PowerLawFit or None)``, ascending in epoch.
 
-    Raises
-    ------
-    ValueError
-        For an unknown ``method`` or ``on_error``, or (naming the epoch, with
-        ``on_error="raise"``) when a snapshot has too few clusters in range to fit.
+    Raises:
+        ValueError: an unknown ``method`` or ``on_error``, or (naming the epoch, with
+            ``on_error="raise"``) a snapshot with too few clusters in range to fit.
     """
     if method not in ("mle", "lsq"):
         raise ValueError(f"method must be 'mle' or 'lsq', got {method!r}")

@@ -102,7 +102,9 @@ def geometry_of(ens: Ensemble) -> Geometry:
 
 
 def disk_offset_gyr(ens: Ensemble) -> float:
-    """The thin-disk age (Gyr) at step 0: ``time.t_offset_gyr``, else :data:`~ghz_jax.model.T_OFFSET_GYR`."""
+    """The thin-disk age (Gyr) at step 0 of an ensemble (docs/model.md §1).
+
+    Its ``time.t_offset_gyr``, else :data:`~ghz_jax.model.T_OFFSET_GYR`."""
     return float(ens.config.get("time", {}).get("t_offset_gyr", T_OFFSET_GYR))
 
 
@@ -159,6 +161,8 @@ def fiducial_tau_myr(main: Ensemble, sweep: Ensemble) -> float | None:
 
 def default_pairing(sens: Ensemble, sweep: Ensemble | None) -> tuple[Ensemble, int, int] | None:
     """``(baseline ensemble, baseline point, sensitivity point)`` of a sensitivity file.
+
+    The P_230 sensitivity run of docs/model.md §8.7 against its fiducial baseline.
 
     A 2-point file (a sweep of P_230) pairs its own points 0 (fiducial) and 1; a 1-point file
     pairs with the sweep's point at the fiducial colonization timescale (same settings). None
@@ -219,14 +223,29 @@ def merge_sweeps(sweeps: Sequence[Ensemble]) -> Ensemble:
 class Analysis:
     """The cluster analysis of one tensor point of an ensemble (docs/model.md §6).
 
-    ``epoch``: the analysis epoch (the stored snapshot nearest the one asked for; None without
-    snapshots). ``clusters``: per run, the :class:`~ghz_jax.analysis.Cluster` list at ``epoch``.
-    ``s_min``: the KS-chosen lower end of the MLE fit (cells), pooled over runs (None: too few
-    clusters). ``fits``: pooled fits at ``epoch`` (``"lsq"`` from S = 1, ``"lsq_smin"`` and
-    ``"mle"`` from ``s_min``, ``"mle_s1"`` from S = 1); ``run_fits``: the same per run.
-    ``alpha_epochs``: every snapshot epoch (steps); ``alpha_t[method]`` ``(runs, epochs)`` and
-    ``alpha_t_err``; ``alpha_t_pooled[method]`` and ``[method + "_err"]`` ``(epochs,)`` (nan
-    where a fit fails); methods ``"mle"`` (from ``s_min``) and ``"lsq"`` (from S = 1)."""
+    Built by :func:`~ghz_jax.analysis.analyse`.
+
+    Attributes:
+        point: the tensor point analysed.
+        geometry: the ensemble's lattice geometry.
+        runs: the number of runs.
+        epoch: the analysis epoch (step, Myr): the stored snapshot nearest the one asked for;
+            None without snapshots.
+        connectivity: 8 (Moore) or 4 (von Neumann) clusters.
+        large_mass: the mass (cells) from which a cluster counts as large.
+        clusters: per run, the :class:`~ghz_jax.analysis.Cluster` list at ``epoch``.
+        s_min: the KS-chosen lower end of the MLE fit (cells), pooled over runs (None: too few
+            clusters).
+        fits: pooled fits at ``epoch``: ``"lsq"`` from S = 1, ``"lsq_smin"`` and ``"mle"``
+            from ``s_min``, ``"mle_s1"`` from S = 1 (None where a fit fails).
+        run_fits: the same, a list over runs for each kind.
+        alpha_epochs: every snapshot epoch (steps).
+        alpha_t: ``{method: (runs, epochs) float64 α}``, methods ``"mle"`` (from ``s_min``)
+            and ``"lsq"`` (from S = 1); nan where a fit fails.
+        alpha_t_err: the errors of ``alpha_t``, of the same shapes.
+        alpha_t_pooled: ``{method: (epochs,) α}`` and ``{method + "_err": (epochs,) error}``
+            of the runs pooled.
+    """
 
     point: int
     geometry: Geometry
@@ -244,8 +263,10 @@ class Analysis:
     alpha_t_pooled: dict[str, np.ndarray] = field(default_factory=dict)
 
     def column(self, name: str, run: int | None = None) -> np.ndarray:
-        """A cluster attribute (``mass``, ``filling``, ``lengthscale_kpc``, ``radial_span_kpc``,
-        ``spanning``) at ``epoch``, pooled over runs or of one run."""
+        """A cluster attribute at ``epoch``, pooled over runs or of one run.
+
+        ``name`` is ``mass`` (int64), ``filling``, ``lengthscale_kpc``, ``radial_span_kpc``
+        (float64) or ``spanning`` (bool)."""
         runs = self.clusters if run is None else [self.clusters[run]]
         vals = [getattr(c, name) for cl in runs for c in cl]
         dtype = bool if name == "spanning" else (np.int64 if name == "mass" else float)
@@ -512,8 +533,9 @@ def lengthscale_edges_kpc(geo: Geometry) -> np.ndarray:
 
 
 def lengthscale_mode_kpc(lengths: np.ndarray, geo: Geometry) -> float:
-    """The mode (kpc) of lengthscales ``(n,)`` (kpc): the geometric centre of the fullest bin of
-    :func:`lengthscale_edges_kpc`."""
+    """The mode (kpc) of lengthscales ``(n,)`` (kpc) on the grid of ``geo``.
+
+    The geometric centre of the fullest bin of :func:`~ghz_jax.analysis.lengthscale_edges_kpc`."""
     edges = lengthscale_edges_kpc(geo)
     counts, _ = np.histogram(lengths, edges)
     k = int(np.argmax(counts))

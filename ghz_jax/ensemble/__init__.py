@@ -1,7 +1,9 @@
-"""Ensembles of histories (docs/model.md §6, §11, §12): the run specification, the ``lax.scan`` /
-``vmap`` / ``shard_map`` driver over runs and tensor points, the memory estimate and
-checkpoints."""
+"""Ensembles of histories (docs/model.md §6, §11, §12).
 
+The run specification, the ``lax.scan`` / ``vmap`` / ``shard_map`` driver over runs and
+tensor points, the memory estimate and checkpoints."""
+
+from ._compile_cache import CACHE_ENV, default_cache_dir, use_compilation_cache
 from ._devices import resolve_batching, run_mesh
 from ._driver import chunk_bounds, make_ensemble_fns, simulate
 from ._ensemble import Ensemble, versions

@@ -1,5 +1,6 @@
-"""Checkpoints of a running ensemble: the state after a chunk, written atomically and matched
-against the configuration on resume."""
+"""Checkpoints of a running ensemble (docs/model.md §12.1).
+
+The state after a chunk, written atomically and matched against the configuration on resume."""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
-"""Where the runs of an ensemble are advanced: the device mesh over the run axis and the
-batching of the members on one device."""
+"""Where the runs of an ensemble are advanced (docs/model.md §12.1).
+
+The device mesh over the run axis and the batching of the members on one device."""
 
 from __future__ import annotations
 

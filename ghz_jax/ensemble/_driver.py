@@ -29,20 +29,43 @@ from ._spec import RunSpec, as_batch, n_points, run_keys
 
 
 def chunk_bounds(t_now: int, chunk: int, epochs) -> list[tuple[int, int]]:
-    """Chunk ``[a, b)`` boundaries: every ``chunk`` steps and at every snapshot epoch."""
+    """Chunk ``[a, b)`` boundaries: every ``chunk`` steps and at every snapshot epoch.
+
+    Progress, checkpoints and snapshots happen between chunks (docs/model.md §12.1); the result
+    does not depend on where the cuts fall.
+
+    Args:
+        t_now: the last step (steps of 1 Myr).
+        chunk: steps per chunk (``run.chunk_steps``).
+        epochs: the snapshot epochs (steps); those inside ``(0, t_now)`` are cuts too.
+
+    Returns:
+        The ``(a, b)`` pairs, ascending, covering ``[0, t_now)`` without gaps.
+    """
     cuts = sorted(set(range(0, t_now, chunk)) | {e for e in epochs if 0 < e < t_now} | {t_now})
     return list(zip(cuts[:-1], cuts[1:]))
+
+
+def _steps(step, counts, state, t0, n, length: int):
+    """``n`` steps (traced, ``n ≤ length``) from step ``t0``: ``(state, census (length, …, 4))``
+    with rows ``n …`` left zero. A loop with a traced trip count rather than a scan of static
+    length, so that every chunk length runs the same compiled program."""
+
+    def body(i, carry):
+        s, cen = carry
+        s = step(s, t0 + i)
+        return s, cen.at[i].set(counts(s))
+
+    cen = jnp.zeros((length,) + jax.eval_shape(counts, state).shape, jnp.int32)
+    return jax.lax.fori_loop(0, n, body, (state, cen))
 
 
 def _vectorised(model: Model):
     """The members of a batch advanced as one vectorised program."""
 
-    def advance(flat, keys, tensors, ts):
-        def body(s, t):
-            s = model.batch_step_fn(s, t, keys, tensors)
-            return s, jax.vmap(model.counts_fn)(s)
-
-        flat, cen = jax.lax.scan(body, flat, ts)
+    def advance(flat, keys, tensors, t0, n, length):
+        flat, cen = _steps(lambda s, t: model.batch_step_fn(s, t, keys, tensors),
+                           jax.vmap(model.counts_fn), flat, t0, n, length)
         return flat, jnp.moveaxis(cen, 0, 1)
 
     return advance
@@ -52,21 +75,17 @@ def _one_by_one(model: Model):
     """The members of a batch advanced one after another, updating the stacked state in place
     (``lax.map`` would keep a second copy of every member's state)."""
 
-    def advance(flat, keys, tensors, ts):
+    def advance(flat, keys, tensors, t0, n, length):
         def member(m, carry):
             flat, cen = carry
             pick = lambda x: jax.lax.dynamic_index_in_dim(x, m, keepdims=False)  # noqa: E731
             key, tens = pick(keys), jax.tree.map(pick, tensors)
-
-            def body(s, t):
-                s = model.step_fn(s, t, key, tens)
-                return s, model.counts_fn(s)
-
-            s, c = jax.lax.scan(body, jax.tree.map(pick, flat), ts)
+            s, c = _steps(lambda s, t: model.step_fn(s, t, key, tens), model.counts_fn,
+                          jax.tree.map(pick, flat), t0, n, length)
             put = lambda x, y: jax.lax.dynamic_update_index_in_dim(x, y, m, 0)  # noqa: E731
             return jax.tree.map(put, flat, s), put(cen, c)
 
-        cen = jnp.zeros((keys.shape[0], ts.shape[0], 4), jnp.int32)
+        cen = jnp.zeros((keys.shape[0], length, 4), jnp.int32)
         return jax.lax.fori_loop(0, keys.shape[0], member, (flat, cen))
 
     return advance
@@ -81,10 +100,10 @@ def _sharded(init_all, advance_all, mesh: jax.sharding.Mesh):
     # (which the kernels' fresh loop carries would otherwise have to declare).
     smap = functools.partial(jax.shard_map, mesh=mesh, check_vma=False)
 
-    def advance(states_, keys, tensors, t0, length):
-        return smap(functools.partial(advance_all, length=length),
-                    in_specs=(states, runs, whole, whole), out_specs=(states, states),
-                    )(states_, keys, tensors, t0)
+    def advance(states_, keys, tensors, t0, length, n):
+        local = lambda s, k, te, t, n_: advance_all(s, k, te, t, length, n_)  # noqa: E731
+        return smap(local, in_specs=(states, runs, whole, whole, whole),
+                    out_specs=(states, states))(states_, keys, tensors, t0, n)
 
     return smap(init_all, in_specs=(runs, whole), out_specs=states), advance
 
@@ -94,24 +113,43 @@ def make_ensemble_fns(galaxy: Galaxy, resets: Resets, structure: TensorStructure
                       mesh: jax.sharding.Mesh | None = None):
     """``(init, advance)``: the jitted programs of an ensemble over (points, runs).
 
-    ``init(keys, tensors) → states``; ``advance(states, keys, tensors, t0, length) →
-    (states, census (P, R, length, 4) int32)``; ``length`` is static. ``structure``: a tensor
-    or its :class:`~ghz_jax.model.TensorStructure`. ``batching``: see :class:`RunSpec`.
-    ``mesh`` (:func:`run_mesh`): the run axis of keys and states is split over its devices
-    with ``shard_map``, each device advancing its own runs (a per-device loop over members
-    cannot be expressed by sharding annotations alone). Each call builds new programs; a
-    :class:`ProgramCache` keeps them for reuse."""
+    Every point of a batch reuses the run keys (common random numbers, docs/model.md §11).
+    Each call builds new programs; a :class:`~ghz_jax.ensemble.ProgramCache` keeps them for
+    reuse.
+
+    Args:
+        galaxy: the lattice, time axis and habitability onsets (docs/model.md §1, §4).
+        resets: the reset events (docs/model.md §5).
+        structure: a tensor or its :class:`~ghz_jax.model.TensorStructure` (element set,
+            spread, conversion); the programs take the tensor values as an argument.
+        kernel: the sampler (:class:`~ghz_jax.kernels.Kernel`, default
+            :class:`~ghz_jax.kernels.ClockKernel`).
+        batching: ``"auto"``, ``"map"`` or ``"vmap"``; see :class:`~ghz_jax.ensemble.RunSpec`.
+        mesh: from :func:`~ghz_jax.ensemble.run_mesh`, or ``None`` for one device. The run
+            axis of keys and states is split over its devices with ``shard_map``, each device
+            advancing its own runs (a per-device loop over members cannot be expressed by
+            sharding annotations alone).
+
+    Returns:
+        ``(init, advance)``: ``init(keys, tensors) → states``, with ``keys`` ``(R, 2)`` run
+        keys and ``tensors`` a batch of ``P`` points, every state leaf ``(P, R, ...)``;
+        ``advance(states, keys, tensors, t0, length, n=length) → (states, census)``: ``n``
+        steps from ``t0``, census ``(P, R, length, 4)`` int32 after steps ``t0 … t0 + n − 1``
+        (rows from ``n`` on are zero). ``length`` is static (the buffer), ``t0`` and ``n``
+        are not, so every chunk of at most ``length`` steps runs one compiled program;
+        ``states`` is donated.
+    """
     model = kernel.model(galaxy, resets, structure)
     advance_members = (_vectorised if resolve_batching(batching) == "vmap" else _one_by_one)(model)
 
-    def advance_all(states, keys, tensors, t0, length):
+    def advance_all(states, keys, tensors, t0, length, n):
         # (points, runs) flattened into one batch: every point reuses the run keys (common
         # random numbers) and each member carries its point's tensor.
         P, R = tensors.tau_myr.shape[0], keys.shape[0]
         flat = jax.tree.map(lambda x: x.reshape((P * R,) + x.shape[2:]), states)
         member_keys = jnp.tile(keys, (P, 1))
         member_tensors = jax.tree.map(lambda x: jnp.repeat(x, R, axis=0), tensors)
-        flat, cen = advance_members(flat, member_keys, member_tensors, t0 + jnp.arange(length))
+        flat, cen = advance_members(flat, member_keys, member_tensors, t0, n, length)
         unflat = jax.tree.map(lambda x: x.reshape((P, R) + x.shape[1:]), flat)
         return unflat, cen.reshape(P, R, length, 4)
 
@@ -121,7 +159,14 @@ def make_ensemble_fns(galaxy: Galaxy, resets: Resets, structure: TensorStructure
 
     if mesh is not None:
         init_all, advance_all = _sharded(init_all, advance_all, mesh)
-    return jax.jit(init_all), jax.jit(advance_all, static_argnums=4, donate_argnums=0)
+    compiled = jax.jit(advance_all, static_argnums=4, donate_argnums=0)
+
+    def advance(states, keys, tensors, t0, length, n=None):
+        return compiled(states, keys, tensors, jnp.int32(t0), length,
+                        jnp.int32(length if n is None else n))
+
+    advance.compiled = compiled  # the one jitted program behind every call (inspectable)
+    return jax.jit(init_all), advance
 
 
 def _snapshot(model: Model, states, t: int, age_dtype) -> dict[str, np.ndarray]:
@@ -160,6 +205,14 @@ def _start(progs: Programs, keys, batch, spec: RunSpec, T: int, mesh, checkpoint
     return states, t_done, cen, snaps
 
 
+def _restart_rate(bar, desc: str) -> None:
+    """Start a progress bar's rate and ETA afresh from its current count."""
+    n = bar.n
+    bar.reset(total=bar.total)
+    bar.initial = bar.n = bar.last_print_n = n
+    bar.set_description(desc)
+
+
 def _age_dtype(t_now: int):
     return np.int16 if t_now < 2**15 else np.int32
 
@@ -179,7 +232,8 @@ def simulate(
     """Run an ensemble of histories (docs/model.md §1–6, §11–12).
 
     Args:
-        galaxy, resets: the astrophysical setting.
+        galaxy: the lattice, time axis and habitability onsets (docs/model.md §1, §4).
+        resets: the reset events (docs/model.md §5).
         tensor: one :class:`~ghz_jax.model.TransitionTensor` or a batch from
             :func:`~ghz_jax.model.stack` (leading "points" axis); every point uses the same
             run keys (common random numbers across points).
@@ -193,7 +247,13 @@ def simulate(
         programs: the cache of compiled programs (default :data:`DEFAULT_PROGRAMS`).
 
     Returns:
-        :class:`Ensemble` with census ``(points, runs, t_now + 1, 4)``.
+        :class:`~ghz_jax.ensemble.Ensemble` with census ``(points, runs, t_now + 1, 4)``
+        int32 (``points`` is 1 for a single tensor) and snapshots at ``spec.snapshot_epochs``.
+
+    Raises:
+        ParameterError: a snapshot epoch outside ``[0, t_now]``, or a checkpoint written by
+            another configuration.
+        MemoryError: the run is estimated to need more than ``memory_limit_bytes``.
     """
     spec.validate_for(galaxy)
     batch = as_batch(tensor)
@@ -209,20 +269,27 @@ def simulate(
     T = galaxy.t_now
     t_start = time.perf_counter()
     states, t_done, cen, snaps = _start(progs, keys, batch, spec, T, mesh, checkpoint, fingerprint)
-    bar = tqdm(total=T, initial=t_done, unit="step", disable=not progress, desc="ghz-jax", smoothing=0.3)
+    # The first chunk includes compiling (or loading from JAX's compilation cache): say so, and
+    # start the rate afterwards, so that the ETA is that of the steps alone.
+    bar = tqdm(total=T, initial=t_done, unit="step", disable=not progress,
+               desc="ghz-jax (compiling)", smoothing=0.3)
+    compiling = True
     try:
         for a, b in chunk_bounds(T, spec.chunk_steps, spec.snapshot_epochs):
             if b <= t_done:
                 continue
             a = max(a, t_done)  # a checkpoint may sit inside a chunk of another size
-            states, c = progs.advance(states, keys, batch, a, b - a)
-            cen[:, :, a + 1:b + 1] = np.asarray(c)
+            states, c = progs.advance(states, keys, batch, a, min(spec.chunk_steps, T), b - a)
+            cen[:, :, a + 1:b + 1] = np.asarray(c)[:, :, : b - a]
             if b in spec.snapshot_epochs:
                 snaps[b] = _snapshot(progs.model, states, b, _age_dtype(T))
             t_done = b
             if checkpoint is not None and b < T:
                 _save_checkpoint(checkpoint, fingerprint, states, t_done, cen, snaps)
             bar.update(b - a)
+            if compiling:
+                _restart_rate(bar, "ghz-jax")
+                compiling = False
     finally:
         bar.close()
     if checkpoint is not None:

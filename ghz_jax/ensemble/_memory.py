@@ -1,4 +1,4 @@
-"""The memory a run needs, estimated before any work starts."""
+"""The memory a run needs, estimated before any work starts (docs/model.md §12.1)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,17 @@ from ._spec import RunSpec, n_points
 
 
 def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec) -> dict[str, int]:
-    """Bytes a run needs, by part (checked before any work starts)."""
+    """Bytes a run needs, by part (checked before any work starts, docs/model.md §12.1).
+
+    Args:
+        galaxy: the setting; its lattice side ``n`` and ``t_now`` set the sizes.
+        tensor: one tensor or a batch of points (its slot count and spread enter).
+        spec: runs, batching, kernel and snapshot epochs.
+
+    Returns:
+        Bytes (int) by part: ``"state"``, ``"step_temporaries"``, ``"initialisation"``,
+        ``"compiler"``, ``"census"``, ``"snapshots"``, and their sum ``"total"``.
+    """
 
     box = galaxy.geometry.n ** 2
     S = layout(tensor).n_slots

@@ -9,8 +9,10 @@ from ..kernels import Model
 
 
 class Programs(NamedTuple):
-    """The compiled programs of one ensemble setting: ``init`` and ``advance`` (see
-    :func:`~ghz_jax.ensemble.make_ensemble_fns`) and the kernel's run functions ``model``."""
+    """The compiled programs of one ensemble setting.
+
+    ``init`` and ``advance`` (see :func:`~ghz_jax.ensemble.make_ensemble_fns`) and the
+    kernel's run functions ``model``."""
 
     init: Callable
     advance: Callable
@@ -18,12 +20,14 @@ class Programs(NamedTuple):
 
 
 class ProgramCache:
-    """Compiled ensemble programs keyed by everything they depend on (the setting, the
-    tensor's structure, the kernel, the batching and the device mesh), so that repeated
-    ensembles reuse their compiled code. Holds at most ``maxsize`` entries (each keeps its
+    """Compiled ensemble programs, kept for reuse by repeated ensembles.
+
+    Entries are keyed by everything they depend on: the setting, the tensor's structure, the
+    kernel, the batching and the device mesh. Holds at most ``maxsize`` entries (each keeps its
     XLA executables alive), dropping the least recently used; :meth:`clear` empties it.
 
-    :func:`~ghz_jax.simulate` uses :data:`DEFAULT_PROGRAMS` unless given another cache."""
+    :func:`~ghz_jax.ensemble.simulate` uses :data:`~ghz_jax.ensemble.DEFAULT_PROGRAMS` unless
+    given another cache."""
 
     def __init__(self, maxsize: int = 8):
         if not (isinstance(maxsize, int) and maxsize >= 0):
@@ -51,5 +55,5 @@ class ProgramCache:
         return len(self._entries)
 
 
-#: The cache :func:`~ghz_jax.simulate` uses by default: 8 settings.
+#: The cache :func:`~ghz_jax.ensemble.simulate` uses by default: 8 settings.
 DEFAULT_PROGRAMS = ProgramCache(maxsize=8)

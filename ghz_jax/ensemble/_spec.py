@@ -1,5 +1,7 @@
-"""How to run an ensemble (not the physics): runs, seeds, chunks, snapshot epochs, batching;
-the per-run keys; the block of runs of one process (docs/model.md §11, §12.1)."""
+"""How to run an ensemble, not the physics (docs/model.md §11, §12.1).
+
+Runs, seeds, chunks, snapshot epochs, batching; the per-run keys; the block of runs of one
+process."""
 
 from __future__ import annotations
 
@@ -22,22 +24,31 @@ BATCHING = ("auto", "map", "vmap")
 
 @dataclass(frozen=True)
 class RunSpec:
-    """How to run an ensemble (not the physics).
+    """How to run an ensemble (not the physics): the ``[run]`` keys of the configuration.
 
-    ``runs``: Monte Carlo runs per tensor point (1–100 000). ``seed``: base seed; run ``r``
-    uses ``fold_in(PRNGKey(seed), first_run + r)``. ``first_run``: id of the first run (to
-    split one ensemble over hosts). ``chunk_steps``: steps per compiled ``scan`` chunk (progress,
-    checkpoints and snapshots happen between chunks; the result does not depend on it).
-    ``snapshot_epochs``: steps at which the full lattice and TC ages are kept.
-    ``kernel``: the sampler, a :class:`~ghz_jax.kernels.Kernel` object (default
-    :class:`~ghz_jax.kernels.ClockKernel`, the fast hazard-clock kernel; also
-    :class:`~ghz_jax.kernels.ExactKernel`, the reference step, and
-    :class:`~ghz_jax.kernels.RelaxedKernel`) or its name, turned into the object here; all
-    are exact in distribution but draw different random numbers.
-    ``batching``: how the members (points × runs) on one device are advanced: ``"map"``
-    one after another, ``"vmap"`` as one vectorised program, ``"auto"`` (default) ``"map"`` on
-    CPU and ``"vmap"`` on accelerators. The result is bitwise the same either way; see
-    :func:`resolve_batching` for why it matters for speed.
+    Every problem found is raised at once as a :class:`~ghz_jax.model.ParameterError` (kind
+    ``"RunSpec"``, names led by ``run.``); epochs are checked against ``t_now`` by
+    :meth:`validate_for`.
+
+    Attributes:
+        runs: Monte Carlo runs per tensor point (1–100 000).
+        seed: base seed; run ``r`` uses ``fold_in(PRNGKey(seed), first_run + r)``
+            (docs/model.md §11).
+        first_run: id of the first run (to split one ensemble over hosts, docs/model.md §12.1).
+        chunk_steps: steps (Myr) per compiled ``scan`` chunk; progress, checkpoints and
+            snapshots happen between chunks, and the result does not depend on it.
+        snapshot_epochs: steps at which the full lattice and TC ages are kept; stored sorted
+            and without repeats.
+        kernel: the sampler, a :class:`~ghz_jax.kernels.Kernel` object or its name, turned
+            into the object here: :class:`~ghz_jax.kernels.ClockKernel` (default, the fast
+            hazard-clock kernel), :class:`~ghz_jax.kernels.ExactKernel` (the reference step)
+            or :class:`~ghz_jax.kernels.RelaxedKernel`. The clock and reference kernels are
+            exact in distribution but draw different random numbers; the relaxed kernel's
+            ``"st"`` lattice is the reference step's bit for bit (docs/model.md §10).
+        batching: how the members (points × runs) on one device are advanced: ``"map"`` one
+            after another, ``"vmap"`` as one vectorised program, ``"auto"`` (default) ``"map"``
+            on CPU and ``"vmap"`` on accelerators. The result is bitwise the same either way;
+            see :func:`~ghz_jax.ensemble.resolve_batching` for why it matters for speed.
     """
 
     runs: int = 10
@@ -84,7 +95,7 @@ class RunSpec:
         object.__setattr__(self, "snapshot_epochs", tuple(sorted(set(int(e) for e in epochs))))
 
     def validate_for(self, galaxy: Galaxy):
-        """Check the spec against a Galaxy: every snapshot epoch in ``[0, t_now]`` (steps).
+        """Check that every snapshot epoch lies in ``[0, t_now]`` (steps) of a galaxy.
 
         Raises :class:`~ghz_jax.model.ParameterError` (kind ``"RunSpec"``, param
         ``"snapshot_epochs"``) naming the epochs outside."""
@@ -101,14 +112,28 @@ def n_points(tensor: TransitionTensor) -> int | None:
 
 
 def as_batch(tensor: TransitionTensor) -> TransitionTensor:
+    """The tensor as a batch of points: a single tensor becomes a batch of one (leading axis)."""
     return stack([tensor]) if n_points(tensor) is None else tensor
 
 
 def process_share(spec: RunSpec, process_index: int, process_count: int) -> RunSpec:
-    """The block of runs of one process of a multi-host ensemble (``jax.distributed``):
-    ``runs / process_count`` consecutive runs starting at ``first_run + index · share``.
-    Runs never interact, so hosts need no collectives; :func:`ghz_jax.io.merge_results` joins
-    their results files."""
+    """The block of runs of one process of a multi-host ensemble (``jax.distributed``).
+
+    Runs never interact, so hosts need no collectives; :func:`~ghz_jax.io.merge_results` joins
+    their results files (docs/model.md §12.1).
+
+    Args:
+        spec: the whole ensemble's specification.
+        process_index: this process, ``0 … process_count − 1``.
+        process_count: the number of processes; must divide ``spec.runs``.
+
+    Returns:
+        ``spec`` with ``runs = spec.runs / process_count`` consecutive runs starting at
+        ``first_run + process_index · runs``.
+
+    Raises:
+        ValueError: ``spec.runs`` is not a multiple of ``process_count``.
+    """
     if spec.runs % process_count:
         raise ValueError(
             f"run.runs = {spec.runs}: must be a multiple of the {process_count} processes"
@@ -118,5 +143,7 @@ def process_share(spec: RunSpec, process_index: int, process_count: int) -> RunS
 
 
 def run_keys(spec: RunSpec) -> jax.Array:
-    """``(runs, 2)`` per-run keys ``fold_in(PRNGKey(seed), first_run + r)`` (docs/model.md §11)."""
+    """``(runs, 2)`` uint32 per-run keys of a spec (docs/model.md §11).
+
+    Run ``r`` gets ``fold_in(PRNGKey(seed), first_run + r)``."""
     return keys_for_runs(spec.seed, spec.first_run, spec.runs)

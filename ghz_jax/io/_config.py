@@ -295,9 +295,10 @@ def toml_key(kind: str, param: str) -> str | None:
 
 
 def point_labels(cfg: Mapping, points: int) -> list[str]:
-    """One label per tensor point of a configuration, naming what differs from the paper's
-    Table 2 (:func:`ghz_jax.model.point_labels`; docs/model.md §2); ``point p`` for a
-    configuration that does not describe ``points`` points."""
+    """One label per tensor point of a configuration, naming what differs from Table 2.
+
+    The labels of :func:`~ghz_jax.model.point_labels` (the paper's Table 2, docs/model.md §2);
+    ``point p`` for a configuration that does not describe ``points`` points."""
     try:
         full = _fill(cfg)
         labels = tensor_point_labels(_build_tensor(full["tensor"], full["sweep"]))
@@ -535,8 +536,9 @@ class Resolved:
 
     @property
     def result_config(self) -> dict:
-        """The configuration less what cannot change a result (where it is written, progress,
-        the memory limit): what a checkpoint is matched against, so a resumed run may change
+        """The configuration less what cannot change a result; a checkpoint is matched against it.
+
+        Left out: where it is written, progress, the memory limit, so a resumed run may change
         those."""
         cfg = copy.deepcopy(self.config)
         del cfg["output"]
@@ -545,8 +547,10 @@ class Resolved:
 
 
 def resolve(cfg: Mapping) -> Resolved:
-    """Validate a (possibly partial) configuration and build the model objects (all sections,
-    docs/model.md §1–§6, §12.3). Raises :class:`ConfigError`, one line naming the TOML key."""
+    """Validate a (possibly partial) configuration and build the model objects.
+
+    All sections (docs/model.md §1–§6, §12.3). Raises :class:`ConfigError`, one line naming
+    the TOML key."""
     cfg = _fill(cfg)
     g, tm, hb = cfg["grid"], cfg["time"], cfg["habitability"]
 
@@ -637,8 +641,10 @@ def _check_target(key: str, path: str) -> None:
 
 # ----------------------------------------------------------------------------- TOML output
 def to_toml(cfg: Mapping, header: str = "") -> str:
-    """The complete configuration as TOML, a comment above every key (meaning, unit, allowed
-    values, docs/model.md section), loadable with :func:`load_toml`."""
+    """The complete configuration as TOML, loadable with :func:`load_toml`.
+
+    A comment above every key gives its meaning, unit, allowed values and docs/model.md
+    section; ``header`` lines come first, as comments."""
     cfg = _fill(cfg)
     lines = [f"# {ln}" if ln else "#" for ln in header.splitlines()]
     lines += [

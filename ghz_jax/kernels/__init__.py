@@ -1,8 +1,9 @@
-"""Samplers of the one rule of :mod:`ghz_jax.model` (docs/model.md §3, §10), as kernel
-objects with one interface (:class:`Kernel`): the reference step (:class:`ExactKernel`), the
-fast hazard-clock kernel (:class:`ClockKernel`, the default) and the differentiable relaxed
-kernel (:class:`RelaxedKernel`). :func:`as_kernel` maps a configuration's name to an object;
-nothing inside the package dispatches on a kernel's name."""
+"""Samplers of the one rule of :mod:`ghz_jax.model` (docs/model.md §3, §10).
+
+They are kernel objects with one interface (:class:`Kernel`): the reference step
+(:class:`ExactKernel`), the fast hazard-clock kernel (:class:`ClockKernel`, the default) and
+the differentiable relaxed kernel (:class:`RelaxedKernel`). :func:`as_kernel` maps a
+configuration's name to an object; nothing inside the package dispatches on a kernel's name."""
 
 from ._base import Kernel, Model
 from ._clock import ClockKernel, ClockState, ClockTables, clock_tables, event_capacity, make_clock_model
@@ -25,8 +26,10 @@ KERNELS: dict[str, type[Kernel]] = {k.name: k for k in (ClockKernel, ExactKernel
 
 
 def as_kernel(kernel: Kernel | str) -> Kernel:
-    """A kernel object from an object or a name (``"clock"``, ``"exact"``, ``"relaxed"``,
-    default options): the one place where a name becomes a kernel."""
+    """A kernel object from an object or a name: the one place where a name becomes a kernel.
+
+    A name (``"clock"``, ``"exact"``, ``"relaxed"``) gives the kernel with default options;
+    an unknown name raises ``ValueError``."""
     if isinstance(kernel, Kernel):
         return kernel
     if kernel not in KERNELS:

@@ -1,13 +1,13 @@
 """The interface every sampler of the rule implements (docs/model.md §10).
 
 A kernel is a small immutable options object (an ``equinox.Module``), passed to
-:func:`ghz_jax.simulate` and to the inference drivers the way optimistix passes a solver to
-``root_find``. For one setting (Galaxy, resets and the tensor's static structure) its
+:func:`~ghz_jax.ensemble.simulate` and to the inference drivers the way optimistix passes a
+solver to ``root_find``. For one setting (Galaxy, resets and the tensor's static structure) its
 :meth:`Kernel.model` builds a :class:`Model`: the pure functions of one run (jax-md's
 ``init_fn``/``step_fn`` style), which the ensemble driver scans, maps, vmaps and shards.
 The tensor itself is an argument of those functions, so it can be traced, batched and
 differentiated. Strings name kernels only at the edges (configuration, CLI): see
-:func:`as_kernel`."""
+:func:`~ghz_jax.kernels.as_kernel`."""
 
 from __future__ import annotations
 
@@ -53,15 +53,27 @@ class Kernel(eqx.Module):
 
     @abc.abstractmethod
     def model(self, galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
-        """The run functions for a setting; ``structure``: a tensor or its
-        :class:`~ghz_jax.model.TensorStructure` (elements, spread, conversion)."""
+        """The run functions for a setting.
+
+        Args:
+            galaxy: the lattice, time axis and onsets (docs/model.md §1, §4).
+            resets: the reset events (docs/model.md §5).
+            structure: a tensor or its :class:`~ghz_jax.model.TensorStructure` (elements,
+                spread, conversion): all the programs depend on statically.
+
+        Returns:
+            The :class:`~ghz_jax.kernels.Model` of one run.
+        """
 
     def result_key(self) -> str:
-        """What of this kernel determines a run's result (options such as buffer sizes do
-        not): checkpoints are matched against it."""
+        """What of this kernel determines a run's result; checkpoints are matched against it.
+
+        Options such as buffer sizes do not enter."""
         return self.name
 
     @abc.abstractmethod
     def bytes_per_cell(self, n_slots: int, spread: str) -> tuple[int, int]:
-        """``(state, step temporaries)``: bytes per lattice cell of one run's carried state
-        and of one step's temporaries, for the memory estimate."""
+        """``(state, step temporaries)``: bytes per lattice cell, for the memory estimate.
+
+        Those of one run's carried state and of one step's temporaries, given the slot count
+        ``n_slots`` and the tensor's ``spread``."""

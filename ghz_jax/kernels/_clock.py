@@ -1,8 +1,8 @@
 """The fast exact kernel: per-cell hazard clocks with random numbers drawn only at events.
 
-Same distribution as the reference step of :class:`~ghz_jax.kernels.ExactKernel` (docs/model.md §3), by the
-standard construction of competing hazards in continuous time with hazards constant within
-each 1-Myr step:
+Same distribution as the reference step of :class:`~ghz_jax.kernels.ExactKernel`
+(docs/model.md §3; this construction is §10.2), by the standard construction of competing
+hazards in continuous time with hazards constant within each 1-Myr step:
 
 * **Intrinsic clock.** During a sojourn in state ``i`` the intrinsic hazard ``H_i`` of a cell is
   constant (its timescales are drawn on entry, §2). On entry at time ``t₀`` the kernel draws
@@ -75,13 +75,21 @@ HIT_BIT, COUNT_MASK = 64, 15
 class ClockState(NamedTuple):
     """Per-run state of the clock kernel (a pytree).
 
-    ``lattice`` (n, n) uint8; ``t_int`` (n, n) float32 continuous time of the scheduled
-    intrinsic event (inf: none); ``j_int`` (n, n) uint8 its target; ``r_f`` (n, n) float32
-    remaining forced threshold; ``hz_f`` (F, n, n) float32 per-unit hazards of the current
-    state's forced slots (shape (0, n, n) when every state has at most one forced slot: then
-    ``r_f`` is kept in neighbour-steps, ``E / h``, and the hazard is not needed per step);
-    ``entered`` (n, n) int32 step of the last entry; ``t_hab`` (n, n) int32 onset step;
-    ``census`` (4,) int32; ``u_run`` (n_elements,) the per-run spread uniforms (``"run"``)."""
+    Attributes:
+        lattice: ``(n, n)`` uint8 states, 4 = inert.
+        t_int: ``(n, n)`` float32 continuous time (steps, Myr) of the scheduled intrinsic
+            event (inf: none).
+        j_int: ``(n, n)`` uint8 the scheduled intrinsic event's target state.
+        r_f: ``(n, n)`` float32 remaining forced threshold (in neighbour-steps, ``E / h``, when
+            every state has at most one forced slot).
+        hz_f: ``(F, n, n)`` float32 per-unit hazards of the current state's forced slots;
+            ``(0, n, n)`` when every state has at most one forced slot (the hazard is then in
+            ``r_f`` and not needed per step).
+        entered: ``(n, n)`` int32 step of the last entry.
+        t_hab: ``(n, n)`` int32 onset step.
+        census: ``(4,)`` int32 ``M_σ``, kept up to date by the event rounds.
+        u_run: ``(n_elements,)`` float32 the per-run spread uniforms (spread ``"run"``).
+    """
 
     lattice: jax.Array
     t_int: jax.Array
@@ -95,18 +103,34 @@ class ClockState(NamedTuple):
 
 
 class ClockTables(NamedTuple):
-    """Static tables of the clock kernel for one setting (built by :func:`clock_tables`).
+    """Static tables of the clock kernel for one setting.
 
-    ``n`` box side, ``N = n²`` cells (also the sentinel index), ``S`` slots per state,
-    ``K`` / ``K_f`` event and forcing cells per round. ``element``, ``target``: the layout's
-    ``(5, S)`` tables; ``intrinsic`` ``(5, S)`` bool; ``f_slot`` ``(5, F)`` the layout slot of
-    each forced slot, ``f_ok`` whether it exists, ``f_count`` the index into the counted
-    states of its forcing state, ``f_source`` the same as a :class:`~ghz_jax.model.Layout`
-    ``source`` table (numpy). ``counted``: the forcing states. ``scaled``: at most one forced
-    slot per state (thresholds in neighbour-steps); ``sparse_forced``: forcing by one state
-    only (forced clocks advanced around the forcing cells); ``gate_onset``: σ = 0 has a forced
-    channel (gated by the onset). ``hit_indices`` / ``hit_mask``: the reset sampler
-    (correlated events as flat indices, or independent per-cell coin flips)."""
+    Built by :func:`~ghz_jax.kernels.clock_tables`.
+
+    Attributes:
+        n: the box side, cells.
+        N: ``n²`` cells (also the sentinel index).
+        S: slots per state.
+        K: event cells per round.
+        K_f: forcing cells per round.
+        element: the layout's ``(5, S)`` int32 element table.
+        target: the layout's ``(5, S)`` int32 target table.
+        intrinsic: ``(5, S)`` bool, the intrinsic slots.
+        f_slot: ``(5, F)`` int32, the layout slot of each forced slot.
+        f_ok: ``(5, F)`` bool, whether the forced slot exists.
+        f_count: ``(5, F)`` int32, the index into ``counted`` of its forcing state.
+        f_source: ``(5, F)`` numpy int table of the forced slots in the form of
+            :attr:`~ghz_jax.model.Layout.source`.
+        counted: the forcing states.
+        scaled: at most one forced slot per state (thresholds in neighbour-steps).
+        sparse_forced: forcing by one state only (forced clocks advanced around the forcing
+            cells).
+        gate_onset: σ = 0 has a forced channel (gated by the onset).
+        hit_indices: the correlated reset sampler (:func:`~ghz_jax.model.make_hit_indices`),
+            or ``None``.
+        hit_mask: the independent per-cell coin flips (:func:`~ghz_jax.model.make_hit_fn`),
+            or ``None``.
+    """
 
     n: int
     N: int
@@ -140,8 +164,9 @@ def pack(flags: jax.Array):
 
 
 def select(packed, first, size: int, n: int):
-    """Flat indices of the set flags of rank ``first .. first + size − 1`` (0-based, index
-    order) from :func:`pack`, padded with ``n`` (the number of flags).
+    """Flat indices of the set flags of rank ``first .. first + size − 1`` from :func:`pack`.
+
+    Ranks are 0-based, in index order; the result is padded with ``n`` (the number of flags).
 
     A binary search over the cumulative popcount, then over the bits of one word: far cheaper
     on CPU than ``jnp.nonzero`` over the whole lattice."""
@@ -160,10 +185,12 @@ def select(packed, first, size: int, n: int):
 
 
 def in_rounds(total, big: int, body, carry):
-    """``body(first, size, carry)`` over the ranks ``[0, max(total))`` (``total``: (B,) event
-    or forcing cells per member): rounds of ``big`` while a full one is left, then rounds of
-    ``big / 4``. A round costs in proportion to its buffer, so a step pays for fewer than
-    ``big / 4`` empty slots (one size for every step was up to 1.4x slower, at R = 100)."""
+    """``body(first, size, carry)`` over the ranks ``[0, max(total))``, in rounds.
+
+    ``total``: (B,) event or forcing cells per member. Rounds of ``big`` while a full one is
+    left, then rounds of ``big / 4``. A round costs in proportion to its buffer, so a step pays
+    for fewer than ``big / 4`` empty slots (one size for every step was up to 1.4x slower, at
+    R = 100)."""
     most, small = jnp.max(total), max(big // 4, 1)
     n_big = most // big
     carry = lax.fori_loop(0, n_big, lambda r, c: body(r * big, big, c), carry)
@@ -173,16 +200,28 @@ def in_rounds(total, big: int, body, carry):
 
 # ----------------------------------------------------------------------------- tables
 def event_capacity(V0: int) -> int:
-    """Buffer size of one round of event cells: a deterministic function of the lattice
-    (≈ 0.2 % of the active cells, a power of two ≥ 512). Busier steps take extra rounds, and
+    """Buffer size of one round of event cells, a deterministic function of the lattice.
+
+    ``max(512, 2^ceil(log2(V0/512)))``: ≈ 0.2 % of the active cells, a power of two ≥ 512
+    (docs/model.md §10.2). Busier steps take extra rounds, and
     the last cells of a step go in rounds of a quarter of it."""
     return int(max(512, 2 ** int(np.ceil(np.log2(max(V0, 1) / 512)))))
 
 
 def clock_tables(galaxy: Galaxy, resets: Resets, structure: TensorStructure,
                  capacity: int | None = None) -> ClockTables:
-    """The static tables of a setting; ``capacity``: event cells per round (default
-    :func:`event_capacity`; results do not depend on it)."""
+    """The static tables of a setting.
+
+    Args:
+        galaxy: the lattice, time axis and onsets (docs/model.md §1, §4).
+        resets: the reset events (docs/model.md §5).
+        structure: a tensor or its :class:`~ghz_jax.model.TensorStructure`.
+        capacity: event cells per round (default :func:`~ghz_jax.kernels.event_capacity`;
+            results do not depend on it). Forcing cells go in rounds of twice that.
+
+    Returns:
+        The :class:`~ghz_jax.kernels.ClockTables`.
+    """
     lay = layout(structure)
     n = galaxy.geometry.n
     K = event_capacity(galaxy.geometry.V0) if capacity is None else capacity
@@ -257,8 +296,7 @@ _DY, _DX = np.array([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1) if (a, b) !=
 
 
 def neighbours(tb: ClockTables, idx):
-    """(K,) flat indices (sentinel N) → (8K,) their Moore neighbours in the box (sentinel N
-    outside it)."""
+    """(K,) flat indices (sentinel N) → (8K,) their Moore neighbours (sentinel N off the box)."""
     n, N = tb.n, tb.N
     # Repeated by a gather, not a broadcast: a broadcast lets XLA fuse the whole of
     # `select` into every one of the 8K neighbour indices (≈ 1 ms more per step at R = 100).
@@ -274,8 +312,9 @@ def gated(tb: ClockTables, F, lat, t_hab, t):
 
 
 def forced_dense(tb: ClockTables, lat, rf, hzf, t_hab, t):
-    """Every cell (the general path): counts (C, N) uint8, thresholds after this step's forced
-    hazard."""
+    """The forced update of every cell (the general path).
+
+    Returns the counts (C, N) uint8 and the thresholds after this step's forced hazard."""
     counts = perceive(lat.reshape(tb.n, tb.n), tb.counted).reshape(-1, tb.N)
     n_f = slot_multipliers(lat, counts, tb.f_source, base=0.0)  # (F, N)
     F = gated(tb, n_f[0] if tb.scaled else jnp.sum(hzf * n_f, axis=0), lat, t_hab, t)
@@ -283,8 +322,9 @@ def forced_dense(tb: ClockTables, lat, rf, hzf, t_hab, t):
 
 
 def force_round(tb: ClockTables, first, size: int, src, lat, rf, aux, t_hab, t):
-    """A round of forcing cells (ranks ``first .. first + size − 1`` of the packed ``src``):
-    each adds 1 to the forcing count (``aux``, bits 0–3) of each of its neighbours and advances
+    """A round of forcing cells: ranks ``first .. first + size − 1`` of the packed ``src``.
+
+    Each adds 1 to the forcing count (``aux``, bits 0–3) of each of its neighbours and advances
     their forced clocks by one neighbour-step (``r_f`` is in neighbour-steps; it is inf in
     states without a forced channel). Every decrement is the same 1, so the result does not
     depend on how the forcing cells are split into rounds."""
@@ -298,9 +338,10 @@ def force_round(tb: ClockTables, first, size: int, src, lat, rf, aux, t_hab, t):
 
 
 def forced_update(tb: ClockTables, lat, rf, hzf, t_hab, t):
-    """This step's forced hazards for a batch (leading axis B of every array): the
-    thresholds after the step, the flag bytes and the counts (``None`` on the fast path,
-    where the counts are in the flag bytes)."""
+    """This step's forced hazards for a batch (leading axis B of every array).
+
+    Returns the thresholds after the step, the flag bytes and the counts (``None`` on the fast
+    path, where the counts are in the flag bytes)."""
     B = lat.shape[0]
     if not tb.sparse_forced:
         counts, rf = jax.vmap(lambda *a: forced_dense(tb, *a, t))(lat, rf, hzf, t_hab)
@@ -317,9 +358,10 @@ def forced_update(tb: ClockTables, lat, rf, hzf, t_hab, t):
 
 
 def flag_events(tb: ClockTables, key, t_int, aux, rf, t):
-    """Add this step's reset hits to ``aux`` (bit 6) and pack every cell with an event: an
-    intrinsic clock due, a hit, or a forced clock crossed (thresholds are > 0 between events,
-    so ``r ≤ 0`` says it crossed this step). One run; ``key`` is the step key."""
+    """Add this step's reset hits to ``aux`` (bit 6) and pack every cell with an event.
+
+    An event is an intrinsic clock due, a hit, or a forced clock crossed (thresholds are > 0
+    between events, so ``r ≤ 0`` says it crossed this step). One run; ``key`` is the step key."""
     k_hit = stream(key, STEP_HITS)
     if tb.hit_indices is not None:
         hi = tb.hit_indices(k_hit, t)
@@ -343,9 +385,10 @@ class Carry(NamedTuple):
 
 
 class StepInputs(NamedTuple):
-    """What the event rounds of one run's step read but do not change: the packed event
-    flags, the flag bytes, the start-of-step counts (``None`` on the fast path), the step
-    key, the onset steps (N,) and the per-run spread uniforms."""
+    """What the event rounds of one run's step read but do not change.
+
+    The packed event flags, the flag bytes, the start-of-step counts (``None`` on the fast
+    path), the step key, the onset steps (N,) and the per-run spread uniforms."""
 
     packed: tuple
     aux: jax.Array
@@ -356,8 +399,9 @@ class StepInputs(NamedTuple):
 
 
 def forced_terms(tb: ClockTables, i, s0, inp: StepInputs, hzf, t):
-    """(K, F) this step's forced hazard terms of the event cells ``i`` in states ``s0``, from
-    the start-of-step counts (in neighbour-steps when ``tb.scaled``)."""
+    """(K, F) this step's forced hazard terms of the event cells ``i`` in states ``s0``.
+
+    From the start-of-step counts (in neighbour-steps when ``tb.scaled``)."""
     a = inp.aux[i]
     per_state = (a & COUNT_MASK)[:, None] if inp.counts is None else inp.counts[:, i].T  # (K, C)
     n_k = jnp.where(tb.f_ok[s0], jnp.take_along_axis(per_state, tb.f_count[s0], -1), 0)
@@ -369,8 +413,10 @@ def forced_terms(tb: ClockTables, i, s0, inp: StepInputs, hzf, t):
 
 def process_round(tb: ClockTables, first, size: int, c: Carry, inp: StepInputs,
                   tensor: TransitionTensor, t) -> Carry:
-    """A round of event cells of one run (ranks ``first .. first + size − 1``): apply each
-    one's transition and redraw the clocks of cells that entered a new state. Each cell is
+    """A round of event cells of one run (ranks ``first .. first + size − 1``).
+
+    Applies each one's transition and redraws the clocks of cells that entered a new state
+    (docs/model.md §10.2). Each cell is
     processed in exactly one round and only its own entries change, so reading the carried
     arrays gives start-of-step values (synchronous update); neighbour counts were taken
     before any round."""
@@ -416,8 +462,9 @@ def process_round(tb: ClockTables, first, size: int, c: Carry, inp: StepInputs,
 
 # ----------------------------------------------------------------------------- one step
 def batch_step(tb: ClockTables, st: ClockState, t, run_keys, tensor: TransitionTensor) -> ClockState:
-    """One step for a batch of runs (leading axis of every leaf of ``st``, ``run_keys`` and
-    ``tensor``).
+    """One step for a batch of runs.
+
+    Every leaf of ``st``, ``run_keys`` and ``tensor`` has the batch as its leading axis.
 
     The sparse forced update and the event processing are loops over rounds of a fixed
     buffer. They are written per run and vmapped *inside* a loop whose trip count is the
@@ -447,11 +494,14 @@ def batch_step(tb: ClockTables, st: ClockState, t, run_keys, tensor: TransitionT
 
 
 class ClockKernel(Kernel):
-    """The fast exact kernel (module docstring; docs/model.md §10), the default.
+    """The fast exact kernel (module docstring; docs/model.md §10.2), the default.
 
-    ``capacity``: event cells per round of the event buffer (default: :func:`event_capacity`
-    of the lattice, ≈ 0.2 % of its cells; forcing cells go in rounds of twice that). Results
-    are bitwise independent of it; a small capacity only makes a step take more rounds."""
+    Attributes:
+        capacity: event cells per round of the event buffer (default:
+            :func:`~ghz_jax.kernels.event_capacity` of the lattice, ≈ 0.2 % of its cells;
+            forcing cells go in rounds of twice that). Results are bitwise independent of it;
+            a small capacity only makes a step take more rounds.
+    """
 
     capacity: int | None = eqx.field(static=True, default=None)
 
@@ -486,5 +536,14 @@ class ClockKernel(Kernel):
 
 
 def make_clock_model(galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
-    """:class:`ClockKernel`'s run functions (default capacity) for a setting."""
+    """:class:`~ghz_jax.kernels.ClockKernel`'s run functions (default capacity) for a setting.
+
+    Args:
+        galaxy: the lattice, time axis and onsets (docs/model.md §1, §4).
+        resets: the reset events (docs/model.md §5).
+        structure: a tensor or its :class:`~ghz_jax.model.TensorStructure`.
+
+    Returns:
+        The :class:`~ghz_jax.kernels.Model`.
+    """
     return ClockKernel().model(galaxy, resets, structure)

@@ -40,10 +40,14 @@ from ._base import Kernel, Model
 class CellState(NamedTuple):
     """Per-run state of the reference kernel (a pytree; docs/model.md §1–4).
 
-    ``lattice``: ``(n, n)`` uint8, σ in 0..3, ``INERT`` outside the annulus.
-    ``hz``: spread ``"entry"``: ``(S, n, n)`` float32 per-cell per-unit hazards; otherwise the
-    ``(5, S)`` per-run table. ``entered``: ``(n, n)`` int32 step at which the cell last
-    entered its state (TC age = t − entered). ``t_hab``: ``(n, n)`` int32 onset step."""
+    Attributes:
+        lattice: ``(n, n)`` uint8, σ in 0..3, ``INERT`` (4) outside the annulus.
+        hz: per-unit hazards per step: under spread ``"entry"`` ``(S, n, n)`` float32, each
+            cell's own; otherwise the ``(5, S)`` float32 per-run table.
+        entered: ``(n, n)`` int32 step at which the cell last entered its state (TC age
+            = t − entered).
+        t_hab: ``(n, n)`` int32 onset step (``t_now + 1``: never habitable).
+    """
 
     lattice: jax.Array
     hz: jax.Array
@@ -52,15 +56,28 @@ class CellState(NamedTuple):
 
 
 def unit_hazards(state: CellState, spread: str) -> jax.Array:
-    """``(S, n, n)`` per-unit hazards of every cell's current slots."""
+    """``(S, n, n)`` float32 per-unit hazards of every cell's current slots.
+
+    Read from the state's ``hz`` under the tensor's ``spread``."""
     if spread == "entry":
         return state.hz
     return jnp.moveaxis(state.hz[state.lattice.astype(jnp.int32)], -1, 0)
 
 
 def init_cells(galaxy: Galaxy, lay: Layout, run_key, tensor: TransitionTensor) -> CellState:
-    """The reference kernel's state at t = 0: every active cell in σ = 0 with its first
-    sojourn's hazards and its onset step drawn (docs/model.md §4, §11)."""
+    """The reference kernel's state at t = 0 (docs/model.md §1, §4, §11).
+
+    Every active cell is in σ = 0 with its first sojourn's hazards and its onset step drawn.
+
+    Args:
+        galaxy: the setting (geometry, onsets).
+        lay: the tensor's :class:`~ghz_jax.model.Layout`.
+        run_key: the run's ``(2,)`` uint32 key; the draws use ``init_key(run_key)``.
+        tensor: the transition tensor.
+
+    Returns:
+        The :class:`CellState` at t = 0.
+    """
     geo = galaxy.geometry
     k = init_key(run_key)
     lattice = initial_lattice(geo)
@@ -75,8 +92,23 @@ def init_cells(galaxy: Galaxy, lay: Layout, run_key, tensor: TransitionTensor) -
 
 
 def settle(state: CellState, new, t, key, tensor: TransitionTensor, lay: Layout) -> CellState:
-    """The state after step ``t`` given the new lattice: cells that changed state record
-    their entry step ``t + 1`` and (spread ``"entry"``) draw their new sojourn's hazards."""
+    """The state after step ``t`` given the new lattice (docs/model.md §3 step 5).
+
+    Cells that changed state record their entry step ``t + 1`` and (spread ``"entry"``) draw
+    their new sojourn's hazards.
+
+    Args:
+        state: the state before the step.
+        new: ``(n, n)`` uint8 lattice after the step.
+        t: the step (may be traced).
+        key: the step's key (:func:`~ghz_jax.model.step_key`); the redraws use its
+            ``STEP_ENTRY`` sub-stream.
+        tensor: the transition tensor.
+        lay: its :class:`~ghz_jax.model.Layout`.
+
+    Returns:
+        The :class:`CellState` after the step.
+    """
     changed = new != state.lattice
     entered = jnp.where(changed, t + 1, state.entered)
     hz = state.hz
@@ -87,9 +119,10 @@ def settle(state: CellState, new, t, key, tensor: TransitionTensor, lay: Layout)
 
 
 class ExactKernel(Kernel):
-    """The reference step: one uniform per cell per step picks stay or a channel from the
-    competing hazards (docs/model.md §3, §10). Dense; the definition the other kernels are
-    tested against."""
+    """The reference step (docs/model.md §3, §10.1), ``run.kernel = "exact"``.
+
+    One uniform per cell per step picks stay or a channel from the competing hazards. Dense;
+    the definition the other kernels are tested against. No options."""
 
     name: ClassVar[str] = "exact"
     state_type: ClassVar[type] = CellState
@@ -132,5 +165,14 @@ class ExactKernel(Kernel):
 
 
 def make_model(galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
-    """:class:`ExactKernel`'s run functions (the reference step) for a setting."""
+    """:class:`~ghz_jax.kernels.ExactKernel`'s run functions (the reference step) for a setting.
+
+    Args:
+        galaxy: the lattice, time axis and onsets (docs/model.md §1, §4).
+        resets: the reset events (docs/model.md §5).
+        structure: a tensor or its :class:`~ghz_jax.model.TensorStructure`.
+
+    Returns:
+        The :class:`~ghz_jax.kernels.Model`.
+    """
     return ExactKernel().model(galaxy, resets, structure)

@@ -1,17 +1,17 @@
 """A differentiable (relaxed) step of the GHZ automaton: straight-through Gumbel-softmax.
 
-Implements docs/model.md §3 (one step: resets, competing hazards, onset) with a second sampler for
-the same rule: the hazards come from :func:`ghz_jax.model.slot_hazards`, exactly as in the
-exact step, and only the draw differs. §2 spreads (``"none"``, ``"run"``, ``"entry"``), §4
-onset and §5 resets are those of :func:`ghz_jax.kernels.ExactKernel`, whose ``init_fn`` this
-module reuses.
+Implements docs/model.md §3 (one step: resets, competing hazards, onset) with another sampler
+of the same rule (docs/model.md §10.3): the hazards come from
+:func:`~ghz_jax.model.slot_hazards`, exactly as in the exact step, and only the draw differs.
+§2 spreads (``"none"``, ``"run"``, ``"entry"``), §4 onset and §5 resets are those of
+:class:`~ghz_jax.kernels.ExactKernel`, whose initial state this module reuses.
 
 Per cell and state ``i`` the categories are ``c = 0`` (stay) and ``c = 1..S`` (the slots of
 ``i``), with log-probabilities ``−H`` and ``log(1 − e^{−H}) + log(h_s/H)`` (§3 step 3).
 
 * ``mode="st"`` (default, straight-through): the forward sample is the exact step's own
-  draw (:func:`ghz_jax.model.sample_exact` on the same uniform), so with the same run key the
-  hard lattice is *bit-identical* to :func:`ghz_jax.kernels.ExactKernel`'s. The backward pass
+  draw (:func:`~ghz_jax.model.sample_exact` on the same uniform), so with the same run key the
+  hard lattice is *bit-identical* to :class:`~ghz_jax.kernels.ExactKernel`'s. The backward pass
   uses ``softmax((logits + G)/T)`` with Gumbel noise ``G`` drawn *conditionally on the
   forward category* (top-down Gumbel sampling, Maddison et al. 2014), so ``(hard, soft)``
   has the joint law of the usual Gumbel-max / Gumbel-softmax pair and the gradient is the
@@ -22,7 +22,7 @@ Per cell and state ``i`` the categories are ``c = 0`` (stay) and ``c = 1..S`` (t
 
 The carried lattice value is ``x``, ``(4, n, n)`` float (one-hot in ``"st"``, relaxed in
 ``"soft"``, zero on inert cells); neighbour counts are the box sums of its channels
-(:func:`ghz_jax.model.perceive_onehot`), so colonization is differentiable. The update is
+(:func:`~ghz_jax.model.perceive_onehot`), so colonization is differentiable. The update is
 linear in ``x``: ``x' = Σ_i x_i · A_i(y_i)``, where branch ``i`` is the step a cell *in state
 i* would take with the same uniforms and ``A_i`` maps its categories to target states. The
 occupied branch gives the forward value; the others carry the derivative of "had the cell
@@ -35,9 +35,10 @@ spread ``"run"`` is reparameterized (τ = τ̄ + δτ(2u − 1)); spread ``"entr
 exact per-cell draws for the occupied state (reparameterized the same way) and gives the
 other branches a fresh draw each step (they are counterfactual and hold no drawn τ).
 
-Keys follow :func:`ghz_jax.kernels.ExactKernel`: step ``t`` uses ``key = fold_in(fold_in(run_key,
-1), t)`` with ``fold_in(key, 0)`` hits, ``1`` the per-cell uniform, ``2`` entry redraws, and
-adds ``3`` (Gumbel uniforms) and ``4`` (counterfactual entry draws).
+Keys follow :class:`~ghz_jax.kernels.ExactKernel` (docs/model.md §11): step ``t`` uses
+``key = fold_in(fold_in(run_key, 1), t)`` with ``fold_in(key, 0)`` hits, ``1`` the per-cell
+uniform, ``2`` entry redraws, and adds ``3`` (Gumbel uniforms) and ``4`` (counterfactual entry
+draws).
 """
 
 from __future__ import annotations
@@ -96,9 +97,11 @@ class RelaxedState(NamedTuple):
 
 # ----------------------------------------------------------------------------- the sampler
 def category_logits(h: jax.Array) -> jax.Array:
-    """``(S + 1, ...)`` log-probabilities of (stay, slot 1..S) from slot hazards ``h``
-    ``(S, ...)`` (docs/model.md §3 step 3); zero-hazard slots get ``−inf``. Gradient-safe at
-    ``h = 0`` (the double-``where`` keeps ``log 0`` out of the backward pass)."""
+    """``(S + 1, ...)`` log-probabilities of (stay, slot 1..S) from slot hazards ``h``.
+
+    ``h`` is ``(S, ...)`` (docs/model.md §3 step 3); zero-hazard slots get ``−inf``.
+    Gradient-safe at ``h = 0`` (the double-``where`` keeps ``log 0`` out of the backward
+    pass)."""
     H = h.sum(0)
     pos_H = H > 0
     H_safe = jnp.where(pos_H, H, 1.0)
@@ -115,11 +118,20 @@ def gumbel(v: jax.Array) -> jax.Array:
 
 
 def conditional_perturbed(logits: jax.Array, k: jax.Array, v: jax.Array) -> jax.Array:
-    """Perturbed logits ``logits + G`` with ``G`` Gumbel noise conditioned on
-    ``argmax(logits + G) = k`` (top-down sampling): the maximum is ``Gumbel(logsumexp)``,
-    every other category a Gumbel truncated below it. ``logits``: ``(C, ...)``; ``k``:
-    ``(...)`` int; ``v``: ``(C + 1, ...)`` uniforms. The noise is constant for autodiff, so
-    the result differentiates as ``logits + G`` with ``G`` fixed."""
+    """Perturbed logits ``logits + G`` with ``G`` Gumbel noise conditioned on ``argmax = k``.
+
+    Top-down sampling (Maddison et al. 2014): the maximum is ``Gumbel(logsumexp)``, every
+    other category a Gumbel truncated below it. The noise is constant for autodiff, so the
+    result differentiates as ``logits + G`` with ``G`` fixed.
+
+    Args:
+        logits: ``(C, ...)`` float log-probabilities, ``−inf`` for impossible categories.
+        k: ``(...)`` int, the category the perturbed maximum must fall on.
+        v: ``(C + 1, ...)`` uniforms in (0, 1).
+
+    Returns:
+        ``(C, ...)`` perturbed logits, ``−inf`` where ``logits`` is.
+    """
     valid = logits > -jnp.inf
     lg = jax.lax.stop_gradient(jnp.where(valid, logits, 0.0))
     top = jax.nn.logsumexp(jax.lax.stop_gradient(logits), axis=0) + gumbel(v[0])
@@ -130,12 +142,23 @@ def conditional_perturbed(logits: jax.Array, k: jax.Array, v: jax.Array) -> jax.
 
 
 def sample_categories(h, u, v, temperature, mode: str = "st"):
-    """One relaxed categorical draw per cell from slot hazards ``h`` ``(S, ...)``.
+    """One relaxed categorical draw per cell from slot hazards (docs/model.md §3 step 3, §10.3).
 
-    ``u``: ``(...)`` the exact step's uniform; ``v``: ``(S + 2, ...)`` Gumbel uniforms.
-    Returns ``(k, y)``: ``k`` ``(...)`` int32 hard category (0 stay, ``1 + s`` slot ``s``),
-    ``y`` ``(S + 1, ...)`` float weights: ``one_hot(k)`` in value with the relaxed sample's
-    gradient (``"st"``), or the relaxed sample itself (``"soft"``)."""
+    Args:
+        h: ``(S, ...)`` slot hazards per step (:func:`~ghz_jax.model.slot_hazards`).
+        u: ``(...)`` the exact step's uniform (used by ``"st"``).
+        v: ``(S + 2, ...)`` Gumbel uniforms in (0, 1).
+        temperature: the Gumbel-softmax temperature ``T`` (may be traced).
+        mode: ``"st"`` (straight-through, default) or ``"soft"``.
+
+    Returns:
+        ``(k, y)``: ``k`` ``(...)`` int32 hard category (0 stay, ``1 + s`` slot ``s``); ``y``
+        ``(S + 1, ...)`` float weights: ``one_hot(k)`` in value with the relaxed sample's
+        gradient (``"st"``), or the relaxed sample itself (``"soft"``).
+
+    Raises:
+        ValueError: an unknown ``mode``.
+    """
     logits = category_logits(h)
     C = logits.shape[0]
     if mode == "st":
@@ -152,8 +175,9 @@ def sample_categories(h, u, v, temperature, mode: str = "st"):
 
 # ----------------------------------------------------------------------------- the model
 def branch_targets(lay: Layout) -> np.ndarray:
-    """``(5, S + 1)`` static target state of each category (stay, slots) of each state and of
-    the inert value (stay → itself)."""
+    """``(5, S + 1)`` static target state of each category (stay, slots) of each row.
+
+    Rows are the states 0–3 and the inert value; stay leads to the row itself."""
     stay = np.arange(lay.target.shape[0], dtype=np.int32)[:, None]
     return np.concatenate([stay, lay.target], 1)
 
@@ -206,10 +230,17 @@ def _straight_through(cell: CellState, counts, draws: _Draws, tensor, lay: Layou
 
 
 class RelaxedKernel(Kernel):
-    """The differentiable relaxed sampler (module docstring; docs/model.md §10): ``mode``
-    ``"st"`` (straight-through, the forward lattice bit-identical to :class:`ExactKernel`'s
-    with the same keys) or ``"soft"``; ``temperature`` of the Gumbel-softmax, a pytree leaf
-    so that it may be traced. Its ``census_fn`` is the differentiable ``Σ x`` (float32)."""
+    """The differentiable relaxed sampler (module docstring; docs/model.md §10.3).
+
+    Its ``census_fn`` is the differentiable ``Σ x`` (float32); ``counts_fn`` counts the hard
+    lattice.
+
+    Attributes:
+        mode: ``"st"`` (default; straight-through, the forward lattice bit-identical to
+            :class:`~ghz_jax.kernels.ExactKernel`'s with the same keys) or ``"soft"``.
+        temperature: the Gumbel-softmax temperature ``T`` (default 0.25), a pytree leaf so
+            that it may be traced.
+    """
 
     mode: str = eqx.field(static=True, default="st")
     temperature: float | jax.Array = DEFAULT_TEMPERATURE
@@ -270,5 +301,16 @@ class RelaxedKernel(Kernel):
 
 def make_relaxed_model(galaxy: Galaxy, resets: Resets, structure: TensorStructure, *,
                        mode: str = "st", temperature: float = DEFAULT_TEMPERATURE) -> Model:
-    """:class:`RelaxedKernel`'s run functions for a setting."""
+    """:class:`~ghz_jax.kernels.RelaxedKernel`'s run functions for a setting.
+
+    Args:
+        galaxy: the lattice, time axis and onsets (docs/model.md §1, §4).
+        resets: the reset events (docs/model.md §5).
+        structure: a tensor or its :class:`~ghz_jax.model.TensorStructure`.
+        mode: ``"st"`` (default) or ``"soft"``.
+        temperature: the Gumbel-softmax temperature (default 0.25).
+
+    Returns:
+        The :class:`~ghz_jax.kernels.Model`.
+    """
     return RelaxedKernel(mode, temperature).model(galaxy, resets, structure)

@@ -1,5 +1,6 @@
-"""One differentiable history of any kernel's :class:`~ghz_jax.kernels.Model`, for the
-inference layer (docs/model.md §13)."""
+"""One differentiable history of any kernel's :class:`~ghz_jax.kernels.Model`.
+
+Used by the inference layer (docs/model.md §13)."""
 
 from __future__ import annotations
 
@@ -12,13 +13,27 @@ from ._base import Model
 
 def rollout(model: Model, tensor: TransitionTensor, run_key, n_steps: int, *, state=None,
             t0: int = 0, chunk: int | None = None):
-    """One history of ``n_steps`` steps from ``state`` (default ``model.init_fn``) at step
-    ``t0``. Returns ``(final state, census (n_steps + 1, 4) float32)``, row ``t`` the census
-    after ``t`` steps.
+    """One history of ``n_steps`` steps of one run, differentiable in the tensor.
 
-    ``chunk``: if given, the steps run as a scan over chunks of ``chunk`` steps, each under
-    ``jax.checkpoint``, so reverse-mode memory holds one state per chunk plus one chunk's
-    residuals (choose ``chunk ≈ √n_steps``); forward mode needs no checkpointing."""
+    The census is the kernel's ``census_fn`` (a float, differentiable ``Σ x`` for the relaxed
+    kernel), so gradients flow through it.
+
+    Args:
+        model: the kernel's run functions (:meth:`~ghz_jax.kernels.Kernel.model`).
+        tensor: the transition tensor (may be traced).
+        run_key: the run's ``(2,)`` uint32 key (docs/model.md §11).
+        n_steps: the number of steps (Myr), static.
+        state: the state to start from (default ``model.init_fn(run_key, tensor)``).
+        t0: the step of ``state``.
+        chunk: if given, the steps run as a scan over chunks of ``chunk`` steps, each under
+            ``jax.checkpoint``, so reverse-mode memory holds one state per chunk plus one
+            chunk's residuals (choose ``chunk ≈ √n_steps``); forward mode needs no
+            checkpointing.
+
+    Returns:
+        ``(final state, census)``, census ``(n_steps + 1, 4)`` float32, row ``t`` the census
+        after ``t`` steps from ``t0``.
+    """
     if state is None:
         state = model.init_fn(run_key, tensor)
 

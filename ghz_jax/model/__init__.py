@@ -1,6 +1,8 @@
-"""The model (docs/model.md §1–5): units and the time axis, the transition tensor, the Galaxy
-(geometry, habitability, planet formation), reset events, and the rule of one step written
-once, for every sampler in :mod:`ghz_jax.kernels`. Imports nothing else of ``ghz_jax``."""
+"""The model (docs/model.md §1–5), the layer every other one builds on.
+
+Units and the time axis, the transition tensor, the Galaxy (geometry, habitability, planet
+formation), reset events, and the rule of one step written once, for every sampler in
+:mod:`ghz_jax.kernels`. Imports nothing else of ``ghz_jax``."""
 
 from ._errors import ParameterError, Problem
 from ._galaxy import (

@@ -30,8 +30,17 @@ INERT = 4
 class InputCurve:
     """A tabulated curve ``value(age_gyr)``, linearly interpolated (docs/model.md §4).
 
-    Attributes: ``name``; ``age_gyr`` strictly increasing lookback ages; ``value`` finite;
-    ``source`` (file it came from); ``provenance`` (the file's ``#`` header, verbatim).
+    Bad tables raise a :class:`~ghz_jax.model.ParameterError` (kind ``"InputCurve"``, param
+    ``name``) naming the row.
+
+    Attributes:
+        name: the quantity the table holds (``"sfr"``, ``"feh"``).
+        age_gyr: ``(rows,)`` float64 lookback ages, Gyr, ≥ 0 and strictly increasing.
+        value: ``(rows,)`` float64 finite values in the curve's own unit (SFR: arbitrary
+            units; [Fe/H]: dex).
+        source: the file it came from, ``""`` for none.
+        provenance: the file's ``#`` header lines, verbatim.
+        nonnegative: whether values must be ≥ 0 (True for the SFR, False for [Fe/H]).
     """
 
     name: str
@@ -73,7 +82,8 @@ class InputCurve:
         object.__setattr__(self, "value", v)
 
     def __call__(self, age_gyr):
-        """Interpolated value; outside the table the end values are held."""
+        """Interpolated value at lookback ages ``age_gyr`` (Gyr); outside the table the end
+        values are held."""
         return np.interp(age_gyr, self.age_gyr, self.value)
 
 
@@ -143,9 +153,17 @@ def default_amr() -> InputCurve:
 # --------------------------------------------------------------------------- geometry
 @dataclass(frozen=True)
 class Geometry:
-    """The GHZ annulus ``r_inner ≤ r < r_outer`` (kpc) on a square box of side
-    ``2·r_outer`` centred on the Galactic Centre, ``cells_per_kpc`` cells per kpc
-    (docs/model.md §1). ``r`` is the radius of the cell centre."""
+    """The GHZ annulus ``r_inner ≤ r < r_outer`` on a square box centred on the Galactic Centre.
+
+    The box has side ``2·r_outer`` and ``n = round(2·r_outer·cells_per_kpc)`` cells a side
+    (at least 3); ``r`` is the radius of the cell centre (docs/model.md §1). Bad values raise
+    a :class:`~ghz_jax.model.ParameterError` (kind ``"Geometry"``).
+
+    Attributes:
+        cells_per_kpc: the resolution ``R``, cells per kpc (default 100).
+        r_inner_kpc: the inner radius ``R_inn`` of the annulus, kpc (default 6).
+        r_outer_kpc: the outer radius ``R_out``, kpc (default 10).
+    """
 
     cells_per_kpc: float = 100.0
     r_inner_kpc: float = 6.0
@@ -178,10 +196,12 @@ class Geometry:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """``(n, n)``, the shape of every lattice array."""
         return (self.n, self.n)
 
     @property
     def cell_kpc(self) -> float:
+        """The cell side, kpc (``1 / cells_per_kpc``)."""
         return 1.0 / self.cells_per_kpc
 
     @functools.cached_property
@@ -215,13 +235,20 @@ class Geometry:
 # --------------------------------------------------------------------------- planet formation
 @dataclass(frozen=True)
 class Habitability:
-    """Which cells ever become habitable, docs/model.md §4.
+    """Which cells ever become habitable, and when (docs/model.md §4).
 
-    ``f_hab``: fraction of cells that ever become habitable (default 1). ``radial``:
-    ``"uniform"`` or ``"exponential"``; with the latter a cell's chance is
-    ``f_hab · exp(−(r − r_inner)/scale_length_kpc)`` (exponential disk, [assumed]).
-    ``onset``: ``"pfr"`` (default: onset steps drawn from the planet formation rate) or
-    ``"immediate"`` (every habitable cell from t = 0, as in the exact laws of docs/model.md §9)."""
+    The ``[habitability]`` keys of the configuration, less the tables; bad values raise a
+    :class:`~ghz_jax.model.ParameterError` (kind ``"Habitability"``).
+
+    Attributes:
+        f_hab: fraction of cells that ever become habitable, in ``[0, 1]`` (default 1).
+        radial: ``"uniform"`` (default) or ``"exponential"``; with the latter a cell's chance
+            is ``f_hab · exp(−(r − r_inner)/scale_length_kpc)`` (exponential disk, [assumed]).
+        scale_length_kpc: the disk scale length ``L`` of ``"exponential"``, kpc (default 2.6).
+        onset: ``"pfr"`` (default: onset steps drawn from the planet formation rate) or
+            ``"immediate"`` (every habitable cell from t = 0, as in the exact laws of
+            docs/model.md §9).
+    """
 
     f_hab: float = 1.0
     radial: str = "uniform"
@@ -255,7 +282,20 @@ def p_habitable_earth(feh):
 class Galaxy:
     """Geometry, time span and astrophysical inputs (docs/model.md §1, §4).
 
-    ``t_now``: number of 1-Myr steps from the start to the present (default 10 000)."""
+    Bad values raise a :class:`~ghz_jax.model.ParameterError` (kind ``"Galaxy"``), also when
+    the planet formation rate vanishes at every step.
+
+    Attributes:
+        geometry: the lattice and annulus (:class:`~ghz_jax.model.Geometry`).
+        t_now: number of 1-Myr steps from the start to the present, in ``[1, 10^6]``
+            (default 10 000).
+        sfr: the star-formation history, arbitrary units against lookback age (Gyr); must be
+            > 0 at age 0 (default :func:`~ghz_jax.model.default_sfr`).
+        amr: the age–metallicity relation, [Fe/H] in dex against lookback age (Gyr) (default
+            :func:`~ghz_jax.model.default_amr`).
+        habitability: which cells ever become habitable, and the onset mode
+            (:class:`~ghz_jax.model.Habitability`).
+    """
 
     geometry: Geometry = field(default_factory=Geometry)
     t_now: int = 10_000
@@ -292,11 +332,15 @@ class Galaxy:
         return (self.t_now - np.asarray(t, float)) * DT_MYR / 1000.0
 
     def sfr_ratio(self) -> np.ndarray:
-        """``(t_now + 1,)`` ``SFR(a(t)) / SFR(0)`` at every step (scales reset rates, §5)."""
+        """``(t_now + 1,)`` float64 ``SFR(a(t)) / SFR(0)`` at every step.
+
+        It scales the reset rates (docs/model.md §5)."""
         return self.sfr(self.lookback_gyr(np.arange(self.t_now + 1))) / self.sfr(0.0)
 
     def pfr(self) -> np.ndarray:
-        """``(t_now + 1,)`` planet formation pmf over onset steps ``t = 0..t_now``, sum 1."""
+        """``(t_now + 1,)`` float64 planet formation pmf over onset steps ``t = 0..t_now``.
+
+        It sums to 1 (docs/model.md §4); ``ValueError`` if it vanishes everywhere."""
         a = self.lookback_gyr(np.arange(self.t_now + 1))
         w = self.sfr(a) * p_habitable_earth(self.amr(a))
         if not (w.sum() > 0):
@@ -304,7 +348,7 @@ class Galaxy:
         return w / w.sum()
 
     def p_ever_habitable(self) -> np.ndarray:
-        """``(n, n)`` probability that a cell ever becomes habitable (0 outside the annulus)."""
+        """``(n, n)`` float64 probability that a cell ever becomes habitable (0 off the annulus)."""
         h = self.habitability
         p = np.full(self.geometry.shape, h.f_hab)
         if h.radial == "exponential":
@@ -312,9 +356,10 @@ class Galaxy:
         return np.where(self.geometry.active, p, 0.0)
 
     def onset_sampler(self):
-        """A pure function ``key → t_hab`` (``(n, n)`` int32) drawing each cell's onset step from
-        the PFR by inverse CDF (or 0 with ``onset = "immediate"``); cells that never become
-        habitable get ``t_now + 1``."""
+        """A pure function ``key → t_hab`` (``(n, n)`` int32) drawing each cell's onset step.
+
+        The step is drawn from the PFR by inverse CDF (or is 0 with ``onset = "immediate"``);
+        cells that never become habitable get ``t_now + 1`` (docs/model.md §4)."""
         cdf = jnp.asarray(np.cumsum(self.pfr()), jnp.float32)
         p_ever = jnp.asarray(self.p_ever_habitable(), jnp.float32)
         never = self.t_now + 1

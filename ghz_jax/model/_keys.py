@@ -20,7 +20,17 @@ STEP_HITS, STEP_UNIFORM, STEP_ENTRY, STEP_GUMBEL, STEP_COUNTERFACTUAL = 0, 1, 2,
 
 
 def run_keys(seed: int, first_run: int, runs: int) -> jax.Array:
-    """``(runs, 2)`` keys ``fold_in(PRNGKey(seed), first_run + r)`` for ``r = 0 .. runs − 1``."""
+    """The keys of a block of runs: ``fold_in(PRNGKey(seed), first_run + r)`` (docs/model.md §11).
+
+    Args:
+        seed: the base seed (``run.seed``).
+        first_run: the id of the first run of the block (``run.first_run``).
+        runs: the number of runs.
+
+    Returns:
+        ``(runs, 2)`` uint32 keys, row ``r`` that of run ``first_run + r`` for
+        ``r = 0 … runs − 1``.
+    """
     base = jax.random.PRNGKey(seed)
     ids = first_run + jnp.arange(runs)
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(ids)

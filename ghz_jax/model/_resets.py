@@ -24,11 +24,18 @@ from ._galaxy import Galaxy
 class Resets:
     """Reset-event configuration (docs/model.md §5; rates are calibration knobs, not measurements).
 
-    ``sn_rate``, ``grb_rate``: per-cell hit rates today, per Myr (default 1e-4 each).
-    ``grb_radius_kpc``: GRB footprint radius (default 0.093 kpc, area-equivalent of a beamed
-    burst). ``correlated``: ``True`` (default) draws spatially correlated events;
-    ``False`` replaces them by independent per-cell coin flips at the same per-cell rate
-    (an explicit approximation, docs/model.md §5).
+    The ``[resets]`` keys of the configuration; bad values raise a
+    :class:`~ghz_jax.model.ParameterError` (kind ``"Resets"``) naming every one.
+
+    Attributes:
+        sn_rate: supernova hit rate today, ``Γ_SN,0``, per cell per Myr (default 1e-4; 0
+            switches the class off).
+        grb_rate: gamma-ray-burst hit rate today, ``Γ_GRB,0``, per cell per Myr (default 1e-4).
+        grb_radius_kpc: GRB footprint radius, kpc (default 0.093, the area-equivalent disc of
+            a beamed burst).
+        correlated: ``True`` (default) draws spatially correlated events; ``False`` replaces
+            them by independent per-cell coin flips at the same per-cell rate (an explicit
+            approximation, docs/model.md §5).
     """
 
     sn_rate: float = 1e-4
@@ -64,9 +71,14 @@ def _capacity(mean_max: float) -> int:
 
 
 def make_hit_indices(resets: Resets, galaxy: Galaxy):
-    """Factory: a pure ``hit_indices(key, t) → (capacity,)`` int32 flat box indices of the
-    cells hit in step ``t`` (correlated events only). Unused entries and footprint cells off
-    the annulus hold the sentinel ``n·n``; a cell may appear more than once (hit twice)."""
+    """Factory: a pure ``hit_indices(key, t)`` giving the cells hit in step ``t``.
+
+    Correlated events only. The result is ``(capacity,)`` int32 flat box indices; unused
+    entries and footprint cells off the annulus hold the sentinel ``n·n``, and a cell may
+    appear more than once (hit twice).
+
+    The buffer sizes follow docs/model.md §5 ("Fixed buffer"); ``hit_indices.capacity`` is
+    the length of the result. Raises ``ValueError`` when ``resets.correlated`` is False."""
     if not resets.correlated:
         raise ValueError("make_hit_indices: resets.correlated is False (hits are per-cell coin flips)")
     geo = galaxy.geometry

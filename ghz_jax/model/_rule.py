@@ -1,9 +1,11 @@
-"""One synchronous step of the GHZ automaton, exact in distribution (docs/model.md §3).
+"""One synchronous step of the GHZ automaton, exact in distribution (docs/model.md §3, §10).
 
 The step is split, CAX-style, into *perceive* (Moore neighbour counts of the states that force
 a transition) and *update* (the competing-hazards rule). :func:`slot_hazards` is the single
-statement of the rule's hazards; :func:`sample_exact` draws from it here and the relaxed
-sampler of the inference layer reuses it.
+statement of the rule's hazards; :func:`sample_exact` draws from it here, and every sampler of
+:mod:`ghz_jax.kernels` (:class:`~ghz_jax.kernels.ExactKernel`,
+:class:`~ghz_jax.kernels.RelaxedKernel`, and the building blocks of
+:class:`~ghz_jax.kernels.ClockKernel`) reuses these functions.
 
 Per cell, the channels leaving its current state ``i`` are laid out in *slots* (see
 :class:`Layout`): slot ``s`` of state ``i`` is one element ``P_ijk`` with ``k`` in 0..4. Its
@@ -31,9 +33,18 @@ _ROWS = N_STATES + 1
 class Layout(NamedTuple):
     """Static channel layout derived from a tensor's elements (numpy, not traced).
 
-    ``element[i, s]``: index into ``tensor.elements`` of slot ``s`` of state ``i`` (−1: none);
-    ``target[i, s]``: the state it leads to; ``source[i, s]``: 0 for intrinsic, ``1 + c`` for
-    forcing by neighbours in state ``counted[c]``; ``counted``: the neighbour states counted."""
+    The slot tables of docs/model.md §10 ("Channel layout"). Rows are the states 0–3 and the
+    inert value 4; ``S`` is the largest number of elements leaving one state (at least 1).
+
+    Attributes:
+        element: ``(5, S)`` int32; ``element[i, s]`` is the index into ``tensor.elements`` of
+            slot ``s`` of state ``i`` (−1: none).
+        target: ``(5, S)`` int32; the state slot ``s`` of state ``i`` leads to (``i`` itself
+            for an empty slot).
+        source: ``(5, S)`` int32; 0 for an intrinsic slot, ``1 + c`` for forcing by
+            neighbours in state ``counted[c]``.
+        counted: the neighbour states counted (those that force something), ascending.
+    """
 
     element: np.ndarray
     target: np.ndarray
@@ -42,10 +53,15 @@ class Layout(NamedTuple):
 
     @property
     def n_slots(self) -> int:
+        """``S``, the number of slots per state."""
         return self.element.shape[1]
 
 
 def layout(tensor: TransitionTensor) -> Layout:
+    """The static :class:`~ghz_jax.model.Layout` of a tensor's element set.
+
+    ``tensor`` may be a tensor or its :class:`~ghz_jax.model.TensorStructure`; each state's
+    elements take its slots in the order of ``tensor.elements``."""
     ijk = [parse_element(n) for n in tensor.elements]
     counted = tuple(sorted({k - 1 for _, _, k in ijk if k > 0}))
     per_state = [[a for a, (i, _, _) in enumerate(ijk) if i == s] for s in range(N_STATES)]
@@ -74,9 +90,10 @@ def perceive(lattice: jax.Array, counted: tuple[int, ...]) -> jax.Array:
 
 
 def perceive_onehot(onehot: jax.Array, counted: tuple[int, ...]) -> jax.Array:
-    """``(len(counted), n, n)`` float neighbour counts from a one-hot (or relaxed) lattice
-    ``onehot`` of shape ``(4, n, n)``, zero on inert cells: :func:`perceive` by the same box
-    sum, differentiable, for the relaxed sampler of :class:`ghz_jax.kernels.RelaxedKernel`."""
+    """``(len(counted), n, n)`` float neighbour counts from a one-hot (or relaxed) lattice.
+
+    ``onehot`` is ``(4, n, n)``, zero on inert cells: :func:`perceive` by the same box sum,
+    differentiable, for the relaxed sampler of :class:`~ghz_jax.kernels.RelaxedKernel`."""
     out = [_box_sum(onehot[state]) for state in counted]
     return jnp.stack(out) if out else jnp.zeros((0,) + onehot.shape[1:], onehot.dtype)
 
@@ -91,10 +108,22 @@ def _box_sum(eq):
 
 # ----------------------------------------------------------------------------- update rule
 def slot_multipliers(lattice, counts, source, base: float = 1.0) -> jax.Array:
-    """``(S, n, n)`` float32 multiplier of each slot's per-unit hazard: ``base`` (1) for
-    intrinsic slots, the neighbour count ``n_{k−1}`` for forced ones. ``source``: a static
-    ``(5, S)`` table (0: intrinsic, ``1 + c``: count ``c`` of ``counts``). Built from static
-    selects on the state rather than per-cell gathers, which are slow on CPU."""
+    """The multiplier of each slot's per-unit hazard (docs/model.md §3 step 2).
+
+    ``base`` for intrinsic slots, the neighbour count ``n_{k−1}`` for forced ones. Built from
+    static selects on the state rather than per-cell gathers, which are slow on CPU.
+
+    Args:
+        lattice: ``(n, n)`` uint8 states (4 = inert).
+        counts: ``(len(counted), n, n)`` neighbour counts from :func:`perceive` (or
+            :func:`perceive_onehot`).
+        source: the static ``(5, S)`` table :attr:`Layout.source` (0: intrinsic, ``1 + c``:
+            count ``c`` of ``counts``).
+        base: the multiplier of intrinsic slots (and of slots of inert cells), default 1.
+
+    Returns:
+        ``(S, n, n)`` float32 multipliers.
+    """
     out = []
     for col in np.asarray(source).T:
         m = jnp.full(lattice.shape, base, jnp.float32)
@@ -106,27 +135,49 @@ def slot_multipliers(lattice, counts, source, base: float = 1.0) -> jax.Array:
 
 
 def slot_hazards(lattice, hz, counts, lay: Layout, habitable) -> jax.Array:
-    """``(S, n, n)`` per-step hazards of each cell's channels (docs/model.md §3 steps 2–4).
+    """Per-step hazards of each cell's channels (docs/model.md §3 steps 2–4).
 
-    ``hz``: ``(S, n, n)`` per-unit hazards of the current state's slots; ``counts`` from
-    :func:`perceive`; ``habitable``: ``(n, n)`` bool, False before a cell's onset (§4)."""
+    The single statement of the rule's hazards: ``hz`` for an intrinsic slot, ``n_{k−1} · hz``
+    for a forced one, and 0 before the cell's onset.
+
+    Args:
+        lattice: ``(n, n)`` uint8 states (4 = inert).
+        hz: ``(S, n, n)`` per-unit hazards of the current state's slots, per step (1 Myr);
+            ``inf`` for a certain transition.
+        counts: ``(len(lay.counted), n, n)`` neighbour counts from :func:`perceive`.
+        lay: the tensor's :class:`Layout`.
+        habitable: ``(n, n)`` bool, False before a cell's onset (docs/model.md §4).
+
+    Returns:
+        ``(S, n, n)`` float32 hazards per step, 0 for empty or switched-off slots.
+    """
     mult = slot_multipliers(lattice, counts, lay.source)
     # where, not a product: a certain transition has hz = inf, and inf * 0 would be NaN.
     return jnp.where((mult > 0) & habitable, hz * mult, 0.0)
 
 
 def pick_slot(cum, w, axis: int):
-    """Inverse CDF: the index of the interval of ``cum`` (cumulative weights along ``axis``)
-    that holds ``w``, i.e. ``Σ cum[:-1] <= w``; the last interval absorbs the rest. ``w`` has
-    the shape of ``cum`` without ``axis``. Every sampler picks slots and reset outcomes with
-    this one function."""
+    """Inverse CDF: the index of the interval of ``cum`` that holds ``w``.
+
+    Every sampler picks slots and reset outcomes with this one function.
+
+    Args:
+        cum: cumulative weights along ``axis``.
+        w: the values to place, of the shape of ``cum`` without ``axis``.
+        axis: the axis of the weights.
+
+    Returns:
+        int32 indices, of the shape of ``w``: the number of entries of ``cum[:-1]`` that are
+        ``<= w``, so the last interval absorbs the rest.
+    """
     head = jax.lax.slice_in_dim(cum, 0, cum.shape[axis] - 1, axis=axis)
     return jnp.sum(head <= jnp.expand_dims(w, axis), axis=axis)
 
 
 def below(w, total):
-    """``w`` clamped below ``total`` (the largest float under it), so that rounding never picks
-    a trailing slot of zero weight."""
+    """``w`` clamped below ``total`` (to the largest float under it).
+
+    So rounding never picks a trailing slot of zero weight."""
     return jnp.minimum(w, jnp.nextafter(total, 0.0))
 
 
@@ -144,23 +195,45 @@ def sample_exact(u, h):
 
 
 def categorical_from_rows(u, rows, index):
-    """Draw ``j ~ rows[index]`` with uniforms ``u`` (inverse CDF, last column absorbs rounding)."""
+    """Draw ``j ~ rows[index]`` with uniforms ``u`` (inverse CDF, last column absorbs rounding).
+
+    Args:
+        u: uniforms in ``[0, 1)``, one per draw, e.g. ``(n, n)``.
+        rows: ``(..., 5)`` probability rows, e.g. the ``(5, 5)`` :func:`reset_rows`.
+        index: the row of each draw: a state (int) or an array broadcasting with ``u``.
+
+    Returns:
+        int32 target states, of the shape of ``u``.
+    """
     return pick_slot(jnp.cumsum(rows, axis=-1)[index], u, axis=-1)
 
 
 def reset_rows(tensor: TransitionTensor) -> jax.Array:
-    """``(5, 5)`` response to a hit, ``P[i, :, 5]`` with "stay" filled in; inert stays inert."""
+    """``(5, 5)`` float32 response to a hit, ``P[i, :, 5]`` with "stay" filled in.
+
+    Inert stays inert (docs/model.md §3 step 1, §5)."""
     rows = jnp.zeros((_ROWS, _ROWS)).at[:N_STATES, :N_STATES].set(tensor.reset_matrix())
     return rows.at[INERT, INERT].set(1.0)
 
 
 # ----------------------------------------------------------------------------- spreads
 def sojourn_hazards(tensor: TransitionTensor, elem, u_cell=None, u_run=None) -> jax.Array:
-    """Per-unit hazards of the elements ``elem`` (indices into ``tensor.elements``, −1: none →
-    0) for a sojourn that starts now, by the tensor's spread (docs/model.md §2): τ drawn
-    uniformly on ``[τ − δτ, τ + δτ]`` from ``u_cell`` (shape of ``elem``, spread ``"entry"``)
-    or from the run's ``u_run`` (``(n_elements,)``, spread ``"run"``), or the mean τ
-    (``"none"``). The one statement of the per-entry draw, used by every sampler."""
+    """Per-unit hazards of elements for a sojourn that starts now, by the tensor's spread.
+
+    τ is drawn uniformly on ``[τ − δτ, τ + δτ]`` (clipped below at ``dt``) from ``u_cell``
+    (spread ``"entry"``) or from the run's ``u_run`` (spread ``"run"``), or is the mean τ
+    (``"none"``), docs/model.md §2. The one statement of the per-entry draw, used by every
+    sampler.
+
+    Args:
+        tensor: the transition tensor (its timescales in Myr, spread and conversion).
+        elem: int indices into ``tensor.elements``, any shape; −1 for none (hazard 0).
+        u_cell: uniforms of the shape of ``elem`` (spread ``"entry"`` only).
+        u_run: ``(n_elements,)`` uniforms of the run (spread ``"run"`` only).
+
+    Returns:
+        Float hazards per step (1 Myr) per unit of multiplier, of the shape of ``elem``.
+    """
     e = jnp.maximum(elem, 0)
     tau = tensor.tau_myr[e]
     if tensor.spread == "entry":
@@ -176,20 +249,39 @@ def slot_elements(lay: Layout, lattice) -> jax.Array:
 
 
 def entry_hazards(tensor: TransitionTensor, lay: Layout, lattice, u) -> jax.Array:
-    """``(S, n, n)`` per-unit hazards freshly drawn for cells entering their current state
-    (spread ``"entry"``), from uniforms ``u`` of shape ``(S, n, n)``."""
+    """Per-unit hazards freshly drawn for cells entering their current state (spread ``"entry"``).
+
+    Args:
+        tensor: the transition tensor.
+        lay: its :class:`Layout`.
+        lattice: ``(n, n)`` uint8 states the cells have entered.
+        u: ``(S, n, n)`` uniforms.
+
+    Returns:
+        ``(S, n, n)`` hazards per step (1 Myr) per unit of multiplier, 0 for empty slots.
+    """
     return sojourn_hazards(tensor, slot_elements(lay, lattice), u_cell=u)
 
 
 def table_hazards(tensor: TransitionTensor, lay: Layout, u_elements) -> jax.Array:
-    """``(5, S)`` per-unit hazard of each state's slots, one value per run (spread ``"run"``,
-    from ``u_elements`` of shape ``(n_elements,)``) or the means (``"none"``)."""
+    """Per-unit hazard of each state's slots, shared by all cells of a run.
+
+    Args:
+        tensor: the transition tensor, spread ``"run"`` or ``"none"``.
+        lay: its :class:`Layout`.
+        u_elements: ``(n_elements,)`` uniforms of the run (spread ``"run"``); unused for
+            ``"none"``, which gives the means.
+
+    Returns:
+        ``(5, S)`` hazards per step (1 Myr) per unit of multiplier, 0 for empty slots.
+    """
     return sojourn_hazards(tensor, jnp.asarray(lay.element), u_run=u_elements)
 
 
 def initial_lattice(geometry: Geometry) -> jax.Array:
-    """``(n, n)`` uint8 lattice at t = 0: σ = 0 on every active cell, ``INERT`` elsewhere
-    (docs/model.md §1)."""
+    """``(n, n)`` uint8 lattice at t = 0: σ = 0 on active cells, ``INERT`` elsewhere.
+
+    The initial state of docs/model.md §1."""
     return jnp.where(jnp.asarray(geometry.active), 0, INERT).astype(jnp.uint8)
 
 
@@ -199,5 +291,8 @@ def census(lattice) -> jax.Array:
 
 
 def tc_age(state, t) -> jax.Array:
-    """``(n, n)`` int32 TC age at step ``t`` (steps since entering σ = 3), −1 elsewhere."""
+    """``(n, n)`` int32 TC age at step ``t``, −1 where σ ≠ 3 (docs/model.md §6).
+
+    The age is in steps (Myr) since the cell entered σ = 3; ``state`` has the fields
+    ``lattice`` and ``entered``."""
     return jnp.where(state.lattice == 3, t - state.entered, -1)

@@ -60,8 +60,9 @@ def parse_element(name: str) -> tuple[int, int, int]:
 
 
 def element_name(i: int, j: int, k: int) -> str:
-    """The name of element ``P_ijk``, inverse of :func:`parse_element`: ``(1, 3, 4)`` →
-    ``"P_134"``.
+    """The name of element ``P_ijk``: ``(1, 3, 4)`` → ``"P_134"``.
+
+    The inverse of :func:`~ghz_jax.model.parse_element`.
 
     Args:
         i: the source state, 0–3.
@@ -101,8 +102,9 @@ def tau_from_probability(p, conversion: str = "exp"):
 
 
 class TensorStructure(NamedTuple):
-    """The static part of a tensor, all that a kernel's compiled program depends on: the
-    element names in use, the spread and the conversion (docs/model.md §2)."""
+    """The static part of a tensor, all that a kernel's compiled program depends on.
+
+    The element names in use, the spread and the conversion (docs/model.md §2)."""
 
     elements: tuple[str, ...]
     spread: str = "entry"
@@ -329,8 +331,9 @@ class TransitionTensor(eqx.Module):
         return P.at[..., RESET_KIND].set(self.reset)
 
     def reset_matrix(self) -> jax.Array:
-        """``(..., 4, 4)`` row-stochastic response to a hit: ``P[i, :, 5]`` with the diagonal
-        filled by what is left (docs/model.md §3 step 1)."""
+        """``(..., 4, 4)`` row-stochastic response to a hit (docs/model.md §3 step 1).
+
+        ``P[i, :, 5]`` with the diagonal filled by what is left."""
         off = self.reset * (1.0 - jnp.eye(N_STATES))
         return off + jnp.eye(N_STATES) * (1.0 - off.sum(-1, keepdims=True))
 
@@ -350,9 +353,10 @@ class TransitionTensor(eqx.Module):
         )
 
     def mean_hazards(self, n_grid: int = 200_001) -> jax.Array:
-        """``(n_elements,)`` mean per-step hazard each element actually applies, given the
-        spread (docs/model.md §2: with δτ = τ the mean rate is several times 1/τ; reported,
-        not hidden). For ``spread="none"`` this is ``h(τ)``."""
+        """``(n_elements,)`` mean per-step hazard each element actually applies, given the spread.
+
+        With δτ = τ the mean rate is several times 1/τ (docs/model.md §2; reported, not
+        hidden). For ``spread="none"`` this is ``h(τ)``."""
         h0 = hazard_from_tau(self.tau_myr, self.conversion)
         if self.spread == "none":
             return h0
@@ -493,8 +497,10 @@ def fiducial(
 
 
 def stack(tensors: Iterable[TransitionTensor]) -> TransitionTensor:
-    """Stack tensors with the same elements and options into one batched tensor (leading
-    "points" axis), for ``vmap`` over transition-tensor space."""
+    """Stack tensors with the same elements and options into one batched tensor.
+
+    The batch has a leading "points" axis, for ``vmap`` over transition-tensor space
+    (docs/model.md §2); tensors that differ raise a :class:`~ghz_jax.model.ParameterError`."""
     tensors = list(tensors)
     if not tensors:
         raise ParameterError("TransitionTensor", Problem(
@@ -521,11 +527,13 @@ def _duration(myr: float) -> str:
 
 
 def point_labels(tensor: TransitionTensor) -> list[str]:
-    """One label per point of a tensor (or batch) naming what differs from the paper's
-    Table 2 (docs/model.md §2), e.g. ``"τ_134 = τ_234 = 50 Myr"``; elements with equal
-    changes are grouped, a changed spread δτ is given as ``± δτ``, an element switched off as
-    ``off``; a spread, conversion or reset response other than the default is named too.
-    ``"fiducial (Table 2)"`` only for a tensor that is the paper's in every respect."""
+    """One label per point of a tensor (or batch), naming what differs from Table 2.
+
+    The paper's Table 2 is docs/model.md §2. E.g. ``"τ_134 = τ_234 = 50 Myr"``; elements
+    with equal changes are grouped, a changed spread δτ is given as ``± δτ``, an element
+    switched off as ``off``; a spread, conversion or reset response other than the default is
+    named too. ``"fiducial (Table 2)"`` only for a tensor that is the paper's in every
+    respect."""
     taus = np.atleast_2d(np.asarray(tensor.tau_myr, np.float64))
     dtaus = np.atleast_2d(np.asarray(tensor.dtau_myr, np.float64))
     table = {n: (t * UNITS["yr"], d * UNITS["yr"]) for n, (t, d) in PAPER_TABLE2_YR.items()}

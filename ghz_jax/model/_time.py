@@ -1,11 +1,13 @@
-"""Units and the time axis (docs/model.md §1): the step ``dt``, the time units a timescale may
-be given in, and the thin-disk age that plots put on their time axes."""
+"""Units and the time axis (docs/model.md §1).
+
+The step ``dt``, the time units a timescale may be given in, and the thin-disk age that plots
+put on their time axes."""
 
 from __future__ import annotations
 
 import numpy as np
 
-#: Time step of the automaton, Myr (paper §2: "the time step is 1 Myr").
+#: Time step of the automaton, Myr (docs/model.md §1; the paper's §2: "the time step is 1 Myr").
 DT_MYR = 1.0
 #: Myr per unit, for timescales given with an explicit unit.
 UNITS = {"yr": 1e-6, "Myr": 1.0, "Gyr": 1e3}

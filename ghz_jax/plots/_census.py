@@ -116,8 +116,10 @@ def plot_v_over_v0(ensemble: Ensemble, ax: Axes | None = None, last_gyr: float |
 
 
 def write_figures(ensemble: Ensemble, out_dir: str | os.PathLike) -> list[Path]:
-    """Write the census (one figure per tensor point) and V/V0 figures to ``out_dir`` as PNG
-    and PDF; returns the files written."""
+    """Write the census and V/V0 figures to ``out_dir`` as PNG and PDF; returns the files written.
+
+    One census figure per tensor point (``census.*``, or ``census_point<p>.*``), and
+    ``v_over_v0.*``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     points = ensemble.census.shape[0]

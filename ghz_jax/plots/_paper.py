@@ -1,4 +1,6 @@
-"""The figures 3–11 of Vukotić & Ćirković (2012), redrawn from results files (docs/model.md §6, §8).
+"""The figures 3–11 of Vukotić & Ćirković (2012), and two more, redrawn from results files.
+
+The analysis they draw is docs/model.md §6; the claims they test are §8.
 
 One function per figure, each returning a :class:`matplotlib.figure.Figure` (built without
 pyplot, rendered by Agg), every one stating the lattice resolution (cells/kpc) and the run
@@ -16,13 +18,14 @@ fig08      the lengthscale distribution, the GHZ width ``R_out − R_inn`` marke
 fig09      ``α(t)`` of every run over the late snapshot epochs (9)
 fig10      ``α(t)`` over the last Gyr every 100 Myr: run mean, errors and trend (10)
 fig11      ``⟨V/V0⟩`` over the last 2 Gyr for several colonization timescales (11)
-fig12      the P_230 × 10^0.5 sensitivity run against its fiducial baseline (§2 text)
+fig12      the P_230 × 10^0.5 sensitivity run vs its baseline (docs/model.md §8.7)
 fig13      spanning clusters and V/V0 against the colonization timescale (docs/model.md §8)
 =========  ==========================================================================
 
 The figures only draw: the cluster work is :func:`ghz_jax.analysis.analyse`, whose
 :class:`~ghz_jax.analysis.Analysis` the figure functions take, and the statistics they show
-come from :mod:`ghz_jax.analysis` too. :func:`write_figures` draws them all for a main results
+come from :mod:`ghz_jax.analysis` too. :func:`write_figures` (exported as
+:func:`~ghz_jax.plots.write_paper_figures`) draws them all for a main results
 file and, when given, a sweep and a sensitivity results file, as PNG and PDF (and small PNGs
 for a repository). The command line is
 ``ghz-jax figures RESULTS --out DIR [--sweep SWEEP] [--sensitivity SENS]``.
@@ -84,7 +87,7 @@ __all__ = [
     "write_figures",
 ]
 
-#: Figure names, in order, as written by :func:`write_figures`.
+#: Figure names, in order, as written by :func:`~ghz_jax.plots.write_paper_figures`.
 FIGURES = (
     "fig03_census", "fig04_map", "fig05_polygon", "fig06_filling", "fig07_mass_function",
     "fig08_lengthscale", "fig09_alpha_late_epochs", "fig10_alpha_last_gyr",
@@ -222,8 +225,9 @@ def _kpc_axes(ax, geo: Geometry) -> None:
 
 
 def fig04_map(ens: Ensemble, an: Analysis, run: int = 0) -> Figure:
-    """Figure 4: the lattice of one run at the analysis epoch (σ = 3 in red), with a zoom on
-    the largest cluster.
+    """Figure 4: the lattice of one run at the analysis epoch (σ = 3 in red).
+
+    With a zoom on the largest cluster.
 
     Args:
         ens: the ensemble of the analysis.
@@ -407,8 +411,10 @@ def _filling_hist(ax, an: Analysis) -> None:
 
 
 def fig06_filling(ens: Ensemble, an: Analysis) -> Figure:
-    """Figure 6: filling factors (S / active cells in the polygon) of the σ = 3 clusters at the
-    analysis epoch: against mass, and the distribution of the large clusters."""
+    """Figure 6: filling factors of the σ = 3 clusters at the analysis epoch.
+
+    The filling factor is S / active cells in the polygon; the panels show it against mass,
+    and the distribution of the large clusters."""
     fig, (sc, hist) = _figure(f"Fig. 6: filling factors of σ = 3 clusters at t = {an.epoch}", ens, 2, (11, 4.6))
     if not (an.column("mass") >= 3).any():  # one or two cells fill their polygon by construction
         for ax in (sc, hist):
@@ -421,8 +427,10 @@ def fig06_filling(ens: Ensemble, an: Analysis) -> Figure:
 
 # ----------------------------------------------------------------------------- figure 7
 def fig07_mass_function(ens: Ensemble, an: Analysis) -> Figure:
-    """Figure 7: ``N(>S)`` (as ``N(≥S)``) per run and pooled, with the least-squares fit from
-    S = 1 and the discrete MLE from the KS ``s_min``; the paper's α for reference."""
+    """Figure 7: the mass function ``N(>S)`` (as ``N(≥S)``), per run and pooled.
+
+    With the least-squares fit from S = 1 and the discrete MLE from the KS ``s_min``; the
+    paper's α for reference."""
     fig, (ax,) = _figure(f"Fig. 7: mass function of σ = 3 clusters at t = {an.epoch}", ens, 1, (7.5, 5.2))
     pooled = an.column("mass")
     if pooled.size == 0:
@@ -506,8 +514,9 @@ def _lengthscale_scatter(ax, an: Analysis) -> None:
 
 
 def fig08_lengthscale(ens: Ensemble, an: Analysis) -> Figure:
-    """Figure 8: the lengthscales (polygon diameters) of the σ = 3 clusters at the analysis
-    epoch; the GHZ width R_out − R_inn is the vertical line."""
+    """Figure 8: the lengthscales (polygon diameters) of the σ = 3 clusters at the analysis epoch.
+
+    The GHZ width R_out − R_inn is the vertical line."""
     fig, (hist, sc) = _figure(f"Fig. 8: lengthscales of σ = 3 clusters at t = {an.epoch}", ens, 2, (11, 4.6))
     if not an.has_clusters:
         for ax in (hist, sc):
@@ -577,8 +586,9 @@ def fig09_alpha_late_epochs(ens: Ensemble, an: Analysis) -> Figure:
 
 
 def fig10_alpha_last_gyr(ens: Ensemble, an: Analysis) -> Figure:
-    """Figure 10: α over the last Gyr every 100 Myr: run mean ± standard error, both fits, and
-    the fitted linear trend (per Gyr)."""
+    """Figure 10: α over the last Gyr every 100 Myr.
+
+    The run mean ± standard error of both fits, and the fitted linear trend (per Gyr)."""
     fig, (ax,) = _figure("Fig. 10: mass index α over the last Gyr (snapshots every 100 Myr)", ens, 1, (7.8, 5.0))
     t_now = int(ens.t[-1])
     any_drawn = False
@@ -719,7 +729,7 @@ def fig13_spanning_vs_tau(sweep: Ensemble, analyses: Sequence[Analysis],
                           fiducial_tau_myr: float | None = 110.0) -> Figure:
     """Spanning clusters at the analysis epoch and today's ⟨V/V0⟩ against the colonization timescale.
 
-    The tension of docs/model.md §8 targets 5 and 6.
+    The expected tension between targets 8.5(c) and 8.6(a) of docs/model.md §8.
 
     Args:
         sweep: the sweep ensemble.
