@@ -1,6 +1,6 @@
 """Ensembles of histories (docs/model.md §6, §11, §12).
 
-The run specification, the ``lax.scan`` / ``vmap`` / ``shard_map`` driver over runs and
+The run specification, the step-loop / ``vmap`` / ``shard_map`` driver over runs and
 tensor points, the memory estimate and checkpoints."""
 
 from ._compile_cache import CACHE_ENV, default_cache_dir, use_compilation_cache

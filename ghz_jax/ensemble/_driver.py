@@ -1,5 +1,10 @@
-"""Ensembles of GHZ histories: ``lax.scan`` over 1-Myr steps, ``vmap`` over Monte Carlo runs
+"""Ensembles of GHZ histories: a JAX loop over 1-Myr steps, ``vmap`` over Monte Carlo runs
 and over points of transition-tensor space, in chunks with progress and checkpoints.
+
+The steps of a chunk run in ``lax.fori_loop`` with a traced step count, not ``lax.scan``,
+whose length is static: a scan would compile one program per chunk length (the chunks that
+end at snapshot epochs are shorter), and each compile cost tens of seconds at the paper's
+resolution. The step function and its results are the same either way (golden hashes).
 
 docs/model.md §1 (time), §6 (outputs: census ``M_σ(t)`` at every step, ``V/V0``, lattice and TC-age
 snapshots only at requested epochs). The result's census has shape

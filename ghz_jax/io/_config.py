@@ -235,8 +235,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "100 Myr over the last Gyr). Allowed: integers in [0, time.t_now]. docs/model.md §6."),
         "kernel": Key(_RUN.kernel.name, "str",
             "Sampler of the update rule: \"clock\" = the fast hazard-clock kernel, \"exact\" = the "
-            "reference step; the same distribution, different random numbers. Allowed: "
-            f"{_choices(KERNELS)}. docs/model.md §3."),
+            "reference step (the same distribution, different random numbers), \"relaxed\" = the "
+            "differentiable straight-through kernel (its lattice is the exact step's). Allowed: "
+            f"{_choices(KERNELS)}. docs/model.md §10."),
         "batching": Key(_RUN.batching, "str",
             "How the runs (and tensor points) on one device are advanced: \"map\" one after "
             "another, \"vmap\" as one vectorised program, \"auto\" = map on a CPU, vmap on "
