@@ -126,6 +126,7 @@ def _time_blocks(run_block, state, cfg: Config):
 # --------------------------------------------------------------------------- ghz_jax kernels
 def _measure_jax(cfg: Config, cache_dir: Path) -> dict:
     import jax
+    import jax.numpy as jnp
 
     from ghz_jax import Galaxy, Geometry, Resets, RunSpec, memory_estimate
     from ghz_jax.ensemble import make_ensemble_fns, run_keys, run_mesh
@@ -149,8 +150,12 @@ def _measure_jax(cfg: Config, cache_dir: Path) -> dict:
     init_hwm = proc_status_mib("VmHWM")
     # Compilation alone (lowering + XLA), ahead of time: the timed calls reuse this executable.
     t = time.perf_counter()
-    block = advance.lower(states, keys, tensors, 0, cfg.steps).compile()
+    steps = jnp.int32(cfg.steps)
+    exe = advance.compiled.lower(states, keys, tensors, jnp.int32(0), cfg.steps, steps).compile()
     compile_s = time.perf_counter() - t
+
+    def block(s, k, tn, t0):
+        return exe(s, k, tn, jnp.int32(t0), steps)
 
     warm_s = 0.0
     if cfg.t0 > 0:

@@ -15,7 +15,15 @@ The package is layered; each layer imports only the ones below it:
 The names below are the public surface; each is re-exported from its layer."""
 
 from .ensemble import Ensemble, ProgramCache, RunSpec, memory_estimate, simulate
-from .io import ConfigError, Resolved, default_config, load_results, resolve, save_results
+from .io import (
+    ConfigError,
+    Resolved,
+    default_config,
+    load_results,
+    open_results,
+    resolve,
+    save_results,
+)
 from .kernels import ClockKernel, ExactKernel, Kernel, RelaxedKernel, make_model, make_relaxed_model
 from .model import (
     Galaxy,
@@ -57,6 +65,7 @@ __all__ = [
     "make_model",
     "make_relaxed_model",
     "memory_estimate",
+    "open_results",
     "resolve",
     "save_results",
     "simulate",

@@ -204,11 +204,11 @@ def test_run_writes_a_complete_results_file(tiny_run, capsys):
         assert cfg["time"]["t_now"] == 50 and cfg["output"]["checkpoint"] == "ck.h5"
         assert f.attrs["seed"] == 0
         assert "jax" in f.attrs["versions_json"]
-        assert sorted(f["snapshots"]) == ["t25", "t50"]
+        assert list(f["epoch"][...]) == [25, 50] and f["lattice"].shape == (1, 2, 2, 40, 40)
     ens = gio.load_results(path)
     with h5py.File(path, "r") as f:
         np.testing.assert_array_equal(ens.census, f["census"][...])
-        np.testing.assert_array_equal(ens.snapshots[50]["lattice"], f["snapshots/t50/lattice"][...])
+        np.testing.assert_array_equal(ens.snapshots[50]["lattice"], f["lattice"][:, :, 1])
     assert ens.config == config.resolve(tomllib.loads(ens.metadata["config_toml"])).config
 
 

@@ -1,12 +1,21 @@
-"""The result of an ensemble: census, snapshots, configuration and metadata (docs/model.md §6)."""
+"""The result of an ensemble: census, snapshots, configuration and metadata (docs/model.md §6),
+and its labelled form, the :class:`xarray.Dataset` that is also the layout of the results file
+(docs/model.md §12.2)."""
 
 from __future__ import annotations
 
+import datetime
 import importlib.metadata as md
+import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, ClassVar
 
 import jax
 import numpy as np
+
+if TYPE_CHECKING:
+    import xarray
 
 
 @dataclass
@@ -24,6 +33,9 @@ class Ensemble:
     config: dict = field(default_factory=dict)
     metadata: dict = field(default_factory=dict)
 
+    #: The ``format`` attribute of the Dataset of :meth:`to_xarray`, so of the results file.
+    FORMAT: ClassVar[str] = "ghz_jax-results-2"
+
     @property
     def v_over_v0(self) -> np.ndarray:
         """``(points, runs, t_now + 1)`` ``V/V0(t) = M_3(t) / V0`` (docs/model.md §6)."""
@@ -33,6 +45,197 @@ class Ensemble:
     def t(self) -> np.ndarray:
         """Steps ``0..t_now`` (Myr since the start)."""
         return np.arange(self.census.shape[2])
+
+    def to_xarray(self, labels: Sequence[str] | None = None) -> xarray.Dataset:
+        """The ensemble as a labelled :class:`xarray.Dataset`: the layout of the results file.
+
+        :func:`ghz_jax.io.save_results` writes exactly this Dataset (with the h5netcdf engine)
+        and :func:`ghz_jax.open_results` reads it back: for ``ens = load_results(p)``,
+        ``ens.to_xarray(io.point_labels(ens.config, points))`` is identical to
+        ``open_results(p)`` (docs/model.md §12.2).
+
+        Dimensions ``point, run, t, state, epoch, y, x``. Coordinates: ``t`` (steps, Myr since
+        the start) and ``disk_age_gyr`` on it; ``state`` names; ``epoch`` (Myr) and
+        ``epoch_disk_age_gyr``; ``run`` ids; ``x``/``y`` cell centres in kpc; on ``point``,
+        ``label`` and ``tau_<element>``/``dtau_<element>`` for every element of
+        ``[tensor.timescales]`` (in ``tensor.unit``). Variables: ``census (point, run, t,
+        state)`` int32, ``v_over_v0 (point, run, t)`` float64, ``lattice`` uint8 and ``tc_age``
+        (int16, int32 from ``t_now`` = 32768) on ``(point, run, epoch, y, x)``, ``active (y,
+        x)`` uint8. Numeric variables carry CF ``units`` and ``long_name``; the lattice
+        ``flag_values``/``flag_meanings``; ``tc_age`` its ``_FillValue`` −1.
+
+        What the ensemble does not know is left out: ``x``/``y`` values and ``tau_*`` without a
+        ``grid`` or ``tensor`` section in ``config`` (e.g. from :func:`simulate` called without
+        one), the spatial variables when neither the grid nor a snapshot gives the box. The
+        snapshots are copied into one array each (the memory of the snapshots, once more).
+
+        Args:
+            labels: one label per tensor point, the ``label`` coordinate (left out if
+                ``None``); :func:`ghz_jax.io.save_results` gives
+                :func:`ghz_jax.io.point_labels` of the configuration.
+
+        Returns:
+            The Dataset; arrays are in memory, global attributes as in the results file
+            (``config_toml`` and ``created_utc`` from ``metadata`` where it has them, as a
+            loaded ensemble does).
+        """
+        import xarray as xr
+
+        coords = _axis_coords(self, labels)
+        data = {
+            "census": (("point", "run", "t", "state"), self.census.astype(np.int32, copy=False), _cf(
+                "active cells in each state, M_sigma(t)", "1",
+                "Cells of the GHZ annulus in state sigma after t steps; each row sums to V0. "
+                "docs/model.md §6.")),
+            "v_over_v0": (("point", "run", "t"), self.v_over_v0.astype(np.float64, copy=False), _cf(
+                "fraction of GHZ cells holding a TC, V/V0 = M_3(t)/V0", "1", "docs/model.md §6.")),
+        }
+        spatial_coords, spatial_data = _spatial(self)
+        return xr.Dataset({**data, **spatial_data}, {**coords, **spatial_coords}, _file_attrs(self))
+
+
+def _axis_coords(ens: Ensemble, labels: Sequence[str] | None) -> dict:
+    """The coordinates of ``point``, ``run``, ``t``, ``state`` and ``epoch``."""
+    from ..model import T_OFFSET_GYR, disk_age_gyr
+
+    P, R, T1, _ = ens.census.shape
+    cfg = ens.config
+    t_offset = cfg.get("time", {}).get("t_offset_gyr", T_OFFSET_GYR)
+    first_run = cfg.get("run", {}).get("first_run", ens.metadata.get("first_run", 0))
+    t = np.arange(T1, dtype=np.int32)
+    epochs = np.array(sorted(ens.snapshots), dtype=np.int32)
+    coords = {
+        "point": ("point", np.arange(P, dtype=np.int32),
+                  _cf("index of the transition-tensor point (sweep value)", "1")),
+        **_timescale_coords(cfg, P),
+        "run": ("run", np.arange(first_run, first_run + R, dtype=np.int64),
+                _cf("Monte Carlo run id: its key is fold_in(PRNGKey(seed), run)", "1")),
+        "t": ("t", t, _cf("time since the start of the model, in steps of dt = 1 Myr", "Myr")),
+        "disk_age_gyr": ("t", disk_age_gyr(t, t_offset), _cf(
+            f"thin-disk age, t*dt/1000 + t_offset_gyr (t_offset_gyr = {t_offset:g})", "Gyr")),
+        "state": ("state", np.array(_STATE_NAMES, dtype=object),
+                  {"long_name": "cell state sigma = 0, 1, 2, 3"}),
+        "epoch": ("epoch", epochs, _cf("snapshot epoch: time since the start of the model", "Myr")),
+        "epoch_disk_age_gyr": ("epoch", disk_age_gyr(epochs, t_offset),
+                               _cf("thin-disk age of the snapshot epoch", "Gyr")),
+    }
+    if labels is not None:
+        if len(labels) != P:
+            raise ValueError(f"to_xarray: {len(labels)} labels for {P} tensor points")
+        coords["label"] = ("point", np.array(list(labels), dtype=object),
+                           {"long_name": "label of the transition-tensor point"})
+    return coords
+
+
+def _spatial(ens: Ensemble) -> tuple[dict, dict]:
+    """``(coords, data)``: ``x``/``y`` in kpc (from ``[grid]``), ``active`` and the snapshot
+    arrays ``lattice``/``tc_age`` stacked over ``epoch``; nothing where the box is unknown."""
+    from ..model import INERT, Geometry
+    from ._driver import _age_dtype
+
+    P, R, T1, _ = ens.census.shape
+    epochs = sorted(ens.snapshots)
+    coords = {}
+    if "grid" in ens.config:
+        geometry = Geometry(**ens.config["grid"])
+        n, active = geometry.n, geometry.active
+        # Cell centres, as Geometry.radius_kpc places them: the box is centred on the GC.
+        centres = (np.arange(n) + 0.5 - n / 2) * geometry.cell_kpc
+        for axis in "yx":
+            coords[axis] = (axis, centres, {
+                **_cf(f"Galactocentric {axis} of the cell centre", "kpc"), "axis": axis.upper()})
+    elif epochs:
+        first = ens.snapshots[epochs[0]]["lattice"]
+        n, active = first.shape[-1], first[0, 0] != INERT
+    else:
+        return {}, {}
+    if epochs:
+        lattice = np.stack([ens.snapshots[e]["lattice"] for e in epochs], axis=2)
+        tc_age = np.stack([ens.snapshots[e]["tc_age"] for e in epochs], axis=2)
+    else:
+        lattice = np.zeros((P, R, 0, n, n), np.uint8)
+        tc_age = np.zeros((P, R, 0, n, n), _age_dtype(T1 - 1))
+    dims = ("point", "run", "epoch", "y", "x")
+    data = {
+        "active": (("y", "x"), np.asarray(active, dtype=np.uint8), {
+            **_cf("cell of the GHZ annulus r_inner <= r < r_outer", "1",
+                  "r of the cell centre; V0 is the sum. docs/model.md §1."),
+            "flag_values": np.array([0, 1], np.uint8), "flag_meanings": "outside_ghz inside_ghz"}),
+        "lattice": (dims, lattice.astype(np.uint8, copy=False), {
+            **_cf("cell state sigma at the snapshot epoch", "1",
+                  "Row y, column x; 4 marks an inert cell outside the annulus. docs/model.md §1, §6."),
+            "flag_values": np.arange(5, dtype=np.uint8), "flag_meanings": _FLAG_MEANINGS}),
+        "tc_age": (dims, tc_age, {
+            **_cf("age of the technological civilization of the cell", "Myr",
+                  "Steps since the cell last entered sigma = 3, 0 for one that arrived in the last "
+                  "step; -1 (the fill value) where sigma != 3. docs/model.md §6."),
+            "_FillValue": tc_age.dtype.type(-1), "valid_min": tc_age.dtype.type(0)}),
+    }
+    return coords, data
+
+
+def _file_attrs(ens: Ensemble) -> dict:
+    """The global attributes: format, CF metadata, the configuration and the provenance."""
+    meta = ens.metadata
+    vers = meta.get("versions") or versions()
+    return {
+        "format": ens.FORMAT,
+        "Conventions": "CF-1.8",
+        "title": "Galactic Habitable Zone probabilistic cellular automaton: an ensemble of histories",
+        "source": f"ghz_jax {vers.get('ghz_jax', 'unknown')}, a JAX simulator of the "
+                  "Vukotic & Cirkovic (2012) model (docs/model.md)",
+        "references": _REFERENCE,
+        "description": (
+            "Ensemble of histories of the Vukotic & Cirkovic (2012) Galactic Habitable Zone "
+            "probabilistic cellular automaton, written by ghz_jax (see docs/model.md). Axes: "
+            "points of transition-tensor space (sweep), Monte Carlo runs, steps of 1 Myr."),
+        "config_toml": meta.get("config_toml", ""),
+        "config_json": json.dumps(ens.config),
+        **({"seed": int(meta["seed"])} if "seed" in meta else {}),
+        "versions_json": json.dumps(vers),
+        # What the file holds in its own attributes is not repeated in metadata_json.
+        "metadata_json": json.dumps(
+            {k: v for k, v in meta.items() if k not in ("created_utc", "config_toml")}, default=str),
+        "V0": int(ens.V0),
+        "created_utc": meta.get("created_utc") or _utc_now(),
+    }
+
+
+#: The ``state`` coordinate: the names of σ = 0, 1, 2, 3 (docs/model.md §2).
+_STATE_NAMES = ("no life", "simple life", "complex life", "TC")
+#: CF ``flag_meanings`` of the lattice values 0..4 (4 = inert, outside the annulus).
+_FLAG_MEANINGS = "no_life simple_life complex_life technological_civilization inert"
+#: The ``references`` attribute: the paper whose model this is.
+_REFERENCE = ("Vukotic, B. & Cirkovic, M. M. (2012), Astrobiological Complexity with Probabilistic "
+             "Cellular Automata, Origins of Life and Evolution of Biospheres 42, 347-371, "
+             "arXiv:1206.3467")
+
+
+def _utc_now() -> str:
+    """The current UTC time, ISO 8601 to the second (``created_utc``)."""
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+
+
+def _cf(long_name: str, units: str, comment: str = "") -> dict:
+    return {"long_name": long_name, "units": units, **({"comment": comment} if comment else {})}
+
+
+def _timescale_coords(cfg: dict, points: int) -> dict:
+    """``tau_<element>`` and ``dtau_<element>`` on ``point`` for every element of
+    ``[tensor.timescales]``, a swept element taking its ``sweep.tau`` (docs/model.md §2)."""
+    tensor, sweep = cfg.get("tensor", {}), cfg.get("sweep", {})
+    if "timescales" not in tensor:
+        return {}
+    unit = tensor.get("unit", "yr")
+    swept = sweep.get("elements", []) if len(sweep.get("tau", [])) == points else []
+    out = {}
+    for name, (tau, dtau) in tensor["timescales"].items():
+        taus = sweep["tau"] if name in swept else [tau] * points
+        out[f"tau_{name}"] = ("point", np.array(taus, np.float64), _cf(
+            f"mean timescale tau of the transition {name}", unit))
+        out[f"dtau_{name}"] = ("point", np.full(points, dtau, np.float64), _cf(
+            f"half-width dtau of the range [tau - dtau, tau + dtau] of tau of {name}", unit))
+    return out
 
 
 def versions() -> dict[str, str]:

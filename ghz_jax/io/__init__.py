@@ -1,5 +1,6 @@
 """Input and output (docs/model.md §6, §12): the documented TOML configuration schema and its
-resolution into model objects, and the self-describing results file."""
+resolution into model objects, and the self-describing results file (a labelled dataset that
+opens in xarray)."""
 
 from ._config import (
     DEFAULT_PRESET,
@@ -18,7 +19,7 @@ from ._config import (
     to_toml,
     toml_key,
 )
-from ._results import FORMAT
+from ._results import FORMAT, open_results
 from ._results import load as load_results
 from ._results import merge as merge_results
 from ._results import save as save_results

@@ -1,19 +1,25 @@
-"""The results file: one self-describing HDF5 file per ensemble (docs/model.md §6).
+"""The results file: one self-describing HDF5 file per ensemble (docs/model.md §6, §12.2).
 
-Readable with plain h5py (or any HDF5 tool) without ghz_jax:
+The file is the labelled Dataset of :meth:`ghz_jax.ensemble.Ensemble.to_xarray`, written by
+xarray with the h5netcdf engine: netCDF-4 conventions on plain HDF5, so
+``xarray.open_dataset(path, engine="h5netcdf")`` (or :func:`open_results`) gives named
+dimensions ``point, run, t, state, epoch, y, x`` with their coordinates, and plain h5py (or any
+HDF5 tool) still reads every array by name:
 
-* ``census`` ``(points, runs, t_now + 1, 4)`` int32: ``M_σ(t)``, cells in each state;
-* ``v_over_v0`` ``(points, runs, t_now + 1)`` float64: ``M_3(t) / V0``;
-* ``t_step`` ``(t_now + 1,)`` and ``disk_age_gyr`` ``(t_now + 1,)``: the time axis;
-* ``snapshots/t<epoch>/lattice`` (uint8, 4 = inert) and ``snapshots/t<epoch>/tc_age``,
-  ``(points, runs, n, n)``, gzip-compressed in chunks of one run;
-* ``active`` ``(n, n)`` uint8: the GHZ annulus mask;
-* file attributes ``format`` (``"ghz_jax-results-1"``), ``config_toml`` and ``config_json``
-  (the full resolved configuration), ``seed``, ``versions_json``, ``metadata_json``, ``V0``,
-  ``created_utc``; every dataset has a ``description`` (shape, units, meaning) and ``units``.
+* ``census (point, run, t, state)`` int32: ``M_σ(t)``, cells in each state;
+* ``v_over_v0 (point, run, t)`` float64: ``M_3(t) / V0``;
+* ``lattice (point, run, epoch, y, x)`` uint8 (4 = inert) and ``tc_age`` (same dims, −1 fill
+  where σ ≠ 3), zlib-compressed in chunks of one (point, run, epoch) slab;
+* ``active (y, x)`` uint8: the GHZ annulus mask;
+* coordinates ``t`` (Myr), ``disk_age_gyr`` (on ``t``), ``state``, ``epoch`` (Myr), ``run``,
+  ``x``/``y`` (kpc), ``label`` and ``tau_<element>``/``dtau_<element>`` on ``point``;
+* file attributes ``format`` (``"ghz_jax-results-2"``), ``Conventions``, ``title``, ``source``,
+  ``references``, ``config_toml`` and ``config_json`` (the full resolved configuration),
+  ``seed``, ``versions_json``, ``metadata_json``, ``V0``, ``created_utc``.
 
 Files are written to ``<path>.tmp`` and moved into place with ``os.replace``, so ``path`` is
-either the complete new file or untouched.
+either the complete new file or untouched. Files of the first format (``"ghz_jax-results-1"``,
+one HDF5 group per snapshot) still load.
 """
 
 from __future__ import annotations
@@ -25,27 +31,47 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import xarray as xr
 
-from ..ensemble import Ensemble, versions
-from ..model import INERT, T_OFFSET_GYR, Geometry, disk_age_gyr
-from ._config import to_toml
+from ..ensemble import Ensemble
+from ._config import point_labels, to_toml
 
-FORMAT = "ghz_jax-results-1"
-_STATES = "sigma = 0 no life, 1 simple life, 2 complex life, 3 technological civilization (TC)"
+FORMAT = Ensemble.FORMAT
+#: The format of the files written before the labelled layout; :func:`load` still reads them.
+FORMAT_1 = "ghz_jax-results-1"
+_COMPRESSION = {"zlib": True, "complevel": 4, "shuffle": True}
 
 
 def save(ensemble: Ensemble, path: str | os.PathLike, resolved_config_toml: str | None = None) -> Path:
-    """Write ``ensemble`` to ``path`` atomically (docs/model.md §6); returns the path.
+    """Write ``ensemble`` to ``path`` atomically (docs/model.md §12.2); returns the path.
 
-    ``resolved_config_toml``: the configuration as TOML (default: ``ensemble.config`` through
-    :func:`ghz_jax.io.to_toml`, or nothing when the ensemble has no configuration)."""
+    The file is :meth:`Ensemble.to_xarray` (``labels``: :func:`point_labels` of the
+    configuration) written with the h5netcdf engine, stamped with the current
+    ``created_utc``. The census and ``v_over_v0`` are compressed in chunks of one run, the
+    snapshots in chunks of one (point, run, epoch) slab.
+
+    Args:
+        ensemble: what to write.
+        path: the results file; written to ``<path>.tmp`` first, which is removed on failure.
+        resolved_config_toml: the configuration as TOML (default: ``ensemble.config`` through
+            :func:`ghz_jax.io.to_toml`, or nothing when the ensemble has no configuration).
+
+    Returns:
+        ``path``, as a :class:`~pathlib.Path`.
+    """
     path = Path(path)
     if resolved_config_toml is None:
         resolved_config_toml = to_toml(ensemble.config) if ensemble.config else ""
+    ds = ensemble.to_xarray(labels=point_labels(ensemble.config, ensemble.census.shape[0]))
+    ds.attrs.update(config_toml=resolved_config_toml, created_utc=_utc_now())
     tmp = path.with_name(path.name + ".tmp")
     try:
-        with h5py.File(tmp, "w") as f:
-            _write(f, ensemble, resolved_config_toml)
+        ds.to_netcdf(tmp, engine="h5netcdf", encoding=_encoding(ds))
+        with h5py.File(tmp, "r+") as f:
+            # netCDF writes a number as a 1-element array; plain h5py users get scalars.
+            for name in ("V0", "seed"):
+                if name in f.attrs:
+                    f.attrs[name] = f.attrs[name].item()
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -53,81 +79,59 @@ def save(ensemble: Ensemble, path: str | os.PathLike, resolved_config_toml: str 
     return path
 
 
-def _dataset(group, name, data, description, units, **kw):
-    ds = group.create_dataset(name, data=data, **kw)
-    ds.attrs["description"] = description
-    ds.attrs["units"] = units
-    return ds
+def _utc_now() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
 
 
-def _write(f: h5py.File, ens: Ensemble, config_toml: str) -> None:
-    P, R, T1, _ = ens.census.shape
-    t_offset = ens.config.get("time", {}).get("t_offset_gyr", T_OFFSET_GYR)
-    zip_ = {"compression": "gzip", "shuffle": True}
-    f.attrs["format"] = FORMAT
-    f.attrs["description"] = (
-        "Ensemble of histories of the Vukotic & Cirkovic (2012) Galactic Habitable Zone "
-        "probabilistic cellular automaton, written by ghz_jax (see docs/model.md). Axes: points of "
-        "transition-tensor space (sweep), Monte Carlo runs, steps of 1 Myr."
-    )
-    f.attrs["config_toml"] = config_toml
-    f.attrs["config_json"] = json.dumps(ens.config)
-    f.attrs["seed"] = int(ens.metadata["seed"])
-    f.attrs["versions_json"] = json.dumps(ens.metadata.get("versions") or versions())
-    f.attrs["metadata_json"] = json.dumps(ens.metadata, default=str)
-    f.attrs["V0"] = int(ens.V0)
-    f.attrs["created_utc"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-
-    _dataset(f, "census", ens.census.astype(np.int32),
-             f"M_sigma(t): active cells in each state after t steps; shape (points, runs, "
-             f"t_now + 1, 4), last axis {_STATES}; each row sums to V0. docs/model.md §6.",
-             "cells", chunks=(1, 1, T1, 4), **zip_)
-    _dataset(f, "v_over_v0", ens.v_over_v0.astype(np.float64),
-             "V/V0(t) = M_3(t) / V0, the fraction of GHZ cells holding a TC; shape (points, runs, "
-             "t_now + 1). docs/model.md §6.", "1", chunks=(1, 1, T1), **zip_)
-    _dataset(f, "t_step", ens.t.astype(np.int32),
-             "Step t = 0..t_now of each census row: Myr since the start (dt = 1 Myr). docs/model.md §1.",
-             "Myr")
-    _dataset(f, "disk_age_gyr", disk_age_gyr(ens.t, t_offset),
-             f"Thin-disk age of each step, t*dt/1000 + t_offset_gyr (t_offset_gyr = {t_offset:g} "
-             "Gyr: the early disk, too poor in metals for planets), for plot axes. docs/model.md §1.",
-             "Gyr")
-    active = _active_mask(ens)
-    if active is not None:
-        _dataset(f, "active", active.astype(np.uint8),
-                 "1 for the cells of the GHZ annulus r_inner <= r < r_outer (r of the cell "
-                 "centre), 0 outside; shape (n, n), row y, column x. V0 = its sum. docs/model.md §1.",
-                 "1")
-    for epoch in sorted(ens.snapshots):
-        g = f.create_group(f"snapshots/t{epoch}")
-        g.attrs["t_step"] = int(epoch)
-        g.attrs["disk_age_gyr"] = float(disk_age_gyr(epoch, t_offset))
-        snap = ens.snapshots[epoch]
-        n = snap["lattice"].shape[-1]
-        _dataset(g, "lattice", snap["lattice"].astype(np.uint8),
-                 f"State of every cell after {epoch} steps; shape (points, runs, n, n), row y, "
-                 f"column x; {_STATES}, 4 = inert cell outside the annulus. docs/model.md §1, §6.",
-                 "state", chunks=(1, 1, n, n), **zip_)
-        _dataset(g, "tc_age", snap["tc_age"],
-                 f"TC age after {epoch} steps: steps since the cell last entered sigma = 3, -1 "
-                 "where sigma != 3; shape (points, runs, n, n). docs/model.md §6.",
-                 "Myr", chunks=(1, 1, n, n), **zip_)
+def _encoding(ds: xr.Dataset) -> dict:
+    """Chunks and compression: one run of the time series, one 2-D slab of a snapshot. Floats
+    get no ``_FillValue`` (xarray would add NaN): every value of the file is a value."""
+    out = {}
+    for name, var in ds.variables.items():
+        enc = {"_FillValue": None} if var.dtype.kind == "f" else {}
+        if name in ds.data_vars and var.size > 0:  # HDF5 cannot chunk an empty axis
+            chunks = tuple(1 if d in ("point", "run", "epoch") else var.sizes[d] for d in var.dims)
+            enc.update(_COMPRESSION, chunksizes=chunks)
+        if enc:
+            out[name] = enc
+    return out
 
 
-def _active_mask(ens: Ensemble) -> np.ndarray | None:
-    if "grid" in ens.config:
-        return Geometry(**ens.config["grid"]).active
-    if ens.snapshots:
-        return next(iter(ens.snapshots.values()))["lattice"][0, 0] != INERT
-    return None
+def open_results(path: str | os.PathLike, **kwargs) -> xr.Dataset:
+    """Open a results file as a labelled :class:`xarray.Dataset` (docs/model.md §12.2).
 
+    The Dataset of :meth:`Ensemble.to_xarray`: for ``ens = load_results(path)``,
+    ``ens.to_xarray(point_labels(ens.config, points))`` is identical to it. Arrays are read
+    lazily. Values are not masked (``tc_age`` keeps −1 where σ ≠ 3, its ``_FillValue``
+    attribute says so), so integers stay integers. Plain
+    ``xarray.open_dataset(path, engine="h5netcdf")`` opens the same file with xarray's default
+    decoding, which turns ``tc_age`` into floats with NaN where σ ≠ 3. A file of the first
+    format is converted in memory.
 
-def load(path: str | os.PathLike) -> Ensemble:
-    """Read a results file written by :func:`save` back into an :class:`Ensemble`.
+    Args:
+        path: a file written by :func:`save`.
+        **kwargs: passed on to :func:`xarray.open_dataset` (e.g. ``chunks={}`` for dask);
+            not used for a file of the first format.
 
-    ``metadata`` holds what the run recorded (seed, versions, timings) plus ``created_utc``
-    and ``config_toml``. Raises ``ValueError`` on a file that is not a ghz_jax results file."""
+    Returns:
+        The Dataset; close it (or use it as a context manager) to release the file.
+
+    Raises:
+        ValueError: ``path`` is not a ghz_jax results file (the message names the file and
+            the format found).
+    """
     path = Path(path)
+    if _check_format(path) == FORMAT_1:
+        with h5py.File(path, "r") as f:
+            ens = _load_format_1(f)
+        return ens.to_xarray(labels=point_labels(ens.config, ens.census.shape[0]))
+    options = {"engine": "h5netcdf", "mask_and_scale": False, "decode_times": False,
+               "decode_timedelta": False, **kwargs}
+    return xr.open_dataset(path, **options)
+
+
+def _check_format(path: Path) -> str:
+    """The ``format`` attribute of ``path``, a format this module reads, or ``ValueError``."""
     try:
         f = h5py.File(path, "r")
     except OSError:
@@ -136,23 +140,55 @@ def load(path: str | os.PathLike) -> Ensemble:
         raise
     with f:
         found = f.attrs.get("format")
-        if found != FORMAT:
-            raise ValueError(
-                f"{path}: not a ghz_jax results file (format attribute {found!r}, expected {FORMAT!r})"
-            )
-        snapshots = {
-            int(g.attrs["t_step"]): {"lattice": g["lattice"][...], "tc_age": g["tc_age"][...]}
-            for g in f.get("snapshots", {}).values()
-        }
-        metadata = json.loads(f.attrs["metadata_json"])
-        metadata.update(created_utc=f.attrs["created_utc"], config_toml=f.attrs["config_toml"])
-        return Ensemble(
-            census=f["census"][...],
-            snapshots=dict(sorted(snapshots.items())),
-            V0=int(f.attrs["V0"]),
-            config=json.loads(f.attrs["config_json"]),
-            metadata=metadata,
+    if isinstance(found, bytes):
+        found = found.decode()
+    if found not in (FORMAT, FORMAT_1):
+        raise ValueError(
+            f"{path}: not a ghz_jax results file (format attribute {found!r}, expected {FORMAT!r})"
         )
+    return found
+
+
+def load(path: str | os.PathLike) -> Ensemble:
+    """Read a results file written by :func:`save` back into an :class:`Ensemble`.
+
+    The arrays come back bitwise as written. ``metadata`` holds what the run recorded (seed,
+    versions, timings) plus ``created_utc`` and ``config_toml``. Files of the first format
+    (``"ghz_jax-results-1"``) load too. Raises ``ValueError`` on a file that is not a ghz_jax
+    results file, naming the file and the format found."""
+    path = Path(path)
+    if _check_format(path) == FORMAT_1:
+        with h5py.File(path, "r") as f:
+            return _load_format_1(f)
+    with open_results(path) as ds:
+        return _from_dataset(ds)
+
+
+def _from_dataset(ds: xr.Dataset) -> Ensemble:
+    """The :class:`Ensemble` of a Dataset laid out by :meth:`Ensemble.to_xarray`."""
+    snapshots = {}
+    if "lattice" in ds:
+        for i, epoch in enumerate(ds["epoch"].values):
+            snapshots[int(epoch)] = {"lattice": ds["lattice"][:, :, i].values,
+                                     "tc_age": ds["tc_age"][:, :, i].values}
+    return _ensemble(ds["census"].values, snapshots, ds.attrs)
+
+
+def _ensemble(census, snapshots, attrs) -> Ensemble:
+    metadata = json.loads(attrs["metadata_json"])
+    metadata.update(created_utc=str(attrs["created_utc"]), config_toml=str(attrs["config_toml"]))
+    return Ensemble(census=census, snapshots=dict(sorted(snapshots.items())), V0=int(attrs["V0"]),
+                    config=json.loads(attrs["config_json"]), metadata=metadata)
+
+
+def _load_format_1(f: h5py.File) -> Ensemble:
+    """An :class:`Ensemble` from a file of the first format: one group ``snapshots/t<epoch>``
+    per snapshot, axes unnamed."""
+    snapshots = {
+        int(g.attrs["t_step"]): {"lattice": g["lattice"][...], "tc_age": g["tc_age"][...]}
+        for g in f.get("snapshots", {}).values()
+    }
+    return _ensemble(f["census"][...], snapshots, f.attrs)
 
 
 def merge(paths) -> Ensemble:
