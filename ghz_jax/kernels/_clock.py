@@ -534,16 +534,3 @@ class ClockKernel(Kernel):
         # lattice, t_int, j_int, r_f, (hz_f), entered, t_hab; step temporaries: flags, words.
         return 1 + 4 + 1 + 4 + 4 + 4 + 4, 8
 
-
-def make_clock_model(galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
-    """:class:`~ghz_jax.kernels.ClockKernel`'s run functions (default capacity) for a setting.
-
-    Args:
-        galaxy: the lattice, time axis and onsets (docs/model.md §1, §4).
-        resets: the reset events (docs/model.md §5).
-        structure: a tensor or its :class:`~ghz_jax.model.TensorStructure`.
-
-    Returns:
-        The :class:`~ghz_jax.kernels.Model`.
-    """
-    return ClockKernel().model(galaxy, resets, structure)

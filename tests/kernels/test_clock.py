@@ -193,3 +193,54 @@ def test_flag_events_marks_hits_due_clocks_and_crossed_thresholds():
                                     jnp.zeros(N, jnp.uint8), rf, 7)
     flagged = np.asarray(clock.select(packed, 0, 4, N))
     assert list(flagged) == [3, 5, N, N] and not np.any(np.asarray(aux) & clock.HIT_BIT)
+
+
+def test_forced_dense_takes_each_cells_forcing_neighbours_times_its_hazard():
+    general = TransitionTensor.from_timescales({**FAST, "P_012": (50, 5), "P_034": (5, 1)}, unit="Myr")
+    _, _, tb = _tables(general)
+    n, N = tb.n, tb.N
+    rng = np.random.default_rng(0)
+    lat = rng.integers(0, 4, N).astype(np.uint8)
+    hzf = rng.uniform(0.1, 1.0, (2, N)).astype(np.float32)
+    counts, rf = clock.forced_dense(tb, jnp.asarray(lat), jnp.zeros(N), jnp.asarray(hzf),
+                                    jnp.zeros(N, jnp.int32), 0)
+    want = np.stack([oracles.moore_counts(lat.reshape(n, n), k).ravel() for k in tb.counted])
+    np.testing.assert_array_equal(np.asarray(counts), want)
+    # σ = 0 is forced by σ = 3 (P_034) and σ = 1 by σ = 1 (P_012): F = Σ n_k h_k per cell.
+    src = np.asarray(tb.f_source)[lat]  # (N, F): 1 + index of the counted state, 0: none
+    n_k = np.where(src > 0, want[np.maximum(src - 1, 0).T, np.arange(N)].T, 0)
+    np.testing.assert_allclose(np.asarray(rf), -(hzf.T * n_k).sum(-1), rtol=1e-6)
+
+
+def test_process_round_applies_due_clocks_and_redraws_the_entered_cells():
+    """A constructed step: one cell's intrinsic clock is due (1 → 2), one is hit by a reset
+    (2 → 0), and a lifeless one is hit and keeps its state, so its clock moves one step later."""
+    _, tensor, tb = _tables()
+    N = tb.N
+    a, b, c = 3 * tb.n + 3, 3 * tb.n + 7, 7 * tb.n + 3  # no two are neighbours
+    lat = np.zeros(N, np.uint8)
+    lat[[a, b]] = [1, 2]
+    t = 5
+    t_int = np.full(N, np.inf, np.float32)
+    t_int[[a, b, c]] = [t + 0.5, 50.0, 60.0]
+    j_int = np.zeros(N, np.uint8)
+    j_int[a] = 2
+    flags = np.zeros(N, bool)
+    flags[[a, b, c]] = True
+    aux = np.zeros(N, np.uint8)
+    aux[[b, c]] = clock.HIT_BIT
+    carry = clock.Carry(jnp.asarray(lat), jnp.asarray(t_int), jnp.asarray(j_int),
+                        jnp.full(N, jnp.inf), jnp.zeros((0, N)), jnp.zeros(N, jnp.int32),
+                        jnp.array([N - 2, 1, 1, 0], jnp.int32))
+    inputs = clock.StepInputs(clock.pack(jnp.asarray(flags)), jnp.asarray(aux), None,
+                              jax.random.PRNGKey(1), jnp.zeros(N, jnp.int32), jnp.zeros(6))
+    out = clock.process_round(tb, 0, 8, carry, inputs, tensor, t)  # resets sterilize: σ > 0 → 0
+    new = np.asarray(out.lat)
+    assert (new[a], new[b], new[c]) == (2, 0, 0)
+    assert np.array_equal(np.delete(new, [a, b, c]), np.delete(lat, [a, b, c]))
+    np.testing.assert_array_equal(np.asarray(out.census), [N - 1, 0, 1, 0])
+    assert np.asarray(out.entered)[[a, b, c]].tolist() == [t + 1, t + 1, 0]
+    # Cells that entered a new state have fresh clocks, due after this step; the hit cell
+    # that kept its state has this step taken out of its clock time.
+    t_new = np.asarray(out.t_int)
+    assert t_new[a] > t + 1 and t_new[b] > t + 1 and t_new[c] == 61.0
