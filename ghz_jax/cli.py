@@ -62,6 +62,7 @@ def _parser() -> argparse.ArgumentParser:
         description="Galactic Habitable Zone probabilistic cellular automaton "
         "(Vukotic & Cirkovic 2012) in JAX.",
     )
+    parser.add_argument("--version", action="version", version=f"ghz-jax {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     layers = argparse.ArgumentParser(add_help=False)
     layers.add_argument("--preset", choices=list(io.PRESETS), default=io.DEFAULT_PRESET,
@@ -134,6 +135,15 @@ def _parser() -> argparse.ArgumentParser:
                    help="bootstrap resamples of the MLE alpha errors (default: %(default)s)")
     p.set_defaults(func=_figures)
     return parser
+
+
+def _version() -> str:
+    import importlib.metadata as md
+
+    try:
+        return md.version("ghz_jax")
+    except md.PackageNotFoundError:  # run from a source tree that is not installed
+        return "unknown (not installed)"
 
 
 def _layered(args) -> dict:

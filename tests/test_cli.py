@@ -271,3 +271,10 @@ def test_interrupt_without_checkpoint_says_so(capsys, tmp_path, monkeypatch):
     code, _, err = run_cli(capsys, "run", *TINY, "--out", str(tmp_path / "r.h5"))
     assert code == 130 and "nothing was written" in err and "--checkpoint" in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_version(capsys):
+    import importlib.metadata as md
+
+    code, out, _ = run_cli(capsys, "--version")
+    assert code == 0 and out.strip() == f"ghz-jax {md.version('ghz_jax')}"

@@ -36,6 +36,8 @@ def use_compilation_cache(path: str | os.PathLike | None = None) -> Path | None:
     except OSError:
         return None  # an unwritable cache only costs compile time
     jax.config.update("jax_compilation_cache_dir", str(folder))
-    # Cache every program that took at least a second to compile (JAX's default), any size.
+    # Cache every program, however small or quick to compile: a run compiles a dozen small
+    # ones besides its step loop, and together they cost seconds.
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     return folder
