@@ -66,7 +66,7 @@ def tensor_points(points: int):
     fid = fiducial()
     tau, dtau = (float(x) for x in fid.timescale("P_230"))
     scale = np.logspace(0.0, -0.5, points) if points > 1 else np.ones(1)
-    return stack([fid.replace(P_230=(tau * s, dtau)) for s in scale])
+    return stack([fid.replace(unit="Myr", P_230=(tau * s, dtau)) for s in scale])
 
 
 def measure(cfg: Config, cache_dir: str) -> dict:

@@ -6,7 +6,11 @@
   ``ghz-jax merge PARTS --out PATH`` joins the parts (docs/model.md §12.1);
 * ``ghz-jax plot RESULTS --out DIR`` draws the census and V/V0 figures (docs/model.md §6);
 * ``ghz-jax figures RESULTS --out DIR [--sweep SWEEP] [--sensitivity SENS]`` redraws the
-  paper's figures 3–11 (:mod:`ghz_jax.plots`).
+  paper's figures 3–11 (:mod:`ghz_jax.plots`);
+* ``ghz-jax movie RESULTS --out galaxy.gif`` animates one run's lattice over its snapshot
+  epochs (:func:`ghz_jax.plots.write_movie`);
+* ``ghz-jax catalogue RESULTS [--out clusters.nc]`` writes every TC cluster of every snapshot
+  as a netCDF table (:func:`ghz_jax.analysis.cluster_catalogue`).
 
 A configuration is layered: the preset (default ``quick``), then ``--config FILE.toml``, then
 each ``--set section.key=value``. Any configuration, input or output problem ends the command
@@ -82,9 +86,11 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", parents=[layers], help="simulate an ensemble, write a results file",
                        description="Simulate an ensemble of histories and write one HDF5 results "
                        "file (census, V/V0, snapshots, configuration, seed, versions).")
-    p.add_argument("--out", metavar="PATH", help="results file (output.path; default ghz_results.h5)")
-    p.add_argument("--checkpoint", metavar="PATH",
-                   help="save the state after every chunk; rerun the same command to resume")
+    p.add_argument("--out", metavar="PATH", help="results file (output.path; default ghz_results.h5): "
+                   "an existing regular file is replaced atomically; a directory, device or FIFO is refused")
+    p.add_argument("--checkpoint", metavar="PATH", help="save the state after every chunk; rerun the same "
+                   "command to resume (a damaged or foreign checkpoint is refused); removed once the "
+                   "results are saved; a regular file, as for --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-compile-cache", action="store_true",
                    help="do not keep compiled programs on disk (default: keep them in "
@@ -111,6 +117,19 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="PATH", help="merged results file")
     p.set_defaults(func=_merge)
 
+    _add_figure_commands(sub)
+    return _add_output_commands(parser, sub)
+
+
+# How to record a movie's frames (the same text as ghz_jax.plots.SNAPSHOT_HINT, kept here so
+# that building the parser does not import matplotlib).
+_SNAPSHOT_HINT = ("record the snapshots with run.snapshot_epochs, e.g. the whole 10 Gyr every "
+                  "100 Myr of a quick run: ghz-jax run --set "
+                  "\"run.snapshot_epochs=[$(seq -s, 0 100 10000)]\"")
+
+
+def _add_figure_commands(sub) -> None:
+    """The ``plot`` and ``figures`` subcommands."""
     p = sub.add_parser("plot", help="draw the census and V/V0 figures of a results file",
                        description="Draw the census and V/V0 figures (PNG and PDF).")
     p.add_argument("results", metavar="RESULTS", help="results file written by `ghz-jax run`")
@@ -134,6 +153,39 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--n-boot", type=int, default=200,
                    help="bootstrap resamples of the MLE alpha errors (default: %(default)s)")
     p.set_defaults(func=_figures)
+
+
+def _add_output_commands(parser: argparse.ArgumentParser, sub) -> argparse.ArgumentParser:
+    """Add the ``movie`` and ``catalogue`` subcommands to ``sub``, the subparsers of ``parser``
+    (kept apart from :func:`_parser` for its length); returns ``parser``."""
+    p = sub.add_parser("movie", help="animate one run's lattice over the snapshot epochs (GIF/MP4)",
+                       description="Animate the lattice of one tensor point and run over the saved "
+                       "snapshot epochs, one frame per epoch, with the thin-disk age (Gyr) and the "
+                       "census M_sigma on each frame. .gif needs nothing more; .mp4 needs ffmpeg "
+                       "(pip install imageio-ffmpeg). The frames are the snapshots of the run: "
+                       f"{_SNAPSHOT_HINT}.")
+    p.add_argument("results", metavar="RESULTS", help="results file written by `ghz-jax run`")
+    p.add_argument("--out", required=True, metavar="PATH", help="movie file, .gif or .mp4")
+    p.add_argument("--point", type=int, default=0, help="tensor point shown, index (default: %(default)s)")
+    p.add_argument("--run", type=int, default=0,
+                   help="run shown, index 0..runs-1 in the file (default: %(default)s)")
+    p.add_argument("--fps", type=float, default=4.0, help="frames (epochs) per second (default: %(default)s)")
+    p.add_argument("--dpi", type=int, default=100, help="frame resolution (default: %(default)s)")
+    p.set_defaults(func=_movie)
+
+    p = sub.add_parser("catalogue", help="write every TC cluster of every snapshot as a table",
+                       description="Catalogue the TC clusters of every tensor point, run and snapshot "
+                       "epoch (size, hull area, filling factor, lengthscale, radial span, centroid; "
+                       "docs/model.md §6) into a netCDF-4/HDF5 file with a 'cluster' dimension, "
+                       "readable with xarray.open_dataset(path, engine='h5netcdf').")
+    p.add_argument("results", metavar="RESULTS", help="results file written by `ghz-jax run`")
+    p.add_argument("--out", metavar="PATH",
+                   help="catalogue file (default: RESULTS with the suffix .clusters.nc, beside it)")
+    p.add_argument("--connectivity", type=int, choices=(4, 8), default=8,
+                   help="cluster neighbourhood (default: %(default)s, the Moore neighbourhood)")
+    p.add_argument("--min-mass", type=int, default=1, metavar="CELLS",
+                   help="smallest cluster catalogued, cells (default: %(default)s)")
+    p.set_defaults(func=_catalogue)
     return parser
 
 
@@ -200,7 +252,7 @@ def _run(args) -> int:
     try:
         ensemble = simulate(
             resolved.galaxy, resolved.tensor, resolved.resets, resolved.spec,
-            checkpoint=out["checkpoint"], progress=out["progress"],
+            checkpoint=out["checkpoint"], keep_checkpoint=True, progress=out["progress"],
             memory_limit_bytes=resolved.memory_limit_bytes, config=resolved.result_config,
         )
     except KeyboardInterrupt:
@@ -213,7 +265,15 @@ def _run(args) -> int:
         print(f"ghz-jax: interrupted; {hint}", file=sys.stderr)
         return EXIT_INTERRUPTED
     ensemble.config = resolved.config  # the record keeps the [output] section too
-    io.save_results(ensemble, out["path"], io.to_toml(resolved.config))
+    try:
+        io.save_results(ensemble, out["path"], io.to_toml(resolved.config))
+    except OSError as e:
+        if checkpoint is None:
+            raise
+        raise OSError(f"{_one_line(e)}; the checkpoint {checkpoint} keeps the completed run: "
+                      "rerun the same command to write the results") from e
+    if checkpoint is not None:  # only once the results are durably in place
+        checkpoint.unlink(missing_ok=True)
     print(f"wrote {out['path']}")
     for label, v in zip(io.point_labels(resolved.config, points), ensemble.v_over_v0[:, :, -1]):
         print(f"final V/V0 (t = {resolved.galaxy.t_now}, {label}): {v.mean():.4g} ± {v.std():.2g} "
@@ -273,6 +333,32 @@ def _figures(args) -> int:
     for path in write_figures(main, args.out, sweep, sens, epoch=args.epoch, dpi=args.dpi,
                               n_boot=args.n_boot):
         print(path)
+    return 0
+
+
+def _movie(args) -> int:
+    from .plots import write_movie  # matplotlib is loaded only by the command that draws
+
+    with _reading(args.results):
+        ens = io.load_results(args.results)
+    try:
+        path = write_movie(ens, args.out, point=args.point, run=args.run, fps=args.fps, dpi=args.dpi)
+    except ValueError as e:  # no snapshots, an index out of range, an unknown format, no ffmpeg
+        raise _InputError(f"{args.results}: {_one_line(e)}") from e
+    print(f"wrote {path} ({len(ens.snapshots)} frames, point {args.point}, run {args.run})")
+    return 0
+
+
+def _catalogue(args) -> int:
+    from .analysis import cluster_catalogue, write_catalogue
+
+    with _reading(args.results):
+        ens = io.load_results(args.results)
+        catalogue = cluster_catalogue(ens, connectivity=args.connectivity, min_mass=args.min_mass)
+    out = Path(args.out) if args.out else Path(args.results).with_suffix(".clusters.nc")
+    catalogue.attrs["source_results"] = str(args.results)
+    write_catalogue(catalogue, out)
+    print(f"wrote {out} ({catalogue.sizes['cluster']} clusters, {len(ens.snapshots)} epochs)")
     return 0
 
 

@@ -278,3 +278,113 @@ def test_version(capsys):
 
     code, out, _ = run_cli(capsys, "--version")
     assert code == 0 and out.strip() == f"ghz-jax {md.version('ghz_jax')}"
+
+
+# ----------------------------------------------------------------------------- reliability (issue #13)
+def _one_error(err):
+    """The single ``ghz-jax: error: ...`` line of a refused command (it is the last line)."""
+    errors = [ln for ln in err.splitlines() if ln.startswith("ghz-jax: error: ")]
+    assert len(errors) == 1 and errors[0] == err.splitlines()[-1] and "Traceback" not in err
+    return errors[0]
+
+
+def _failed_save(capsys, tmp_path, monkeypatch):
+    """A run whose final results write fails (OSError): exit 2, the checkpoint kept. Returns
+    ``(argv, checkpoint)``."""
+    ck = tmp_path / "ck.h5"
+    argv = ["run", *TINY, "--out", str(tmp_path / "r.h5"), "--checkpoint", str(ck), "--no-progress"]
+
+    def disk_full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    with monkeypatch.context() as m:
+        m.setattr(gio, "save_results", disk_full)
+        code, stdout, err = run_cli(capsys, *argv)
+    assert code == 2 and stdout == ""
+    line = _one_error(err)
+    assert "No space left on device" in line and str(ck) in line and "rerun" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ck.h5"]  # the checkpoint survives
+    return argv, ck
+
+
+def test_checkpoint_survives_a_failed_results_write_and_resumes(tiny_run, capsys, tmp_path, monkeypatch):
+    argv, ck = _failed_save(capsys, tmp_path, monkeypatch)
+    code, stdout, err = run_cli(capsys, *argv)
+    assert code == 0 and f"resuming from the checkpoint {ck}" in err and stdout.startswith("wrote ")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.h5"]  # removed after the save
+    ens = gio.load_results(tmp_path / "r.h5")
+    ref = gio.load_results(tiny_run[1] / "ghz_results.h5")
+    np.testing.assert_array_equal(ens.census, ref.census)
+    for e in ref.snapshots:
+        np.testing.assert_array_equal(ens.snapshots[e]["lattice"], ref.snapshots[e]["lattice"])
+
+
+@pytest.mark.parametrize("name", ["state/lattice", "state/entered", "census"])
+def test_a_flipped_byte_in_the_checkpoint_is_refused(capsys, tmp_path, monkeypatch, name):
+    argv, ck = _failed_save(capsys, tmp_path, monkeypatch)
+    with h5py.File(ck, "r+") as f:
+        a = f[name][...]
+        raw = a.reshape(-1).view(np.uint8).copy()
+        raw[raw.size // 3] ^= 0x04
+        f[name][...] = raw.view(a.dtype).reshape(a.shape)
+    before = ck.read_bytes()
+    code, stdout, err = run_cli(capsys, *argv)
+    assert code == 2 and stdout == ""
+    line = _one_error(err)
+    assert str(ck) in line and "checksum" in line and "remove" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ck.h5"] and ck.read_bytes() == before
+
+
+@pytest.mark.parametrize("how", ["truncated", "garbage", "results"])
+def test_a_damaged_or_foreign_checkpoint_exits_2(tiny_run, capsys, tmp_path, how):
+    ck = tmp_path / "ck.h5"
+    results = (tiny_run[1] / "ghz_results.h5").read_bytes()
+    ck.write_bytes({"truncated": results[:1000], "garbage": b"not a checkpoint\n" * 50,
+                    "results": results}[how])
+    code, stdout, err = run_cli(capsys, "run", *TINY, "--out", str(tmp_path / "r.h5"),
+                                "--checkpoint", str(ck), "--no-progress")
+    assert code == 2 and stdout == ""
+    line = _one_error(err)
+    assert str(ck) in line and "remove" in line
+    assert ("not a ghz_jax checkpoint" if how == "results" else "cannot be read") in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ck.h5"]
+
+
+@pytest.mark.parametrize("flag", ["--out", "--checkpoint"])
+@pytest.mark.parametrize("kind", ["null", "fifo", "dir"])
+def test_a_target_that_is_not_a_regular_file_is_refused(capsys, tmp_path, flag, kind):
+    import os
+
+    if kind == "null":
+        target = "/dev/null"
+    elif kind == "fifo":
+        target = str(tmp_path / "pipe")
+        os.mkfifo(target)
+    else:
+        target = str(tmp_path / "d")
+        os.mkdir(target)
+    other = {"--out": ["--checkpoint", str(tmp_path / "ck.h5")], "--checkpoint": ["--out", str(tmp_path / "r.h5")]}
+    code, stdout, err = run_cli(capsys, "run", *TINY, flag, target, *other[flag], "--no-progress")
+    assert code == 2 and stdout == "" and err.count("\n") == 1
+    assert target in err and ("not a regular file" in err or "is a directory" in err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ({"null": [], "fifo": ["pipe"], "dir": ["d"]}[kind])
+
+
+def test_resume_with_a_different_chunk_steps_is_bitwise_identical(tiny_run, capsys, tmp_path, monkeypatch):
+    ck = tmp_path / "ck.h5"
+    argv = ["run", *TINY, "--out", str(tmp_path / "r.h5"), "--checkpoint", str(ck), "--no-progress"]
+    save = simulation._save_checkpoint
+
+    def save_then_interrupt(*args, **kwargs):
+        save(*args, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(simulation, "_save_checkpoint", save_then_interrupt)
+    code, _, _ = run_cli(capsys, *argv)  # stops after the first chunk (t = 25)
+    assert code == 130 and ck.exists()
+    monkeypatch.setattr(simulation, "_save_checkpoint", save)
+    code, _, err = run_cli(capsys, *argv, "--set", "run.chunk_steps=10", "--set", "run.batching=vmap")
+    assert code == 0 and "resuming" in err and not ck.exists()
+    with h5py.File(tmp_path / "r.h5", "r") as a, h5py.File(tiny_run[1] / "ghz_results.h5", "r") as b:
+        for name in ("census", "lattice", "tc_age"):
+            np.testing.assert_array_equal(a[name][...], b[name][...])

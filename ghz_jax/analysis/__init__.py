@@ -1,10 +1,11 @@
 """Analysis of simulated histories (docs/model.md §6–8).
 
-Clusters of TCs and their statistics, the Fermi-paradox constraints evaluated on states, and
-the analysis behind the paper's figures and claims (its numbers, ensemble readers,
-:func:`analyse`)."""
+Clusters of TCs and their statistics (and their catalogue over every snapshot,
+:func:`cluster_catalogue`), the Fermi-paradox constraints evaluated on states, and the analysis
+behind the paper's figures and claims (its numbers, ensemble readers, :func:`analyse`)."""
 
 from . import _constraints as constraints
+from ._catalogue import CATALOGUE_FORMAT, cluster_catalogue, hull_area_kpc2, write_catalogue
 from ._clusters import (
     Cluster,
     PowerLawFit,

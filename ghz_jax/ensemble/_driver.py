@@ -25,7 +25,7 @@ from tqdm.auto import tqdm
 
 from ..kernels import ClockKernel, Kernel, Model
 from ..model import Galaxy, Resets, TensorStructure, TransitionTensor, census, tc_age
-from ._checkpoint import _fingerprint, _load_checkpoint, _save_checkpoint
+from ._checkpoint import _check_state, _fingerprint, _load_checkpoint, _save_checkpoint
 from ._devices import _run_axis, resolve_batching, run_mesh
 from ._ensemble import Ensemble, versions
 from ._memory import _check_memory, memory_estimate
@@ -191,11 +191,16 @@ def _programs(galaxy, resets, batch, spec: RunSpec, mesh, cache: ProgramCache) -
     return cache.get(key, build)
 
 
-def _start(progs: Programs, keys, batch, spec: RunSpec, T: int, mesh, checkpoint, fingerprint):
-    """``(states, t_done, census, snapshots)`` at the start: a checkpoint's, or t = 0's."""
+def _start(progs: Programs, keys, batch, spec: RunSpec, galaxy: Galaxy, mesh, checkpoint, fingerprint):
+    """``(states, t_done, census, snapshots)`` at the start: a checkpoint's (proved: checksum
+    and the model's invariants, else refused), or t = 0's."""
+    T = galaxy.t_now
     if checkpoint is not None and Path(checkpoint).exists():
         template = jax.eval_shape(progs.init, keys, batch)
         states, t_done, cen, snaps = _load_checkpoint(checkpoint, fingerprint, template)
+        geo = galaxy.geometry
+        _check_state(checkpoint, progs.model.cells_fn(states).lattice, t_done, cen, snaps,
+                     geo.active, geo.V0, spec.snapshot_epochs)
     else:
         states, t_done, snaps = progs.init(keys, batch), 0, {}
         cen = np.zeros((n_points(batch), spec.runs, T + 1, 4), np.int32)
@@ -229,6 +234,7 @@ def simulate(
     spec: RunSpec = RunSpec(),
     *,
     checkpoint: str | os.PathLike | None = None,
+    keep_checkpoint: bool = False,
     progress: bool = True,
     memory_limit_bytes: int | None = None,
     config: dict | None = None,
@@ -245,7 +251,13 @@ def simulate(
         spec: runs, seed, chunking, snapshot epochs and the kernel.
         checkpoint: optional path; the state is saved there atomically after every chunk,
             and an existing checkpoint of the same configuration is resumed (bitwise equal to
-            an uninterrupted run). It is removed when the run completes.
+            an uninterrupted run). A checkpoint carries a checksum and is checked against the
+            model's invariants on resume: a damaged one, or a file that is not a checkpoint, is
+            refused (``ParameterError``), never resumed. It is removed when the run completes,
+            unless ``keep_checkpoint``.
+        keep_checkpoint: keep the checkpoint when the run completes, holding the final state
+            (resuming from it then returns the result without stepping), so that the caller can
+            remove it only once the results are durably saved (``ghz-jax run`` does).
         progress: show a progress bar (steps, steps/s, ETA) between chunks.
         memory_limit_bytes: refuse runs estimated to need more (default: available memory).
         config: the resolved configuration to record (and to match a checkpoint against).
@@ -257,7 +269,8 @@ def simulate(
 
     Raises:
         ParameterError: a snapshot epoch outside ``[0, t_now]``, or a checkpoint written by
-            another configuration.
+            another configuration, damaged, inconsistent or not a checkpoint at all (kind
+            ``"Checkpoint"``; the file is left alone).
         MemoryError: the run is estimated to need more than ``memory_limit_bytes``.
     """
     spec.validate_for(galaxy)
@@ -273,7 +286,7 @@ def simulate(
         keys = jax.device_put(keys, _run_axis(mesh, keys.ndim, 0))
     T = galaxy.t_now
     t_start = time.perf_counter()
-    states, t_done, cen, snaps = _start(progs, keys, batch, spec, T, mesh, checkpoint, fingerprint)
+    states, t_done, cen, snaps = _start(progs, keys, batch, spec, galaxy, mesh, checkpoint, fingerprint)
     # The first chunk includes compiling (or loading from JAX's compilation cache): say so, and
     # start the rate afterwards, so that the ETA is that of the steps alone.
     bar = tqdm(total=T, initial=t_done, unit="step", disable=not progress,
@@ -289,7 +302,7 @@ def simulate(
             if b in spec.snapshot_epochs:
                 snaps[b] = _snapshot(progs.model, states, b, _age_dtype(T))
             t_done = b
-            if checkpoint is not None and b < T:
+            if checkpoint is not None and (b < T or keep_checkpoint):
                 _save_checkpoint(checkpoint, fingerprint, states, t_done, cen, snaps)
             bar.update(b - a)
             if compiling:
@@ -297,7 +310,7 @@ def simulate(
                 compiling = False
     finally:
         bar.close()
-    if checkpoint is not None:
+    if checkpoint is not None and not keep_checkpoint:
         Path(checkpoint).unlink(missing_ok=True)
     metadata = {"seed": spec.seed, "versions": versions(), "wall_s": time.perf_counter() - t_start,
                 "memory_estimate_bytes": est, "points": n_points(batch), "runs": spec.runs,

@@ -35,6 +35,7 @@ from ._params import DTAU_MODES, PRIORS, ParameterSpace
 from ._sampling import (
     FermiConstraint,
     corner_plot,
+    inference_data,
     make_log_prob,
     posterior_summary,
     run_emcee,

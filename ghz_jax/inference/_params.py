@@ -18,11 +18,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..model import UNITS, TransitionTensor
+from ..model import DT_MYR, UNITS, TransitionTensor
 
 PRIORS = ("uniform", "gaussian")
 DTAU_MODES = ("relative", "fixed")
 _LOG10_MYR_PER_YR = float(np.log10(UNITS["yr"]))
+#: log10 of the step dt = 1 Myr in yr (= 6): the smallest lower bound on θ.
+_LOG10_STEP_YR = float(np.log10(DT_MYR / UNITS["yr"]))
 
 
 def _as_group(spec: str | Sequence[str]) -> tuple[str, ...]:
@@ -38,7 +40,7 @@ class ParameterSpace(eqx.Module):
     Attributes:
         base: the tensor supplying every fixed element, the spread mode and conversion.
         free: ``(d,)`` groups of element names (static); group ``a`` shares ``τ = 10^θ_a`` yr.
-        lower, upper: ``(d,)`` bounds on θ, log10 yr.
+        lower, upper: ``(d,)`` bounds on θ, log10 yr; ``lower >= 6`` (the step dt = 1 Myr).
         prior: ``"uniform"`` on the box, or ``"gaussian"`` (``prior_mean``, ``prior_sigma``,
             log10 yr) truncated to the box.
         dtau: ``"relative"`` (default: a freed element keeps its δτ/τ) or ``"fixed"`` (keeps
@@ -73,6 +75,11 @@ class ParameterSpace(eqx.Module):
         upper = np.broadcast_to(np.asarray(upper, np.float32), (d,))
         if not np.all(np.isfinite(lower) & np.isfinite(upper) & (lower < upper)):
             errors.append(f"bounds: need finite lower < upper, got {lower}, {upper}")
+        elif np.any(lower < _LOG10_STEP_YR - 1e-6):
+            # θ is log10(τ / yr): a bound below 6 is a timescale below the 1-Myr step, most
+            # likely log10 Myr given for log10 yr (docs/model.md §2).
+            errors.append(f"bounds: lower = {lower} log10 yr is below the step dt = 1 Myr "
+                          f"(log10 yr = {_LOG10_STEP_YR:g}); θ is log10(τ / yr), not Myr")
         if prior not in PRIORS:
             errors.append(f"prior={prior!r}: allowed {PRIORS}")
         if prior == "gaussian":

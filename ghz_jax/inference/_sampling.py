@@ -107,18 +107,54 @@ def run_emcee(log_prob: Callable, space: ParameterSpace, *, n_walkers: int, n_st
     return sampler
 
 
+def inference_data(chain, names):
+    """An ArviZ ``InferenceData`` of an MCMC chain, for ArviZ's diagnostics and plots.
+
+    Args:
+        chain: ``(steps, walkers, d)`` samples (emcee's ``get_chain()``), θ in log10 yr; each
+            walker is one ArviZ chain, as ``arviz.from_emcee`` does.
+        names: the ``d`` parameter names.
+
+    Returns:
+        ``arviz.InferenceData`` with one posterior variable per parameter, ``(chain, draw)``.
+    """
+    import warnings
+
+    with warnings.catch_warnings():  # ArviZ announces its coming refactor on import
+        warnings.simplefilter("ignore", FutureWarning)
+        import arviz as az
+    chain = np.asarray(chain)
+    return az.from_dict(posterior={name: chain[:, :, i].T for i, name in enumerate(names)})
+
+
 def posterior_summary(sampler: emcee.EnsembleSampler, space: ParameterSpace, *,
                       discard: int = 0, thin: int = 1) -> dict:
-    """Median and 16/84 % quantiles of each parameter, the integrated autocorrelation times
-    (``tol=0``: a warning, not an error, if the chain is shorter than 50 τ), the mean
-    acceptance fraction and the number of samples used."""
+    """Quantiles and convergence diagnostics of each parameter of an emcee chain.
+
+    Args:
+        sampler: the sampler (or one restored from its HDF5 backend).
+        space: the parameter space; its names label the parameters.
+        discard: burn-in steps dropped. thin: keep every ``thin``-th step.
+
+    Returns:
+        A dict: ``names``; ``median``, ``q16``, ``q84`` (log10 yr); ``autocorr_time``
+        (emcee's integrated autocorrelation times, steps; ``tol=0``: a warning, not an error,
+        if the chain is shorter than 50 τ); ArviZ's ``ess_bulk``, ``ess_tail``, ``r_hat``
+        (over walkers as chains) and ``mcse_mean`` (log10 yr); the mean ``acceptance``
+        fraction, ``n_samples`` and ``n_steps``.
+    """
+    idata = inference_data(sampler.get_chain(discard=discard, thin=thin), space.names)
+    import arviz as az  # imported (quietly) by inference_data
+
     flat = sampler.get_chain(discard=discard, thin=thin, flat=True)
     q = np.percentile(flat, [16, 50, 84], axis=0)
     tau = sampler.get_autocorr_time(discard=discard, tol=0, quiet=True)
+    table = az.summary(idata)
     return {
         "names": space.names,
         "median": q[1], "q16": q[0], "q84": q[2],
         "autocorr_time": np.asarray(tau),
+        **{col: table[col].to_numpy() for col in ("ess_bulk", "ess_tail", "r_hat", "mcse_mean")},
         "acceptance": float(np.mean(sampler.acceptance_fraction)),
         "n_samples": int(flat.shape[0]),
         "n_steps": int(sampler.iteration),

@@ -29,29 +29,30 @@ import numpy as np
 from ..ensemble import BATCHING, DEFAULT_EPOCHS, RunSpec
 from ..kernels import KERNELS
 from ..model import (
+    CONVERSIONS,
     ONSET_MODES,
+    PAPER_TABLE2_YR,
     RADIAL_MODES,
+    RESET_KIND,
+    RESET_PRESETS,
+    SPREAD_MODES,
+    T_OFFSET_GYR,
+    UNITS,
     Galaxy,
     Geometry,
     Habitability,
     ParameterError,
     Resets,
-    T_OFFSET_GYR,
+    TransitionTensor,
+    below_step,
     default_amr,
     default_sfr,
     load_curve,
-    CONVERSIONS,
-    PAPER_TABLE2_YR,
-    RESET_KIND,
-    RESET_PRESETS,
-    SPREAD_MODES,
-    UNITS,
-    TransitionTensor,
     parse_element,
     stack,
+    step_text,
 )
 from ..model import point_labels as tensor_point_labels
-
 
 #: The presets, as overrides of the schema defaults (which are docs/model.md's values). ``quick`` is
 #: the same physics at a coarse resolution; retune it here and nowhere else.
@@ -199,8 +200,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
             f"dt/tau (needs tau >= dt). Allowed: {_choices(CONVERSIONS)}. docs/model.md §2."),
         "timescales": Key({k: list(v) for k, v in PAPER_TABLE2_YR.items()}, "timescales",
             "P_ijk = [tau, dtau] in tensor.unit (or tau alone: dtau = 0) for k = 0 (intrinsic) "
-            "and k = 1..4 (forced by each Moore neighbour in state k - 1). Allowed: tau > 0 "
-            "(inf switches an element off), dtau >= 0. Elements not listed keep the paper's "
+            "and k = 1..4 (forced by each Moore neighbour in state k - 1). Allowed: tau >= the "
+            "step dt = 1 Myr (1e6 yr; inf switches an element off), dtau >= 0. Elements not "
+            "listed keep the paper's "
             "Table 2 value (0 when not in Table 2). docs/model.md §2, §3."),
         "resets": Key("sterilize", "resets",
             "Response to a reset hit (k = 5): \"sterilize\" (P_105 = P_205 = P_305 = 1) or "
@@ -215,7 +217,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "docs/model.md §2."),
         "tau": Key([], "list[float]",
             "One tensor point per value: every element of sweep.elements gets tau = value "
-            "(dtau kept). Unit: tensor.unit. Allowed: each > 0; [] = no sweep; give both lists "
+            "(dtau kept). Unit: tensor.unit. Allowed: each >= the step dt = 1 Myr (1e6 yr); "
+            "[] = no sweep; give both lists "
             "or neither. docs/model.md §2."),
     },
     "run": {
@@ -253,7 +256,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "directory). Allowed: a file path in an existing, writable directory. docs/model.md §6."),
         "checkpoint": Key("", "str",
             "\"\" = no checkpoint; else a file the run state is saved to after every chunk: "
-            "rerun the same command to resume; it is removed when the run completes. Allowed: "
+            "rerun the same command to resume; it is removed once the results file is saved. Allowed: "
             "\"\" or a file path in an existing, writable directory."),
         "progress": Key(True, "bool",
             "Show a progress bar (steps, steps/s, time left) on stderr. Allowed: true | false."),
@@ -539,11 +542,14 @@ class Resolved:
     def result_config(self) -> dict:
         """The configuration less what cannot change a result; a checkpoint is matched against it.
 
-        Left out: where it is written, progress, the memory limit, so a resumed run may change
-        those."""
+        Left out: where it is written, progress, the memory limit, ``run.chunk_steps`` and
+        ``run.batching`` (the results are bitwise the same under any of them), so a resumed run
+        may change those. Everything else (runs, seed, first run, kernel, snapshot epochs and
+        the physics) stays."""
         cfg = copy.deepcopy(self.config)
         del cfg["output"]
-        del cfg["run"]["memory_limit_gb"]
+        for key in ("memory_limit_gb", "chunk_steps", "batching"):
+            del cfg["run"][key]
         return cfg
 
 
@@ -599,6 +605,7 @@ def resolve(cfg: Mapping) -> Resolved:
 
 def _build_tensor(t: dict, sweep: dict) -> TransitionTensor:
     """The tensor of ``[tensor]``, or the stacked points of ``[sweep]`` (docs/model.md §2)."""
+    _refuse_sub_step(t)
     with _building("tensor"):
         base = TransitionTensor.from_dict(t)
     elements, taus = sweep["elements"], sweep["tau"]
@@ -618,6 +625,11 @@ def _build_tensor(t: dict, sweep: dict) -> TransitionTensor:
     bad = [v for v in taus if not v > 0]
     if bad:
         raise ConfigError("sweep.tau", f"sweep.tau: {bad[0]} {t['unit']}, every value must be > 0")
+    low = [v for v in taus if below_step(v * UNITS[t["unit"]])]
+    if low:
+        raise ConfigError("sweep.tau", f"sweep.tau: {low[0]:g} {t['unit']} is below the step "
+                          f"dt = {step_text()}; every value must be >= the step (check "
+                          "tensor.unit; docs/model.md §2)")
     points = []
     for tau in taus:
         scales = {**t["timescales"], **{n: [tau, t["timescales"][n][1]] for n in elements}}
@@ -626,13 +638,34 @@ def _build_tensor(t: dict, sweep: dict) -> TransitionTensor:
     return stack(points)
 
 
+def _refuse_sub_step(t: dict) -> None:
+    """A mean timescale below the step ``dt = 1 Myr`` is refused, every such element named by its
+    key (``"tensor.timescales.P_230: tau = 600 yr is below the step dt = 1 Myr (1e6 yr); ..."``):
+    the 1-Myr step cannot resolve it, and it is most likely a unit mix-up (600 Myr read in
+    ``tensor.unit = "yr"``). ``tau <= 0`` is left to the tensor's own checks."""
+    low = [(name, tv[0]) for name, tv in t["timescales"].items()
+           if tv[0] > 0 and below_step(tv[0] * UNITS[t["unit"]])]
+    if low:
+        keys = [f"tensor.timescales.{name}" for name, _ in low]
+        raise ConfigError(keys[0], "; ".join(
+            f"{key}: tau = {tau:g} {t['unit']} is below the step dt = {step_text()}; a timescale "
+            "must be >= the step (check tensor.unit; docs/model.md §2)"
+            for key, (_, tau) in zip(keys, low)), keys)
+
+
 def _check_target(key: str, path: str) -> None:
-    """Fail before running, not after, on a results or checkpoint path that cannot be written."""
+    """Fail before running, not after, on a results or checkpoint path that cannot be written.
+
+    Only a regular file (or a new name) is a target: an existing regular file is replaced
+    atomically, a directory, device, FIFO or socket is refused."""
     p = Path(path)
     if not path:
         raise ConfigError(key, "must not be empty")
     if p.is_dir():
         raise ConfigError(key, f"{key} = {path!r}: is a directory")
+    if p.exists() and not p.is_file():
+        raise ConfigError(key, f"{key} = {path!r}: is not a regular file (a device, FIFO or "
+                          "socket); give the path of a regular file to write or replace")
     parent = p.parent
     if not parent.is_dir():
         raise ConfigError(key, f"{key} = {path!r}: directory {str(parent)!r} does not exist")

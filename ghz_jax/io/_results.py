@@ -17,8 +17,9 @@ HDF5 tool) still reads every array by name:
   ``references``, ``config_toml`` and ``config_json`` (the full resolved configuration),
   ``seed``, ``versions_json``, ``metadata_json``, ``V0``, ``created_utc``.
 
-Files are written to ``<path>.tmp`` and moved into place with ``os.replace``, so ``path`` is
-either the complete new file or untouched. Files of the first format (``"ghz_jax-results-1"``,
+Files are written to ``<path>.tmp``, flushed to disk (``os.fsync``) and moved into place with
+``os.replace``, then the directory is synced, so ``path`` is either the complete new file or
+untouched, even across a crash; an existing regular file at ``path`` is replaced. Files of the first format (``"ghz_jax-results-1"``,
 one HDF5 group per snapshot) still load.
 """
 
@@ -72,11 +73,31 @@ def save(ensemble: Ensemble, path: str | os.PathLike, resolved_config_toml: str 
             for name in ("V0", "seed"):
                 if name in f.attrs:
                     f.attrs[name] = f.attrs[name].item()
+        _fsync(tmp)  # the bytes are on disk before the name points at them
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+    _fsync(path.parent, directory=True)  # and the new name survives a crash too
     return path
+
+
+def _fsync(path: Path, directory: bool = False) -> None:
+    """``os.fsync`` a written file, or a directory after a rename in it (skipped where the
+    platform cannot open a directory)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        if directory:
+            return
+        raise
+    try:
+        os.fsync(fd)
+    except OSError:
+        if not directory:
+            raise
+    finally:
+        os.close(fd)
 
 
 def _utc_now() -> str:

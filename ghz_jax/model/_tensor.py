@@ -4,8 +4,10 @@ States are σ = 0 (no life), 1 (simple), 2 (complex), 3 (technological civilizat
 ``k = 0`` is intrinsic evolution, ``k = 1..4`` is forcing by *each* surrounding cell in state
 ``k − 1`` and ``k = 5`` is the response to an external reset event (docs/model.md §5).
 
-The k = 0..4 elements are given as timescales ``τ ± δτ`` (held here in Myr; constructors demand
-an explicit unit) and turned into per-step probabilities by a documented conversion. The k = 5
+The k = 0..4 elements are given as timescales ``τ ± δτ`` (held here in Myr; constructors and
+:meth:`TransitionTensor.replace` demand an explicit unit, and refuse a mean ``τ`` below the step
+``dt = 1 Myr`` unless ``allow_sub_step=True``) and turned into per-step probabilities by a
+documented conversion. The k = 5
 elements are probabilities given a hit. The set of elements in use is static (part of the
 pytree structure), so tensors with the same elements can be stacked and ``vmap``-ed over.
 """
@@ -46,6 +48,9 @@ PAPER_TABLE2_YR: dict[str, tuple[float, float]] = {
     "P_310": (2.0e7, 1.0e7),
 }
 
+#: What a sub-step timescale's error suggests (:meth:`TransitionTensor.from_timescales`).
+SUB_STEP_HINT = "pass allow_sub_step=True to accept it"
+
 _NAME = re.compile(r"^P_([0-3])([0-3])([0-5])$")
 
 
@@ -73,6 +78,18 @@ def element_name(i: int, j: int, k: int) -> str:
         The name ``"P_ijk"``.
     """
     return f"P_{i}{j}{k}"
+
+
+def below_step(tau_myr: float) -> bool:
+    """Whether a mean timescale (Myr) is below the step ``dt = 1 Myr`` (docs/model.md §1–2).
+
+    Up to a relative 1e-9, so that ``1e6 yr`` or ``0.001 Gyr`` converted to Myr is not below."""
+    return bool(tau_myr < DT_MYR * (1.0 - 1e-9))
+
+
+def step_text() -> str:
+    """The step in words with its unit, ``"1 Myr (1e6 yr)"``, for error messages."""
+    return f"{DT_MYR:g} Myr ({DT_MYR / UNITS['yr']:.0e} yr)".replace("e+0", "e")
 
 
 def hazard_from_tau(tau_myr, conversion: str = "exp"):
@@ -164,6 +181,7 @@ class TransitionTensor(eqx.Module):
         resets: str | Mapping[str, float] = "sterilize",
         spread: str = "entry",
         conversion: str = "exp",
+        allow_sub_step: bool = False,
     ) -> TransitionTensor:
         """Tensor from timescales of the k = 0..4 elements (docs/model.md §2).
 
@@ -175,7 +193,11 @@ class TransitionTensor(eqx.Module):
                 ``"simple_life_survives"``) or ``{"P_ij5": probability}`` (row sums ≤ 1),
                 docs/model.md §5.
             spread: ``"entry"``, ``"run"`` or ``"none"``.
-            conversion: ``"exp"`` or ``"linear"`` (the latter needs ``τ ≥ dt = 1 Myr``).
+            conversion: ``"exp"`` or ``"linear"`` (the latter needs ``τ ≥ dt = 1 Myr``
+                whatever ``allow_sub_step`` says: ``p = dt/τ`` would exceed 1).
+            allow_sub_step: accept a mean ``τ`` below the step ``dt = 1 Myr`` (``1e6 yr``,
+                ``0.001 Gyr``). Off by default: a timescale the 1-Myr step cannot resolve is
+                almost always a unit mix-up (``600`` meant in Myr, read in yr).
 
         Returns:
             The tensor, elements sorted by ``(i, j, k)``, ``tau_myr`` and ``dtau_myr``
@@ -184,67 +206,12 @@ class TransitionTensor(eqx.Module):
         Raises:
             ParameterError: kind ``"TransitionTensor"``, naming every bad element (param
                 ``"P_ijk"``) and option (``"unit"``, ``"resets"``, ``"spread"``,
-                ``"conversion"``) at once.
+                ``"conversion"``) at once; a ``τ`` below the step (unless
+                ``allow_sub_step``) as ``"P_ijk: tau = 600 yr is below the step dt = 1 Myr
+                (1e6 yr); pass allow_sub_step=True to accept it"``.
         """
-        problems: list[Problem] = []
-        if unit not in UNITS:
-            problems.append(Problem("unit", f"allowed {tuple(UNITS)}", unit, str(tuple(UNITS))))
-        scale = UNITS.get(unit, 1.0)
-        names, taus, dtaus = [], [], []
-        for name, value in timescales.items():
-            try:
-                i, j, k = parse_element(name)
-            except ValueError:
-                problems.append(_malformed(name))
-                continue
-            if k == RESET_KIND:
-                problems.append(Problem(name, "k = 5 elements are reset probabilities, pass them "
-                                        "in resets", value, "k in 0..4", show_value=False))
-                continue
-            if i == j:
-                problems.append(_diagonal(name, value))
-                continue
-            try:
-                tau, dtau = (value, 0.0) if np.isscalar(value) else tuple(value)
-                tau, dtau = float(tau), float(dtau)
-            except (TypeError, ValueError):
-                problems.append(Problem(name, f"expected tau or (tau, dtau), numbers in {unit}",
-                                        value, "tau or (tau, dtau)"))
-                continue
-            if not (tau > 0):  # also catches NaN
-                problems.append(Problem(name, f"tau = {tau} {unit}, must be > 0 (inf switches it "
-                                        "off)", tau, "tau > 0", show_value=False))
-            if not (0 <= dtau < np.inf):
-                problems.append(Problem(name, f"dtau = {dtau} {unit}, must be finite and >= 0",
-                                        dtau, "dtau finite, >= 0", show_value=False))
-            names.append(name)
-            taus.append(tau * scale)
-            dtaus.append(dtau * scale)
-        reset = _reset_matrix(resets, problems)
-        if len(set(names)) != len(names):
-            problems.append(Problem("timescales", "an element is given twice", names,
-                                    "each element once", show_value=False))
-        for option, value, modes in (("spread", spread, SPREAD_MODES),
-                                     ("conversion", conversion, CONVERSIONS)):
-            if value not in modes:
-                problems.append(Problem(option, f"allowed {modes}", value, str(modes)))
-        if conversion == "linear" and unit in UNITS:
-            for name, tau in zip(names, taus):
-                if tau < DT_MYR:
-                    problems.append(Problem(
-                        name, f"tau = {tau} Myr < dt = {DT_MYR} Myr, p = dt/tau > 1", tau,
-                        f"tau >= dt = {DT_MYR} Myr with conversion 'linear'", show_value=False))
-        if problems:
-            raise ParameterError("TransitionTensor", problems)
-        order = sorted(range(len(names)), key=lambda a: parse_element(names[a]))
-        return cls(
-            elements=tuple(names[a] for a in order),
-            tau_myr=jnp.asarray([taus[a] for a in order], dtype=jnp.float32),
-            dtau_myr=jnp.asarray([dtaus[a] for a in order], dtype=jnp.float32),
-            reset=jnp.asarray(reset, dtype=jnp.float32),
-            spread=spread,
-            conversion=conversion,
-        )
+        return _build(cls, timescales, unit, resets, spread, conversion,
+                      sub_step_ok=lambda name: allow_sub_step)
 
     @classmethod
     def from_probabilities(
@@ -287,8 +254,10 @@ class TransitionTensor(eqx.Module):
             # p = 1 under "exp" needs tau = 0; the smallest positive float32 gives h = inf -> p = 1.
             scales[element_name(i, j, k)] = max(tau, float(np.finfo(np.float32).tiny))
         resets = {element_name(i, j, 5): float(P[i, j, 5]) for i, j in zip(*np.nonzero(P[..., 5]))}
+        # p > 1 - exp(-1) means tau < dt: a per-step probability asks for it, so it is accepted.
         return cls.from_timescales(
-            scales, unit="Myr", resets=resets, spread=spread, conversion=conversion
+            scales, unit="Myr", resets=resets, spread=spread, conversion=conversion,
+            allow_sub_step=True,
         )
 
     # ----------------------------------------------------------------- access
@@ -337,20 +306,53 @@ class TransitionTensor(eqx.Module):
         off = self.reset * (1.0 - jnp.eye(N_STATES))
         return off + jnp.eye(N_STATES) * (1.0 - off.sum(-1, keepdims=True))
 
-    def replace(self, **timescales_myr: float | tuple[float, float]) -> TransitionTensor:
-        """A copy with some elements' ``τ`` or ``(τ, δτ)`` replaced, in Myr (validated)."""
-        current = {
-            n: (float(t), float(d)) for n, t, d in zip(self.elements, self.tau_myr, self.dtau_myr)
+    def replace(
+        self, *, unit: str | None = None, allow_sub_step: bool = False,
+        **timescales: float | tuple[float, float],
+    ) -> TransitionTensor:
+        """A copy with some elements' ``τ`` or ``(τ, δτ)`` replaced (validated).
+
+        E.g. ``tensor.replace(unit="Myr", P_134=(50, 10))``, the same tensor as
+        ``tensor.replace(unit="Gyr", P_134=(0.05, 0.01))``. An element not in use is added.
+
+        Args:
+            unit: ``"yr"``, ``"Myr"`` or ``"Gyr"``, the unit of every value given;
+                required (keyword-only), never guessed.
+            allow_sub_step: accept a new mean ``τ`` below the step ``dt = 1 Myr`` (see
+                :meth:`from_timescales`). The elements not replaced keep their values
+                unchecked against the step: they were accepted when this tensor was built.
+            **timescales: ``P_ijk = τ`` or ``(τ, δτ)`` in ``unit`` (k = 0..4, ``τ = inf``
+                switches an element off).
+
+        Returns:
+            The new tensor, spread, conversion and reset response unchanged.
+
+        Raises:
+            TypeError: no ``unit`` given.
+            ParameterError: kind ``"TransitionTensor"``, for a bad unit or value, as
+                :meth:`from_timescales`.
+        """
+        if unit is None:
+            raise TypeError(
+                "TransitionTensor.replace() needs the unit of the timescales: pass "
+                f"unit= one of {', '.join(map(repr, UNITS))} (keyword-only, never guessed), "
+                "e.g. tensor.replace(unit=\"Myr\", P_134=(50, 10))")
+        if unit not in UNITS:
+            raise ParameterError("TransitionTensor", Problem(
+                "unit", f"allowed {tuple(UNITS)}", unit, str(tuple(UNITS))))
+        per_unit = UNITS[unit]  # Myr per unit
+        current: dict = {
+            n: (float(t) / per_unit, float(d) / per_unit)
+            for n, t, d in zip(self.elements, np.asarray(self.tau_myr, np.float64),
+                               np.asarray(self.dtau_myr, np.float64))
         }
-        for name, value in timescales_myr.items():
-            current[name] = value
+        current.update(timescales)
         resets = {
             element_name(i, j, 5): float(self.reset[i, j])
             for i in range(N_STATES) for j in range(N_STATES) if i != j and self.reset[i, j] != 0
         }
-        return TransitionTensor.from_timescales(
-            current, unit="Myr", resets=resets, spread=self.spread, conversion=self.conversion
-        )
+        return _build(type(self), current, unit, resets, self.spread, self.conversion,
+                      sub_step_ok=lambda name: allow_sub_step or name not in timescales)
 
     def mean_hazards(self, n_grid: int = 200_001) -> jax.Array:
         """``(n_elements,)`` mean per-step hazard each element actually applies, given the spread.
@@ -382,8 +384,11 @@ class TransitionTensor(eqx.Module):
         }
 
     @classmethod
-    def from_dict(cls, d: Mapping) -> TransitionTensor:
-        """Inverse of :meth:`to_dict`; keys ``unit, spread, conversion, timescales, resets``."""
+    def from_dict(cls, d: Mapping, *, allow_sub_step: bool = False) -> TransitionTensor:
+        """Inverse of :meth:`to_dict`; keys ``unit, spread, conversion, timescales, resets``.
+
+        ``unit`` is required; ``allow_sub_step`` accepts a mean ``τ`` below the step
+        ``dt = 1 Myr``, as in :meth:`from_timescales` (which raises the errors)."""
         allowed = {"unit", "spread", "conversion", "timescales", "resets"}
         problems = [
             Problem(key, f"unknown key; allowed {sorted(allowed)}", d[key], str(sorted(allowed)),
@@ -401,7 +406,93 @@ class TransitionTensor(eqx.Module):
             resets=d.get("resets", "sterilize"),
             spread=d.get("spread", "entry"),
             conversion=d.get("conversion", "exp"),
+            allow_sub_step=allow_sub_step,
         )
+
+
+def _build(cls, timescales, unit, resets, spread, conversion, sub_step_ok) -> TransitionTensor:
+    """The validating constructor behind :meth:`TransitionTensor.from_timescales` and
+    :meth:`TransitionTensor.replace` (docs/model.md §2).
+
+    Args:
+        cls: the class to build.
+        timescales: ``{"P_ijk": τ or (τ, δτ)}`` in ``unit``.
+        unit: ``"yr"``, ``"Myr"`` or ``"Gyr"``.
+        resets: the reset preset name or ``{"P_ij5": probability}``.
+        spread: the spread mode.
+        conversion: ``"exp"`` or ``"linear"``.
+        sub_step_ok: ``name -> bool``, whether element ``name`` may have a mean ``τ`` below
+            the step ``dt = 1 Myr`` (never with conversion ``"linear"``: ``p = dt/τ > 1``).
+
+    Returns:
+        The tensor, ``tau_myr`` and ``dtau_myr`` in Myr.
+
+    Raises:
+        ParameterError: kind ``"TransitionTensor"``, every problem found.
+    """
+    problems: list[Problem] = []
+    if unit not in UNITS:
+        problems.append(Problem("unit", f"allowed {tuple(UNITS)}", unit, str(tuple(UNITS))))
+    scale = UNITS.get(unit, 1.0)
+    names, taus, dtaus = [], [], []
+    for name, value in timescales.items():
+        try:
+            i, j, k = parse_element(name)
+        except ValueError:
+            problems.append(_malformed(name))
+            continue
+        if k == RESET_KIND:
+            problems.append(Problem(name, "k = 5 elements are reset probabilities, pass them "
+                                    "in resets", value, "k in 0..4", show_value=False))
+            continue
+        if i == j:
+            problems.append(_diagonal(name, value))
+            continue
+        try:
+            tau, dtau = (value, 0.0) if np.isscalar(value) else tuple(value)
+            tau, dtau = float(tau), float(dtau)
+        except (TypeError, ValueError):
+            problems.append(Problem(name, f"expected tau or (tau, dtau), numbers in {unit}",
+                                    value, "tau or (tau, dtau)"))
+            continue
+        if not (tau > 0):  # also catches NaN
+            problems.append(Problem(name, f"tau = {tau} {unit}, must be > 0 (inf switches it "
+                                    "off)", tau, "tau > 0", show_value=False))
+        if not (0 <= dtau < np.inf):
+            problems.append(Problem(name, f"dtau = {dtau} {unit}, must be finite and >= 0",
+                                    dtau, "dtau finite, >= 0", show_value=False))
+        if tau > 0 and unit in UNITS and below_step(tau * scale) and (
+                conversion == "linear" or not sub_step_ok(name)):
+            if conversion == "linear":
+                message = (f"tau = {tau:g} {unit} is below the step dt = {step_text()} with "
+                           "conversion 'linear': p = dt/tau > 1")
+            else:
+                message = (f"tau = {tau:g} {unit} is below the step dt = {step_text()}; "
+                           f"{SUB_STEP_HINT}")
+            problems.append(Problem(name, message, tau, f"tau >= dt = {step_text()}",
+                                    show_value=False))
+        names.append(name)
+        taus.append(tau * scale)
+        dtaus.append(dtau * scale)
+    reset = _reset_matrix(resets, problems)
+    if len(set(names)) != len(names):
+        problems.append(Problem("timescales", "an element is given twice", names,
+                                "each element once", show_value=False))
+    for option, value, modes in (("spread", spread, SPREAD_MODES),
+                                 ("conversion", conversion, CONVERSIONS)):
+        if value not in modes:
+            problems.append(Problem(option, f"allowed {modes}", value, str(modes)))
+    if problems:
+        raise ParameterError("TransitionTensor", problems)
+    order = sorted(range(len(names)), key=lambda a: parse_element(names[a]))
+    return cls(
+        elements=tuple(names[a] for a in order),
+        tau_myr=jnp.asarray([taus[a] for a in order], dtype=jnp.float32),
+        dtau_myr=jnp.asarray([dtaus[a] for a in order], dtype=jnp.float32),
+        reset=jnp.asarray(reset, dtype=jnp.float32),
+        spread=spread,
+        conversion=conversion,
+    )
 
 
 def draw_tau(tau_myr, dtau_myr, u):

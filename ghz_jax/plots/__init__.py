@@ -1,4 +1,4 @@
-"""Figures (matplotlib): the census and V/V0 of a results file, and the paper's figures.
+"""Figures (matplotlib): the census and V/V0 of a results file, the paper's figures, a movie.
 
 The analysis the paper's figures draw lives in :mod:`ghz_jax.analysis`; its names used here
 (:func:`~ghz_jax.analysis.analyse`, :data:`~ghz_jax.analysis.PAPER`,
@@ -19,6 +19,7 @@ from ..analysis import (
 )
 from ._census import STATE_COLORS, STATE_LABELS, plot_census, plot_v_over_v0
 from ._census import write_figures as write_census_figures
+from ._movie import MOVIE_SUFFIXES, SNAPSHOT_HINT, movie_epochs, write_movie
 from ._paper import (
     FIGURES,
     NO_CLUSTERS,

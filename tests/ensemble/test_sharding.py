@@ -21,7 +21,7 @@ from ghz_jax import Galaxy, Geometry, Resets, RunSpec, TransitionTensor, simulat
 from ghz_jax.ensemble import run_mesh
 fast = dict(P_010=(30, 30), P_120=(60, 10), P_230=(40, 10), P_310=(10, 5), P_134=(5, 1), P_234=(3, 1))
 t = TransitionTensor.from_timescales(fast, unit="Myr")
-tensors = stack([t, t.replace(P_134=(8.0, 1.0), P_234=(8.0, 1.0))])
+tensors = stack([t, t.replace(unit="Myr", P_134=(8.0, 1.0), P_234=(8.0, 1.0))])
 g = Galaxy(Geometry(cells_per_kpc=3), t_now=80)
 kernel = sys.argv[2]
 e = simulate(g, tensors, Resets(3e-3, 3e-3, 0.5),

@@ -32,7 +32,7 @@ def test_to_tensor_sets_tied_elements_and_keeps_the_rest():
     space = ParameterSpace(base, ["P_134=P_234", "P_310"], lower=[6.0, 6.0], upper=[9.0, 8.0])
     assert space.dim == 2 and space.names[0] == "log10 τ[P_134=P_234]/yr"
     t = space.to_tensor(jnp.asarray([7.5, 7.0]))
-    want = base.replace(P_134=10**1.5, P_234=10**1.5, P_310=10.0)
+    want = base.replace(unit="Myr", P_134=10**1.5, P_234=10**1.5, P_310=10.0)
     np.testing.assert_allclose(np.asarray(t.tau_myr), np.asarray(want.tau_myr), rtol=1e-5)
     np.testing.assert_allclose(np.asarray(space.from_tensor(t)), [7.5, 7.0], rtol=1e-6)
     batch = space.to_tensor(jnp.asarray([[7.0, 6.5], [8.0, 7.5], [7.5, 7.0]]))
@@ -172,6 +172,8 @@ def test_emcee_vectorized_with_hdf5_backend_resumes_exactly(tmp_path):
     np.testing.assert_array_equal(reread.get_chain(), straight.get_chain())
     summary = inf.posterior_summary(resumed, space)
     assert summary["autocorr_time"].shape == (2,) and summary["n_samples"] == 48
+    for key in ("ess_bulk", "ess_tail", "r_hat", "mcse_mean"):
+        assert summary[key].shape == (2,) and np.all(np.isfinite(summary[key])), key
     assert np.all(np.isfinite(resumed.get_log_prob()) | (resumed.get_log_prob() == -np.inf))
 
 
@@ -179,3 +181,19 @@ def test_log_prob_maps_out_of_bounds_and_nan_to_minus_inf():
     _, _, log_prob = emcee_problem()
     lp = log_prob(np.array([[8.5, 6.5], [9.5, 6.5], [8.5, 5.0], [np.nan, 6.5]]))
     assert np.isfinite(lp[0]) and np.all(lp[1:] == -np.inf)
+
+
+def test_arviz_diagnostics_of_independent_chains():
+    """On independent normal draws ArviZ's R-hat is about 1 and the bulk ESS about the number
+    of draws (8 chains x 500 draws; measured over 20 seeds: R-hat 1.00 in every case, as
+    ``az.summary`` rounds it, and ESS/n in 0.92-1.06), and a chain with one walker stuck in
+    another mode has a large R-hat."""
+    rng = np.random.default_rng(3)
+    chain = rng.normal(size=(500, 8, 2))
+    import arviz as az
+
+    table = az.summary(inf.inference_data(chain, ("a", "b")))
+    assert np.all(np.abs(table["r_hat"].to_numpy() - 1.0) < 0.02)
+    assert np.all(np.abs(table["ess_bulk"].to_numpy() / 4000 - 1.0) < 0.2)
+    chain[:, 0] += 5.0  # one walker in another mode
+    assert np.all(az.summary(inf.inference_data(chain, ("a", "b")))["r_hat"].to_numpy() > 1.1)

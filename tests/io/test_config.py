@@ -138,7 +138,7 @@ def test_a_changed_tensor_is_never_labelled_fiducial():
 
     fid = fiducial()
     assert point_labels(fid) == ["fiducial (Table 2)"]
-    assert point_labels(fid.replace(P_310=(20.0, 5.0))) == ["τ_310 = 20 Myr ± 5 Myr"]
+    assert point_labels(fid.replace(unit="Myr", P_310=(20.0, 5.0))) == ["τ_310 = 20 Myr ± 5 Myr"]
     assert point_labels(fiducial(spread="none")) == ["spread none"]
     assert point_labels(fiducial(resets="simple_life_survives")) == ["reset response changed"]
     changed = config.resolve(config.apply_overrides({}, ["tensor.timescales.P_230=[3e8, 1e8]"]))
@@ -207,7 +207,7 @@ def test_bad_values_name_their_key_in_one_line(override, message):
     (["sweep.elements=['P_134','P_134']", "sweep.tau=[1e8]"], "an element is listed twice"),
     (["sweep.elements=['P_134']", "sweep.tau=[1e8, 0]"], "sweep.tau: 0.0 yr, every value must be > 0"),
     (["sweep.elements=['P_134']", "sweep.tau=[0.5]", "tensor.unit=Myr", "tensor.conversion=linear"],
-     "sweep.tau = 0.5: P_134: tau = 0.5 Myr < dt"),
+     "sweep.tau: 0.5 Myr is below the step dt = 1 Myr (1e6 yr)"),
 ])
 def test_bad_sweeps(sweep, message):
     with pytest.raises(ConfigError, match=re.escape(message)):
@@ -272,3 +272,52 @@ def test_a_bug_while_building_is_not_a_config_error(monkeypatch):
 
 def test_disk_age_axis():
     np.testing.assert_allclose(disk_age_gyr([0, 7000, 10_000]), [3.1, 10.1, 13.1])
+
+
+# ----------------------------------------------------------------------------- units (issue #12)
+SUB_STEP = "is below the step dt = 1 Myr (1e6 yr)"
+
+
+def test_a_timescale_below_the_step_is_refused_with_its_key_and_unit():
+    # 600 meant in Myr, read in the default unit yr: far below the 1-Myr step.
+    with pytest.raises(ConfigError) as err:
+        resolve("tensor.timescales.P_230=[600,100]")
+    assert str(err.value).startswith(f"tensor.timescales.P_230: tau = 600 yr {SUB_STEP}")
+    assert err.value.key == "tensor.timescales.P_230" and "\n" not in str(err.value)
+    assert "allow_sub_step" not in str(err.value)  # no such TOML key: the API's hint stays out
+    # Every such element is named, each by its key.
+    with pytest.raises(ConfigError) as err:
+        resolve("tensor.timescales.P_230=[0.6,0.1]", "tensor.timescales.P_120=[0.5,0]", "tensor.unit=Myr")
+    assert err.value.keys == ("tensor.timescales.P_120", "tensor.timescales.P_230")
+    assert f"tensor.timescales.P_120: tau = 0.5 Myr {SUB_STEP}" in str(err.value)
+    # The same numbers in the unit meant, and exactly one step, are fine.
+    r = resolve("tensor.timescales.P_230=[600,100]", "tensor.unit=Myr")
+    np.testing.assert_allclose(float(r.tensor.timescale("P_230")[0]), 600.0)
+    assert float(resolve("tensor.timescales.P_230=[1e6,0]").tensor.timescale("P_230")[0]) == 1.0
+    assert float(resolve("tensor.timescales.P_230=[0.001,0]", "tensor.unit=Gyr").tensor.timescale("P_230")[0]) \
+        == pytest.approx(1.0)
+
+
+def test_a_sweep_value_below_the_step_is_refused():
+    with pytest.raises(ConfigError) as err:
+        resolve("sweep.elements=['P_134','P_234']", "sweep.tau=[1e8, 5e5]")
+    assert str(err.value).startswith(f"sweep.tau: 500000 yr {SUB_STEP}")
+    assert err.value.key == "sweep.tau"
+    with pytest.raises(ConfigError, match=re.escape(f"sweep.tau: 50 yr {SUB_STEP}")):
+        resolve("sweep.elements=['P_134']", "sweep.tau=[50]")
+    r = resolve("sweep.elements=['P_134']", "sweep.tau=[50]", "tensor.unit=Myr")
+    np.testing.assert_allclose(np.asarray(r.tensor.timescale("P_134")[0]), [50.0])
+
+
+def test_cli_exits_2_on_a_timescale_below_the_step(capsys, tmp_path):
+    from ghz_jax import cli
+
+    out = tmp_path / "r.h5"
+    sets = [a for s in TINY for a in ("--set", s)]
+    code = cli.main(["run", *sets, "--set", "tensor.timescales.P_230=[600,100]", "--out", str(out),
+                     "--no-progress"])
+    stdout, err = capsys.readouterr()
+    assert code == 2 and stdout == "" and err.count("\n") == 1
+    assert err.startswith("ghz-jax: error: tensor.timescales.P_230: tau = 600 yr " + SUB_STEP)
+    assert "Traceback" not in err and not out.exists()
+

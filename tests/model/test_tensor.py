@@ -1,6 +1,7 @@
 """Tests of ghz_jax.tensor: the transition tensor P[i, j, k] (docs/model.md §2; paper Tables 1–2)."""
 
 import math
+import re
 
 import jax
 import jax.numpy as jnp
@@ -197,7 +198,7 @@ def test_stack_of_mismatched_elements_raises():
 
 def test_replace():
     t = fiducial()
-    r = t.replace(P_134=(50.0, 5.0), P_034=(110.0, 10.0))
+    r = t.replace(unit="Myr", P_134=(50.0, 5.0), P_034=(110.0, 10.0))
     np.testing.assert_allclose(float(r["P_134"]), 1 - math.exp(-1 / 50), rtol=RTOL32)
     np.testing.assert_allclose(float(r.timescale("P_134")[1]), 5.0)
     np.testing.assert_allclose(float(r["P_034"]), 1 - math.exp(-1 / 110), rtol=RTOL32)
@@ -210,7 +211,88 @@ def test_replace():
     np.testing.assert_allclose(float(t.timescale("P_134")[0]), 110.0)
     assert "P_034" not in t.elements
     with pytest.raises(ValueError, match="P_134"):
-        t.replace(P_134=-1.0)
+        t.replace(unit="Myr", P_134=-1.0)
+
+
+# --------------------------------------------------------------------------- units (issue #12)
+def test_replace_needs_a_unit():
+    t = fiducial()
+    with pytest.raises(TypeError, match="unit") as info:
+        t.replace(P_134=(50.0, 10.0))  # Myr? yr? never guessed
+    assert all(u in str(info.value) for u in ("'yr'", "'Myr'", "'Gyr'"))
+    with pytest.raises(TypeError):
+        t.replace("Myr", P_134=(50.0, 10.0))  # keyword-only
+    with pytest.raises(ParameterError, match="kyr") as info:
+        t.replace(unit="kyr", P_134=(50.0, 10.0))
+    assert info.value.params == ("unit",)
+
+
+def test_replace_in_any_unit_gives_the_same_tensor():
+    t = fiducial()
+    gyr = t.replace(unit="Gyr", P_134=(0.05, 0.01))
+    myr = t.replace(unit="Myr", P_134=(50, 10))
+    yr = t.replace(unit="yr", P_134=(5e7, 1e7))
+    for other in (gyr, yr):
+        assert other.elements == myr.elements
+        np.testing.assert_allclose(np.asarray(other.tau_myr), np.asarray(myr.tau_myr), rtol=RTOL32)
+        np.testing.assert_allclose(np.asarray(other.dtau_myr), np.asarray(myr.dtau_myr), rtol=RTOL32)
+    np.testing.assert_allclose(np.asarray(myr.timescale("P_134")), [50.0, 10.0])
+    # Elements not replaced are carried over exactly, whatever the unit.
+    for name in t.elements:
+        if name != "P_134":
+            np.testing.assert_array_equal(np.asarray(gyr.timescale(name)), np.asarray(t.timescale(name)))
+
+
+SUB_STEP = "is below the step dt = 1 Myr (1e6 yr); pass allow_sub_step=True to accept it"
+
+
+@pytest.mark.parametrize("unit, tau", [("yr", 600.0), ("Myr", 0.5), ("Gyr", 1e-4)])
+def test_a_timescale_below_the_step_is_refused_with_its_unit(unit, tau):
+    with pytest.raises(ParameterError) as info:
+        TransitionTensor.from_timescales({"P_230": (tau, 0.0)}, unit=unit)
+    assert info.value.params == ("P_230",)
+    assert str(info.value) == f"P_230: tau = {tau:g} {unit} {SUB_STEP}"
+    assert info.value.value == tau
+    # ... and so in from_dict and replace, in the unit given there.
+    with pytest.raises(ParameterError, match=re.escape(f"P_230: tau = {tau:g} {unit} {SUB_STEP}")):
+        TransitionTensor.from_dict({"unit": unit, "timescales": {"P_230": [tau, 0.0]}})
+    with pytest.raises(ParameterError, match=re.escape(f"P_230: tau = {tau:g} {unit} {SUB_STEP}")):
+        fiducial().replace(unit=unit, P_230=(tau, 0.0))
+
+
+def test_allow_sub_step():
+    # Deliberately below the step: explicitly allowed.
+    t = TransitionTensor.from_timescales({"P_230": (0.5, 0.1)}, unit="Myr", allow_sub_step=True)
+    np.testing.assert_allclose(np.asarray(t.timescale("P_230")), [0.5, 0.1], rtol=RTOL32)
+    np.testing.assert_allclose(float(t["P_230"]), 1 - math.exp(-2.0), rtol=RTOL32)
+    d = TransitionTensor.from_dict({"unit": "yr", "timescales": {"P_230": [5e5, 0.0]}}, allow_sub_step=True)
+    np.testing.assert_allclose(float(d.timescale("P_230")[0]), 0.5, rtol=RTOL32)
+    r = fiducial().replace(unit="yr", P_230=(5e5, 1e5), allow_sub_step=True)
+    np.testing.assert_allclose(np.asarray(r.timescale("P_230")), [0.5, 0.1], rtol=RTOL32)
+    # A replace elsewhere keeps an element accepted before; a new sub-step value is refused.
+    np.testing.assert_allclose(float(r.replace(unit="Myr", P_134=50.0).timescale("P_230")[0]), 0.5, rtol=RTOL32)
+    with pytest.raises(ParameterError, match="P_134: tau = 0.5 Myr"):
+        r.replace(unit="Myr", P_134=0.5)
+    # Exactly one step is not below it, in any unit.
+    for unit, one in (("yr", 1e6), ("Myr", 1.0), ("Gyr", 1e-3)):
+        assert float(TransitionTensor.from_timescales({"P_230": one}, unit=unit).timescale("P_230")[0]) \
+            == pytest.approx(1.0)
+
+
+def test_linear_conversion_refuses_sub_step_even_when_allowed():
+    with pytest.raises(ParameterError, match=r"P_010: tau = 0.5 Myr .*p = dt/tau > 1"):
+        TransitionTensor.from_timescales({"P_010": 0.5}, unit="Myr", conversion="linear",
+                                         allow_sub_step=True)
+
+
+def test_from_probabilities_accepts_p_one():
+    # p = 1 per step is tau -> 0 (exp) or tau = dt (linear): a probability asks for it.
+    P = np.zeros((4, 4, 6))
+    P[0, 1, 0], P[1, 2, 0] = 1.0, 0.9
+    for conversion in ("exp", "linear"):
+        t = TransitionTensor.from_probabilities(P, conversion=conversion)
+        np.testing.assert_allclose(float(t["P_010"]), 1.0)
+        np.testing.assert_allclose(float(t["P_120"]), 0.9, rtol=RTOL32)
 
 
 def test_mean_hazard_with_full_spread_is_several_times_one_over_tau():
@@ -229,7 +311,7 @@ def test_mean_hazard_with_full_spread_is_several_times_one_over_tau():
 
 def test_pytree_vmap_over_stacked_tensor():
     taus = [50.0, 110.0, 200.0]
-    batch = stack([fiducial().replace(P_134=(tv, 1.0)) for tv in taus])
+    batch = stack([fiducial().replace(unit="Myr", P_134=(tv, 1.0)) for tv in taus])
     assert batch.tau_myr.shape == (3, 6)
     got = jax.vmap(lambda t: t["P_134"])(batch)
     np.testing.assert_allclose(np.asarray(got), [1 - math.exp(-1 / tv) for tv in taus], rtol=RTOL32)

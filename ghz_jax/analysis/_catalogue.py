@@ -1,0 +1,178 @@
+"""A catalogue of every TC cluster of an ensemble's snapshots (docs/model.md §6).
+
+One row per cluster, for every tensor point, run and snapshot epoch: its mass, hull area,
+filling factor, lengthscale, radial span and centroid. The per-cluster values are those of
+:func:`~ghz_jax.analysis.analyse_clusters` and :func:`~ghz_jax.analysis.cluster_table`; the
+hull area (shoelace formula on :attr:`Cluster.hull`) and the centroid (mean of the cell
+centres, over the labels of :func:`~ghz_jax.analysis.label_clusters`, which
+:func:`analyse_clusters` uses too) are added here. The table is a tidy
+:class:`xarray.Dataset` on one ``cluster`` dimension, ready for ``to_dataframe()`` or
+:func:`write_catalogue` (netCDF-4 / HDF5 via h5netcdf).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from ..ensemble import Ensemble
+from ._clusters import Cluster, analyse_clusters, cluster_table, label_clusters
+from ._paper import disk_age_of, geometry_of
+
+__all__ = ["CATALOGUE_FORMAT", "cluster_catalogue", "hull_area_kpc2", "write_catalogue"]
+
+#: The ``format`` attribute of a catalogue file.
+CATALOGUE_FORMAT = "ghz_jax-clusters-1"
+
+# name: (long_name, units) of each per-cluster column, in file order.
+_COLUMNS = {
+    "mass": ("cluster mass S: number of cells in the cluster", "1"),
+    "hull_area_kpc2": ("area of the convex hull of the cluster's cell centres", "kpc2"),
+    "filling": ("filling factor: S / active cells inside or on the hull", "1"),
+    "lengthscale_kpc": ("cluster lengthscale: largest distance between hull vertices", "kpc"),
+    "radial_span_kpc": ("radial span: r_max - r_min of the cell centres", "kpc"),
+    "r_min_kpc": ("smallest galactocentric radius of the cell centres", "kpc"),
+    "r_max_kpc": ("largest galactocentric radius of the cell centres", "kpc"),
+    "x_kpc": ("centroid x of the cell centres (Galactic Centre at 0)", "kpc"),
+    "y_kpc": ("centroid y of the cell centres (Galactic Centre at 0)", "kpc"),
+    "spanning": ("whether the cluster spans the GHZ radially (1) or not (0)", "1"),
+}
+
+
+def hull_area_kpc2(cluster: Cluster) -> float:
+    """Area of a cluster's convex hull of cell centres, kpc² (0 for fewer than 3 vertices).
+
+    Args:
+        cluster: a :class:`~ghz_jax.analysis.Cluster`; its ``hull`` is ``(k, 2)`` kpc.
+
+    Returns:
+        The shoelace area of the hull polygon, kpc² (float).
+    """
+    h = np.asarray(cluster.hull, dtype=float)
+    if len(h) < 3:
+        return 0.0
+    x, y = h[:, 0], h[:, 1]
+    return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def _centroids(lattice: np.ndarray, active: np.ndarray, cell_kpc: float, state: int,
+               connectivity: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(x, y)`` centroids (kpc) of every cluster, indexed by label (index 0 unused)."""
+    labels, n = label_clusters((lattice == state) & active, connectivity)
+    ny, nx = labels.shape
+    iy, ix = np.indices(labels.shape)
+    mass = np.bincount(labels.ravel(), minlength=n + 1).astype(float)
+    mass[0] = 1.0
+    x = np.bincount(labels.ravel(), weights=((ix + 0.5 - nx / 2) * cell_kpc).ravel(), minlength=n + 1)
+    y = np.bincount(labels.ravel(), weights=((iy + 0.5 - ny / 2) * cell_kpc).ravel(), minlength=n + 1)
+    return x / mass, y / mass
+
+
+def _snapshot_rows(lattice: np.ndarray, geo, state: int, connectivity: int, min_mass: int,
+                   span_tol_kpc: float | None) -> dict[str, np.ndarray]:
+    """The catalogue columns of one ``(ny, nx)`` lattice, plus ``label``."""
+    clusters = analyse_clusters(lattice, geo.active, geo.cell_kpc, geo.r_inner_kpc, geo.r_outer_kpc,
+                                state=state, connectivity=connectivity, min_mass=min_mass,
+                                span_tol_kpc=span_tol_kpc)
+    table = cluster_table(clusters)
+    labels = np.array([c.label for c in clusters], dtype=np.int64)
+    cx, cy = _centroids(lattice, geo.active, geo.cell_kpc, state, connectivity)
+    table.update(
+        label=labels,
+        hull_area_kpc2=np.array([hull_area_kpc2(c) for c in clusters], dtype=float),
+        r_min_kpc=np.array([c.r_min_kpc for c in clusters], dtype=float),
+        r_max_kpc=np.array([c.r_max_kpc for c in clusters], dtype=float),
+        x_kpc=cx[labels], y_kpc=cy[labels],
+    )
+    return table
+
+
+def cluster_catalogue(ensemble: Ensemble, connectivity: int = 8, state: int = 3, min_mass: int = 1,
+                      span_tol_kpc: float | None = None) -> xr.Dataset:
+    """Every cluster of every snapshot of an ensemble, as one tidy table (docs/model.md §6).
+
+    Rows are ordered by epoch, then point, then run, then label (raster order of the
+    cluster's first cell), one :func:`~ghz_jax.analysis.analyse_clusters` call per snapshot.
+
+    Args:
+        ensemble: the ensemble; its snapshots ``{epoch: {"lattice": (points, runs, ny, nx)}}``
+            are analysed on the geometry of :func:`~ghz_jax.analysis.geometry_of`.
+        connectivity: 8 (default) or 4, as in :func:`~ghz_jax.analysis.analyse_clusters`.
+        state: the state whose clusters are catalogued (default σ = 3, TCs).
+        min_mass: smallest mass catalogued, cells.
+        span_tol_kpc: slack of the spanning test, kpc (None: 2 cells), as in
+            :func:`~ghz_jax.analysis.analyse_clusters`.
+
+    Returns:
+        An :class:`xarray.Dataset` on the dimension ``cluster`` (n rows, 0 without clusters):
+        coordinates ``point`` (tensor point index), ``run`` (run id, as in the results file),
+        ``epoch`` (step, Myr), ``disk_age_gyr`` (Gyr) and ``label``; variables ``mass``
+        (int64, cells), ``hull_area_kpc2`` (kpc²), ``filling`` (1), ``lengthscale_kpc``,
+        ``radial_span_kpc``, ``r_min_kpc``, ``r_max_kpc``, ``x_kpc``, ``y_kpc`` (float64, kpc)
+        and ``spanning`` (uint8, 0/1), each with ``long_name`` and ``units``. Attributes
+        record the settings, the snapshot epochs and the numbers of points and runs (so an
+        epoch without clusters is known to have been looked at).
+
+    Raises:
+        ValueError: the ensemble has no snapshots, or a bad ``connectivity``.
+    """
+    if not ensemble.snapshots:
+        raise ValueError("no snapshots in this ensemble: record some with run.snapshot_epochs")
+    geo = geometry_of(ensemble)
+    points, runs = ensemble.census.shape[:2]
+    first_run = ensemble.config.get("run", {}).get("first_run", ensemble.metadata.get("first_run", 0))
+    parts, keys = [], []
+    for epoch in sorted(ensemble.snapshots):
+        lattice = ensemble.snapshots[epoch]["lattice"]
+        for p in range(points):
+            for r in range(runs):
+                rows = _snapshot_rows(lattice[p, r], geo, state, connectivity, min_mass, span_tol_kpc)
+                parts.append(rows)
+                keys.append(np.full((3, rows["mass"].size), [[p], [first_run + r], [epoch]]))
+    key = np.concatenate(keys, axis=1).astype(np.int64)
+    col = {name: np.concatenate([part[name] for part in parts]) for name in (*_COLUMNS, "label")}
+    col["spanning"] = col["spanning"].astype(np.uint8)
+    coords = {
+        "point": ("cluster", key[0].astype(np.int32), {"long_name": "tensor point index", "units": "1"}),
+        "run": ("cluster", key[1], {"long_name": "Monte Carlo run id", "units": "1"}),
+        "epoch": ("cluster", key[2].astype(np.int32), {"long_name": "snapshot epoch: time since the "
+                                                       "start of the model", "units": "Myr"}),
+        "disk_age_gyr": ("cluster", np.asarray(disk_age_of(ensemble, key[2]), dtype=float),
+                         {"long_name": "thin-disk age of the snapshot epoch", "units": "Gyr"}),
+        "label": ("cluster", col.pop("label"), {"long_name": "cluster label in its snapshot", "units": "1"}),
+    }
+    data = {name: ("cluster", col[name], {"long_name": ln, "units": u}) for name, (ln, u) in _COLUMNS.items()}
+    attrs = {
+        "format": CATALOGUE_FORMAT, "title": "ghz_jax cluster catalogue (docs/model.md §6)",
+        "state": state, "connectivity": connectivity, "min_mass": min_mass,
+        "span_tol_kpc": 2.0 * geo.cell_kpc if span_tol_kpc is None else float(span_tol_kpc),
+        "cells_per_kpc": geo.cells_per_kpc, "r_inner_kpc": geo.r_inner_kpc, "r_outer_kpc": geo.r_outer_kpc,
+        "snapshot_epochs": np.array(sorted(ensemble.snapshots), dtype=np.int32),
+        "n_points": points, "n_runs": runs, "first_run": int(first_run),
+    }
+    return xr.Dataset(data, coords, attrs)
+
+
+def write_catalogue(catalogue: xr.Dataset, path: str | os.PathLike) -> Path:
+    """Write a catalogue to a netCDF-4 / HDF5 file (h5netcdf engine), atomically.
+
+    Args:
+        catalogue: the Dataset of :func:`cluster_catalogue`.
+        path: the file; written to ``<path>.tmp`` first and moved into place.
+
+    Returns:
+        ``path``, as a :class:`~pathlib.Path`.
+    """
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    encoding = {name: {"_FillValue": None} for name, v in catalogue.variables.items() if v.dtype.kind == "f"}
+    try:
+        catalogue.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
