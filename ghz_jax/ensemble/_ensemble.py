@@ -14,6 +14,8 @@ from typing import TYPE_CHECKING, ClassVar
 import jax
 import numpy as np
 
+from ..model import sweep_timescales
+
 if TYPE_CHECKING:
     import xarray
 
@@ -227,11 +229,12 @@ def _timescale_coords(cfg: dict, points: int) -> dict:
     if "timescales" not in tensor:
         return {}
     unit = tensor.get("unit", "yr")
-    swept = sweep.get("elements", []) if len(sweep.get("tau", [])) == points else []
+    taus = sweep.get("tau", [])
+    per_point = (sweep_timescales(tensor["timescales"], sweep.get("elements", []), taus)
+                 if len(taus) == points else [tensor["timescales"]] * points)
     out = {}
-    for name, (tau, dtau) in tensor["timescales"].items():
-        taus = sweep["tau"] if name in swept else [tau] * points
-        out[f"tau_{name}"] = ("point", np.array(taus, np.float64), _cf(
+    for name, (_, dtau) in tensor["timescales"].items():
+        out[f"tau_{name}"] = ("point", np.array([p[name][0] for p in per_point], np.float64), _cf(
             f"mean timescale tau of the transition {name}", unit))
         out[f"dtau_{name}"] = ("point", np.full(points, dtau, np.float64), _cf(
             f"half-width dtau of the range [tau - dtau, tau + dtau] of tau of {name}", unit))

@@ -51,6 +51,7 @@ from ..model import (
     parse_element,
     stack,
     step_text,
+    sweep_timescales,
 )
 from ..model import point_labels as tensor_point_labels
 
@@ -631,8 +632,7 @@ def _build_tensor(t: dict, sweep: dict) -> TransitionTensor:
                           f"dt = {step_text()}; every value must be >= the step (check "
                           "tensor.unit; docs/model.md §2)")
     points = []
-    for tau in taus:
-        scales = {**t["timescales"], **{n: [tau, t["timescales"][n][1]] for n in elements}}
+    for tau, scales in zip(taus, sweep_timescales(t["timescales"], elements, taus)):
         with _building("sweep.tau", lead=f"sweep.tau = {tau:g}"):
             points.append(TransitionTensor.from_dict({**t, "timescales": scales}))
     return stack(points)

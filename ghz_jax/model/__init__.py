@@ -72,6 +72,7 @@ from ._tensor import (
     point_labels,
     probability_from_tau,
     stack,
+    sweep_timescales,
     step_text,
     tau_from_probability,
 )

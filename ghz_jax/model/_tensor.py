@@ -15,7 +15,7 @@ pytree structure), so tensors with the same elements can be stacked and ``vmap``
 from __future__ import annotations
 
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from typing import NamedTuple
 
 import equinox as eqx
@@ -585,6 +585,15 @@ def fiducial(
     return TransitionTensor.from_timescales(
         table, unit="yr", resets=resets, spread=spread, conversion=conversion
     )
+
+
+def sweep_timescales(timescales: Mapping[str, Sequence[float]], elements: Sequence[str],
+                     taus: Sequence[float]) -> list[dict[str, list[float]]]:
+    """The ``{"P_ijk": [τ, δτ]}`` timescales of each point of a sweep (docs/model.md §2): every
+    element of ``elements`` takes the point's ``τ`` (in the mapping's unit) and keeps its own
+    ``δτ``; the other elements are as given. One point per value of ``taus``."""
+    return [{**{n: list(v) for n, v in timescales.items()},
+             **{n: [tau, timescales[n][1]] for n in elements}} for tau in taus]
 
 
 def stack(tensors: Iterable[TransitionTensor]) -> TransitionTensor:
