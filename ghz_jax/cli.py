@@ -4,7 +4,10 @@
 * ``ghz-jax run`` simulates an ensemble and writes one results file (:mod:`ghz_jax.io`);
 * ``ghz-jax run --distributed`` runs one host's block of a multi-host ensemble, and
   ``ghz-jax merge PARTS --out PATH`` joins the parts (docs/model.md §12.1);
-* ``ghz-jax plot RESULTS --out DIR`` draws the census and V/V0 figures (docs/model.md §6);
+* ``ghz-jax atlas [CONFIG.toml]`` computes the Fermi atlas of the ``[atlas]`` grid and writes
+  an atlas file (docs/model.md §14); ``--distributed`` splits its points over processes;
+* ``ghz-jax plot RESULTS --out DIR`` draws the census and V/V0 figures (docs/model.md §6), or
+  the maps of an atlas file;
 * ``ghz-jax figures RESULTS --out DIR [--sweep SWEEP] [--sensitivity SENS]`` redraws the
   paper's figures 3–11 (:mod:`ghz_jax.plots`);
 * ``ghz-jax movie RESULTS --out galaxy.gif`` animates one run's lattice over its snapshot
@@ -100,19 +103,15 @@ def _parser() -> argparse.ArgumentParser:
                    help="JAX CPU devices, each advancing its own runs at the same time (default 0: "
                    "one per available core; ignored on a GPU, when XLA_FLAGS sets a host device "
                    "count, or once JAX has started in this process)")
-    p.add_argument("--distributed", action="store_true",
-                   help="one process of a multi-host ensemble: jax.distributed.initialize(), then "
-                   "this process runs its block of runs and writes PATH.partIII-of-NNN.h5; join "
-                   "the parts with `ghz-jax merge`")
-    p.add_argument("--coordinator", metavar="HOST:PORT",
-                   help="with --distributed: the coordinator address (default: auto-detected)")
-    p.add_argument("--num-processes", type=int, help="with --distributed: number of processes")
-    p.add_argument("--process-id", type=int, help="with --distributed: this process's index")
+    _add_distributed(p, "runs")
     p.set_defaults(func=_run)
 
-    p = sub.add_parser("merge", help="join the results files of a multi-host ensemble",
+    _add_atlas_command(sub, layers)
+
+    p = sub.add_parser("merge", help="join the results (or atlas) files of a multi-host launch",
                        description="Join results files of disjoint blocks of runs (the parts of a "
-                       "`ghz-jax run --distributed` launch) into one results file.")
+                       "`ghz-jax run --distributed` launch) into one results file, or the parts of a "
+                       "`ghz-jax atlas --distributed` launch into one atlas file.")
     p.add_argument("parts", nargs="+", metavar="PART")
     p.add_argument("--out", required=True, metavar="PATH", help="merged results file")
     p.set_defaults(func=_merge)
@@ -126,6 +125,35 @@ def _parser() -> argparse.ArgumentParser:
 _SNAPSHOT_HINT = ("record the snapshots with run.snapshot_epochs, e.g. the whole 10 Gyr every "
                   "100 Myr of a quick run: ghz-jax run --set "
                   "\"run.snapshot_epochs=[$(seq -s, 0 100 10000)]\"")
+
+
+def _add_distributed(p, what: str) -> None:
+    p.add_argument("--distributed", action="store_true",
+                   help="one process of a multi-host launch: jax.distributed.initialize(), then "
+                   f"this process does its block of {what} and writes PATH.partIII-of-NNN; join "
+                   "the parts with `ghz-jax merge`")
+    p.add_argument("--coordinator", metavar="HOST:PORT",
+                   help="with --distributed: the coordinator address (default: auto-detected)")
+    p.add_argument("--num-processes", type=int, help="with --distributed: number of processes")
+    p.add_argument("--process-id", type=int, help="with --distributed: this process's index")
+
+
+def _add_atlas_command(sub, layers) -> None:
+    p = sub.add_parser("atlas", parents=[layers], help="the Fermi atlas: which timescales fit the silence",
+                       description="Simulate a grid of free log-timescales ([atlas] section, see "
+                       "`ghz-jax config`) with run.runs runs per point on the configured Galaxy, "
+                       "evaluate the Fermi tests of docs/model.md §14 and write a labelled atlas file "
+                       "(netCDF-4/HDF5, opens in xarray). Finished points are kept in atlas.work_dir: "
+                       "rerun the same command to resume an interrupted atlas.")
+    p.add_argument("config_file", nargs="?", metavar="CONFIG.toml",
+                   help="TOML configuration (the same as --config)")
+    p.add_argument("--out", metavar="PATH", help="atlas file (atlas.path; default ghz_atlas.nc)")
+    p.add_argument("--figures", metavar="DIR", help="also draw the atlas maps into DIR")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   help="do not keep compiled programs on disk (as for `ghz-jax run`)")
+    _add_distributed(p, "atlas points")
+    p.set_defaults(func=_atlas)
 
 
 def _add_figure_commands(sub) -> None:
@@ -297,7 +325,69 @@ def _process_share(resolved):
     return io.resolve(config)
 
 
+def _atlas(args) -> int:
+    from .inference import atlas_setup, run_atlas
+
+    if args.config_file:
+        if args.config:
+            raise _InputError("give the configuration once: CONFIG.toml or --config, not both")
+        args.config = args.config_file
+    if not args.no_compile_cache:
+        use_compilation_cache()
+    cfg = _layered(args)
+    if args.out:
+        cfg = io.merge(cfg, {"atlas": {"path": args.out}})
+    index, count = 0, 1
+    if args.distributed:  # before anything touches a JAX backend
+        import jax
+
+        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+        index, count = jax.process_index(), jax.process_count()
+    setup = atlas_setup(io.resolve(cfg))
+    r, geo = setup.resolved, setup.resolved.galaxy.geometry
+    print(f"ghz-jax atlas: {setup.n_points} points ({' x '.join(map(str, setup.shape))}) x "
+          f"{r.spec.runs} runs, {r.galaxy.t_now} steps, {geo.n} x {geo.n} lattice (V0 = {geo.V0}); "
+          f"finished points kept in {setup.work_dir}", file=sys.stderr)
+    try:
+        path = run_atlas(setup, process_index=index, process_count=count,
+                         progress=not args.no_progress and r.output["progress"])
+    except KeyboardInterrupt:
+        print(f"ghz-jax: interrupted; the finished points are in {setup.work_dir}: rerun the same "
+              "command to resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(f"wrote {path}")
+    if args.figures and count == 1:
+        _atlas_figures(path, args.figures)
+    return 0
+
+
+def _atlas_figures(path, out_dir) -> None:
+    from .inference import open_atlas
+    from .plots import write_atlas_figures
+
+    for p in write_atlas_figures(open_atlas(path), out_dir):
+        print(p)
+
+
+def _is_atlas(path) -> bool:
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return f.attrs.get("format") == io.ATLAS_FORMAT
+    except OSError:
+        return False
+
+
 def _merge(args) -> int:
+    if _is_atlas(args.parts[0]):
+        from .inference import assemble_atlas, merge_atlas, save_atlas
+
+        with _reading(" ".join(map(str, args.parts))):
+            merged = merge_atlas(args.parts)
+        save_atlas(assemble_atlas(merged), args.out)
+        print(f"wrote {args.out} ({merged.sizes['point']} points from {len(args.parts)} parts)")
+        return 0
     with _reading(" ".join(map(str, args.parts))):
         merged = io.merge_results(args.parts)
     io.save_results(merged, args.out, io.to_toml(merged.config))
@@ -308,6 +398,10 @@ def _merge(args) -> int:
 def _plot(args) -> int:
     from .plots import write_census_figures as write_figures  # matplotlib is loaded only by the command that draws
 
+    if _is_atlas(args.results):
+        with _reading(args.results):
+            _atlas_figures(args.results, args.out)
+        return 0
     with _reading(args.results):
         ens = io.load_results(args.results)
     for path in write_figures(ens, args.out):

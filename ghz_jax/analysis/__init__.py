@@ -2,7 +2,8 @@
 
 Clusters of TCs and their statistics (and their catalogue over every snapshot,
 :func:`cluster_catalogue`), the Fermi-paradox constraints evaluated on states, and the analysis
-behind the paper's figures and claims (its numbers, ensemble readers, :func:`analyse`)."""
+behind the paper's figures and claims (its numbers, ensemble readers, :func:`analyse`), and
+the observers of docs/model.md §7.1 (:func:`observers`, their silence and Hart's constraint)."""
 
 from . import _constraints as constraints
 from ._catalogue import CATALOGUE_FORMAT, cluster_catalogue, hull_area_kpc2, write_catalogue
@@ -18,6 +19,7 @@ from ._clusters import (
     label_clusters,
     mass_function,
 )
+from ._fermi_tests import FermiTests
 from ._constraints import (
     R_SUN_KPC,
     global_hard,
@@ -28,6 +30,15 @@ from ._constraints import (
     log_likelihood,
     nearby_sum,
     solar_ring,
+)
+from ._fermi import (
+    hart_never_held,
+    local_silence_at_sun,
+    nearby_max,
+    observer_silence,
+    observers,
+    sun_cell,
+    tc_within,
 )
 from ._paper import (
     LITERAL_SPAN_TOL_KPC,

@@ -7,6 +7,6 @@ from ._compile_cache import CACHE_ENV, default_cache_dir, use_compilation_cache
 from ._devices import resolve_batching, run_mesh
 from ._driver import chunk_bounds, make_ensemble_fns, simulate
 from ._ensemble import Ensemble, versions
-from ._memory import available_memory, memory_estimate
+from ._memory import available_memory, check_memory, memory_estimate
 from ._programs import DEFAULT_PROGRAMS, ProgramCache, Programs
 from ._spec import BATCHING, DEFAULT_EPOCHS, RunSpec, as_batch, n_points, process_share, run_keys

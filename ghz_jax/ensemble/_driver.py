@@ -28,7 +28,7 @@ from ..model import Galaxy, Resets, TensorStructure, TransitionTensor, census, t
 from ._checkpoint import _check_state, _fingerprint, _load_checkpoint, _save_checkpoint
 from ._devices import _run_axis, resolve_batching, run_mesh
 from ._ensemble import Ensemble, versions
-from ._memory import _check_memory, memory_estimate
+from ._memory import check_memory, memory_estimate
 from ._programs import DEFAULT_PROGRAMS, ProgramCache, Programs
 from ._spec import RunSpec, as_batch, n_points, run_keys
 
@@ -276,7 +276,7 @@ def simulate(
     spec.validate_for(galaxy)
     batch = as_batch(tensor)
     est = memory_estimate(galaxy, batch, spec)
-    _check_memory(est, memory_limit_bytes)
+    check_memory(est, memory_limit_bytes)
     config = dict(config or {})
     fingerprint = _fingerprint(galaxy, batch, resets, spec, config)
     mesh = run_mesh(spec.runs)

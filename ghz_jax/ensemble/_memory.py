@@ -58,7 +58,9 @@ def available_memory() -> int:
     return 8 * 2**30
 
 
-def _check_memory(est: dict[str, int], limit: int | None):
+def check_memory(est: dict[str, int], limit: int | None) -> None:
+    """Refuse (``MemoryError``, naming the parts) an estimate above ``limit`` bytes (default:
+    the memory available)."""
     limit = available_memory() if limit is None else limit
     if est["total"] > limit:
         parts = ", ".join(f"{k} {v / 2**30:.2f} GiB" for k, v in est.items() if k != "total")

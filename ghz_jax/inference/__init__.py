@@ -17,6 +17,11 @@ the solvers and for MCMC). Run keys are :func:`ghz_jax.ensemble.run_keys`'s.
   the log-timescales to a target census curve.
 * :func:`make_log_prob`, :func:`run_emcee`, :func:`posterior_summary` — an emcee posterior
   under a Fermi constraint (:mod:`ghz_jax.analysis.constraints`) and the space's prior.
+* :func:`fit_emulator`, :func:`emulator_log_prob`, :func:`emulator_posterior`,
+  :func:`predictive_check` — the emulator route: a logistic-polynomial emulator
+  (:class:`LogisticEmulator`) of each constraint's probability fitted to an atlas of simulated
+  points, emcee on it in independent ensembles with ArviZ diagnostics, and a posterior
+  predictive check by direct re-simulation.
 * :func:`joint_chain_census` — the exact expected census of a tiny lattice from its joint
   Markov chain (4^V0 states), for validating gradients.
 * :func:`gradient_cost` — time and memory of one gradient through a long horizon.
@@ -24,10 +29,23 @@ the solvers and for MCMC). Run keys are :func:`ghz_jax.ensemble.run_keys`'s.
 
 from ._boundary import (
     BoundaryResult,
+    BoundaryTrace,
     Root,
     boundary_bisection,
     boundary_by_seed_batches,
     boundary_newton,
+    slice_space,
+    trace_boundary,
+)
+from ._emulator import (
+    EmulatorPosterior,
+    FitReport,
+    LogisticEmulator,
+    PredictiveCheck,
+    emulator_log_prob,
+    emulator_posterior,
+    fit_emulator,
+    predictive_check,
 )
 from ._fit import census_curve, fit_census
 from ._history import history_fn, keys_for, mean_v_over_v0_fn
@@ -41,3 +59,15 @@ from ._sampling import (
     run_emcee,
 )
 from ._validation import gradient_cost, joint_chain_census
+from ._atlas import (
+    RUN_VARIABLES,
+    atlas_points,
+    axis_name,
+    grid_axes,
+    grid_shape,
+    grid_points,
+    process_points,
+    run_quantities,
+)
+from ._atlas_data import TESTS, assemble_atlas, merge_atlas, open_atlas, save_atlas, summaries
+from ._atlas_run import AtlasSetup, atlas, atlas_setup, part_path, run_atlas

@@ -4,6 +4,7 @@ equals a threshold, by ``optimistix.Newton`` (relaxed kernel, forward-mode deriv
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
@@ -14,6 +15,7 @@ import optimistix as optx
 
 from ..kernels import (
     DEFAULT_TEMPERATURE,
+    Kernel,
 )
 from ..model import (
     Galaxy,
@@ -126,21 +128,18 @@ class BoundaryResult:
 def boundary_by_seed_batches(galaxy: Galaxy, resets: Resets, space: ParameterSpace, threshold: float,
                              *, seeds, runs: int, theta0: float, lower: float, upper: float,
                              temperature: float = DEFAULT_TEMPERATURE, ytol: float = 1e-3,
-                             ftol: float = 1e-2) -> BoundaryResult:
-    """The 1-D boundary of ``space`` (one free parameter) by Newton on the relaxed model and by
-    bisection on the exact model, both with the same ``runs`` run keys of each seed (common
-    random numbers); the spread over seeds is the Monte Carlo uncertainty."""
+                             ftol: float = 1e-2, newton_kernel: Kernel | str = "relaxed",
+                             bisection_kernel: Kernel | str = "exact") -> BoundaryResult:
+    """The 1-D boundary of ``space`` (one free parameter) by Newton on a differentiable model
+    (``newton_kernel``, default the relaxed kernel at ``temperature``) and by bisection on a
+    forward-only one (``bisection_kernel``: ``"exact"``, or the fast
+    :class:`~ghz_jax.kernels.ClockKernel`), both with the same ``runs`` run keys of each seed
+    (common random numbers); the spread over seeds is the Monte Carlo uncertainty."""
     if space.dim != 1:
         raise ValueError(f"space has {space.dim} parameters; the boundary needs exactly 1")
     V0 = galaxy.geometry.V0
-    relaxed = history_fn(galaxy, resets, space, kernel="relaxed", temperature=temperature)
-    exact = history_fn(galaxy, resets, space, kernel="exact")
-
-    def f_relaxed(theta, keys):
-        return jnp.mean(relaxed(theta, keys)[1][:, -1, 3]) / V0
-
-    def f_exact(theta, keys):
-        return jnp.mean(exact(theta, keys)[1][:, -1, 3]) / V0
+    f_relaxed = _v_now_fn(galaxy, resets, space, newton_kernel, temperature, V0)
+    f_exact = _v_now_fn(galaxy, resets, space, bisection_kernel, temperature, V0)
 
     tol = {"ytol": ytol, "ftol": ftol}
     newton, bisection = [], []
@@ -151,3 +150,92 @@ def boundary_by_seed_batches(galaxy: Galaxy, resets: Resets, space: ParameterSpa
         bisection.append(boundary_bisection(f_exact, threshold, lower=lower, upper=upper,
                                             args=keys, **tol))
     return BoundaryResult(newton, bisection, tuple(seeds))
+
+
+# ----------------------------------------------------------------------------- through an atlas
+@dataclass
+class BoundaryTrace:
+    """The boundary ``⟨V/V0⟩(t_now) = threshold`` traced across a 2-D space (θ in log10 yr).
+
+    ``along``: ``(m,)`` values of the second parameter; ``newton``, ``bisection``: ``(m,)``
+    roots in the first (NaN where the box holds no crossing); ``newton_roots``,
+    ``bisection_roots``: the :class:`Root` tuples; ``wall_s``: ``(m, 2)`` seconds of each."""
+
+    along: np.ndarray
+    newton_roots: list[Root | None]
+    bisection_roots: list[Root | None]
+    wall_s: np.ndarray
+
+    @staticmethod
+    def _theta(roots):
+        return np.array([np.nan if r is None else r.theta for r in roots])
+
+    @property
+    def newton(self) -> np.ndarray:
+        return self._theta(self.newton_roots)
+
+    @property
+    def bisection(self) -> np.ndarray:
+        return self._theta(self.bisection_roots)
+
+    def to_dataset_vars(self, along_dim: str) -> dict:
+        """The atlas variables of the trace (:func:`ghz_jax.plots.plot_atlas_map` draws them)."""
+        return {"boundary_newton": ("boundary", self.newton),
+                "boundary_bisection": ("boundary", self.bisection),
+                "boundary_log10_" + along_dim: ("boundary", self.along),
+                "boundary_wall_s": (("boundary", "solver"), self.wall_s)}
+
+
+def slice_space(space: ParameterSpace, value: float) -> ParameterSpace:
+    """The 1-D space of the first parameter of a 2-D ``space`` with the second fixed at
+    ``value`` (log10 yr)."""
+    if space.dim != 2:
+        raise ValueError(f"space has {space.dim} parameters; tracing a boundary needs 2")
+    base = space.to_tensor(np.array([float(space.lower[0]), value]))
+    return ParameterSpace(base, [space.free[0]], space.lower[0], space.upper[0], dtau=space.dtau)
+
+
+def trace_boundary(galaxy: Galaxy, resets: Resets, space: ParameterSpace, along, *, threshold: float,
+                   keys, theta0=None, temperature: float = DEFAULT_TEMPERATURE,
+                   newton_kernel: Kernel | str = "relaxed", bisection_kernel: Kernel | str = "clock",
+                   ytol: float = 1e-2, ftol: float = 5e-2, newton: bool = True) -> BoundaryTrace:
+    """For each second-parameter value of ``along``, the first parameter's root of
+    ``⟨V/V0⟩(t_now) = threshold``: ``optimistix.Newton`` on ``newton_kernel`` (differentiable;
+    started at ``theta0[i]``, e.g. the crossing interpolated in an atlas) and
+    ``optimistix.Bisection`` on ``bisection_kernel``, with the same run ``keys``.
+
+    A value whose box ends do not bracket the threshold (by the bisection model) has no
+    crossing: NaN roots, no solver run."""
+    along = np.asarray(along, np.float64)
+    theta0 = np.full(along.shape, np.nan) if theta0 is None else np.asarray(theta0, np.float64)
+    V0, lo, hi = galaxy.geometry.V0, float(space.lower[0]), float(space.upper[0])
+    newton_roots, bisection_roots, wall = [], [], np.zeros((along.size, 2))
+    for i, value in enumerate(along):
+        sub = slice_space(space, value)
+        fn = {name: _v_now_fn(galaxy, resets, sub, k, temperature, V0)
+              for name, k in (("newton", newton_kernel), ("bisection", bisection_kernel))}
+        t0 = time.perf_counter()
+        ends = [float(fn["bisection"](jnp.asarray([x], jnp.float32), keys)) for x in (lo, hi)]
+        if (ends[0] - threshold) * (ends[1] - threshold) > 0:
+            newton_roots.append(None)
+            bisection_roots.append(None)
+            continue
+        tol = {"ytol": ytol, "ftol": ftol}
+        bisection_roots.append(boundary_bisection(fn["bisection"], threshold, lower=lo, upper=hi,
+                                                  args=keys, **tol))
+        wall[i, 1] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        start = theta0[i] if np.isfinite(theta0[i]) else 0.5 * (lo + hi)
+        newton_roots.append(boundary_newton(fn["newton"], threshold, start, lower=lo, upper=hi,
+                                            args=keys, **tol) if newton else None)
+        wall[i, 0] = time.perf_counter() - t0
+    return BoundaryTrace(along, newton_roots, bisection_roots, wall)
+
+
+def _v_now_fn(galaxy, resets, space, kernel, temperature, V0):
+    hist = history_fn(galaxy, resets, space, kernel=kernel, temperature=temperature)
+
+    def f(theta, keys):
+        return jnp.mean(hist(theta, keys)[1][:, -1, 3]) / V0
+
+    return f

@@ -31,7 +31,8 @@ def keys_for(seed: int, runs: int, first_run: int = 0) -> jax.Array:
 # ----------------------------------------------------------------------------- ensembles
 def history_fn(galaxy: Galaxy, resets: Resets, space: ParameterSpace, *,
                kernel: Kernel | str = "relaxed", mode: str = "st",
-               temperature: float = DEFAULT_TEMPERATURE, chunk: int | None = None) -> Callable:
+               temperature: float = DEFAULT_TEMPERATURE, chunk: int | None = None,
+               batching: str = "auto") -> Callable:
     """``f(theta (d,), keys (R, 2), temperature=None) → (final states, census
     (R, t_now + 1, 4) float32)``: the histories of the runs of ``keys`` at θ.
 
@@ -44,6 +45,11 @@ def history_fn(galaxy: Galaxy, resets: Resets, space: ParameterSpace, *,
         mode, temperature: the relaxed kernel's options when ``kernel`` is a name.
         chunk: steps per ``jax.checkpoint`` chunk for reverse mode (see
             :func:`~ghz_jax.kernels.rollout`).
+        batching: how the runs of ``keys`` are advanced: ``"vmap"`` (one vectorised
+            program), ``"map"`` (one after another, so each run costs what it needs: the
+            clock kernel's event loops under ``vmap`` run to the busiest run's trip count)
+            or ``"auto"`` (default: ``"vmap"`` for the relaxed kernel, whose step is dense,
+            ``"map"`` otherwise). The results are the same either way.
 
     Returns:
         ``f``; its ``temperature``, if given, replaces a relaxed kernel's (it may be traced)
@@ -59,8 +65,15 @@ def history_fn(galaxy: Galaxy, resets: Resets, space: ParameterSpace, *,
         model = k.model(galaxy, resets, space.base)
         return rollout(model, space.to_tensor(theta), key, galaxy.t_now, chunk=chunk)
 
+    if batching == "auto":
+        batching = "vmap" if isinstance(kernel, RelaxedKernel) else "map"
+    if batching not in ("vmap", "map"):
+        raise ValueError(f"batching = {batching!r}: allowed 'auto', 'vmap', 'map'")
+
     def f(theta, keys, temperature=None):
-        return jax.vmap(one, (None, 0, None))(theta, keys, temperature)
+        if batching == "vmap":
+            return jax.vmap(one, (None, 0, None))(theta, keys, temperature)
+        return jax.lax.map(lambda key: one(theta, key, temperature), keys)
 
     return f
 

@@ -15,6 +15,7 @@ import numpy as np
 from ..analysis import constraints
 from ..kernels import (
     CellState,
+    Kernel,
 )
 from ..model import (
     Galaxy,
@@ -59,12 +60,14 @@ class FermiConstraint:
 
 
 def make_log_prob(galaxy: Galaxy, resets: Resets, space: ParameterSpace, constraint: FermiConstraint,
-                  *, keys) -> Callable[[np.ndarray], np.ndarray]:
+                  *, keys, kernel: Kernel | str = "exact") -> Callable[[np.ndarray], np.ndarray]:
     """An emcee ``log_prob`` for ``vectorize=True``: ``(W, d)`` walkers → ``(W,)`` log
-    posterior = ``log_likelihood`` (mean per-run constraint probability over ``keys``, exact
-    model) + ``space.log_prior``, all walkers in one jitted ``vmap``. Out-of-bounds walkers and
-    NaN are ``−inf``."""
-    hist = history_fn(galaxy, resets, space, kernel="exact")
+    posterior = ``log_likelihood`` (mean per-run constraint probability over ``keys``, with
+    ``kernel`` as the forward model: ``"exact"``, or the fast ``"clock"`` kernel) +
+    ``space.log_prior``, all walkers in one jitted program. Out-of-bounds walkers and NaN are
+    ``−inf``. This is the direct (simulator-in-the-loop) chain, for an accelerator; on a CPU
+    use the atlas emulator (:func:`~ghz_jax.inference.fit_emulator`)."""
+    hist = history_fn(galaxy, resets, space, kernel=kernel)
 
     def one(theta):
         inside = space.in_bounds(theta)

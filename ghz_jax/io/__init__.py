@@ -19,7 +19,7 @@ from ._config import (
     to_toml,
     toml_key,
 )
-from ._results import FORMAT, open_results
+from ._results import ATLAS_FORMAT, FORMAT, open_results, write_dataset
 from ._results import load as load_results
 from ._results import merge as merge_results
 from ._results import save as save_results

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from ..analysis import FermiTests
 from ..ensemble import BATCHING, DEFAULT_EPOCHS, RunSpec
 from ..kernels import KERNELS
 from ..model import (
@@ -102,7 +103,7 @@ def _choices(values: Iterable[str]) -> str:
     return " | ".join(f'"{v}"' for v in values)
 
 
-_GEO, _HAB, _RES, _RUN = Geometry(), Habitability(), Resets(), RunSpec()
+_GEO, _HAB, _RES, _RUN, _FERMI = Geometry(), Habitability(), Resets(), RunSpec(), FermiTests()
 _STATE = ("no life", "simple life", "complex life", "a TC")
 # Short descriptions of the paper's Table 1 elements, for the comments of [tensor.timescales].
 _MEANING = {
@@ -261,6 +262,59 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "\"\" or a file path in an existing, writable directory."),
         "progress": Key(True, "bool",
             "Show a progress bar (steps, steps/s, time left) on stderr. Allowed: true | false."),
+    },
+    "atlas": {
+        "free": Key(["P_134=P_234", "P_310"], "list[str]",
+            "The free timescales of `ghz-jax atlas`, one grid axis each; \"P_134=P_234\" ties "
+            "elements to one timescale (default: colonization, then the TC lifetime; add "
+            "\"P_230\" for noogenesis). Allowed: 1-3 distinct tensor elements or tied groups. "
+            "docs/model.md §14."),
+        "lower": Key([7.0, 6.0], "list[float]",
+            "Lower end of each axis, log10(tau / yr), one per free entry. Allowed: >= 6 (the "
+            "1-Myr step), < upper. docs/model.md §14."),
+        "upper": Key([9.0, 8.5], "list[float]",
+            "Upper end of each axis, log10(tau / yr), one per free entry. Allowed: finite, > "
+            "lower. docs/model.md §14."),
+        "points": Key([12, 12], "list[int]",
+            "Grid points per axis (evenly spaced in log10 tau, ends included); every point gets "
+            "run.runs runs with the same run keys. Allowed: integers in [1, 1000]. docs/model.md §14."),
+        "threshold": Key(_FERMI.threshold, "float",
+            "The global test V/V0 < threshold, at t_now and over the window. Unitless. "
+            "Allowed: (0, 1]. docs/model.md §14.2."),
+        "window_myr": Key(_FERMI.window_myr, "float",
+            "Window before t_now of the global test on the largest V/V0. Unit: Myr. "
+            "Allowed: >= 0. docs/model.md §14.2."),
+        "radius_kpc": Key(_FERMI.radius_kpc, "float",
+            "Radius of the silent sphere around the Sun and each observer (paper: 100 pc). "
+            "Unit: kpc. Allowed: >= 0. docs/model.md §14.2."),
+        "min_age_myr": Key(_FERMI.min_age_myr, "float",
+            "A TC breaks the silence if it is at least this much older than the observer "
+            "(paper: 1 Myr). Unit: Myr. Allowed: >= 0. docs/model.md §14.2."),
+        "observer_max_age_myr": Key(_FERMI.observer_max_age_myr, "float",
+            "Observers like us hold a TC at most this old. Unit: Myr. Allowed: >= 0. "
+            "docs/model.md §14.2."),
+        "observer_min_sojourn_myr": Key(_FERMI.observer_min_sojourn_myr, "float",
+            "... that arose from the cell's own complex life after an unbroken sigma = 2 "
+            "sojourn of at least this long. Unit: Myr. Allowed: >= 0. docs/model.md §14.2."),
+        "hart_window_myr": Key(_FERMI.hart_window_myr, "float",
+            "Hart's test: the observer's cell never held a TC during this long before now, "
+            "apart from its own. Unit: Myr. Allowed: >= 0. docs/model.md §14.2."),
+        "r_sun_kpc": Key(_FERMI.r_sun_kpc, "float",
+            "Galactocentric radius of the Sun and of the observers' ring. Unit: kpc. Allowed: "
+            "within the GHZ annulus. docs/model.md §14.2."),
+        "sun_azimuth_deg": Key(_FERMI.sun_azimuth_deg, "float",
+            "Azimuth of the Sun on the lattice, from the +x axis. Unit: degrees. Allowed: finite. "
+            "docs/model.md §14.2."),
+        "level": Key(_FERMI.level, "float",
+            "A point is consistent with a test where the test's probability is >= level "
+            "(the observed silence not rejected at this level). Allowed: (0, 1]. docs/model.md §14.3."),
+        "path": Key("ghz_atlas.nc", "str",
+            "Atlas file of `ghz-jax atlas` (netCDF-4/HDF5, written atomically). Allowed: a file "
+            "path in an existing, writable directory. docs/model.md §14.3."),
+        "work_dir": Key("", "str",
+            "Directory keeping finished points, so that an interrupted atlas resumes point by "
+            "point; removed once the atlas file is saved. Allowed: \"\" (= PATH.points beside the "
+            "atlas file) or a directory path. docs/model.md §14.1."),
     },
 }
 
@@ -548,7 +602,7 @@ class Resolved:
         may change those. Everything else (runs, seed, first run, kernel, snapshot epochs and
         the physics) stays."""
         cfg = copy.deepcopy(self.config)
-        del cfg["output"]
+        del cfg["output"], cfg["atlas"]
         for key in ("memory_limit_gb", "chunk_steps", "batching"):
             del cfg["run"][key]
         return cfg

@@ -38,6 +38,8 @@ from ..ensemble import Ensemble
 from ._config import point_labels, to_toml
 
 FORMAT = Ensemble.FORMAT
+#: The format of an atlas file (:mod:`ghz_jax.inference`; written with :func:`write_dataset`).
+ATLAS_FORMAT = "ghz_jax-atlas-1"
 #: The format of the files written before the labelled layout; :func:`load` still reads them.
 FORMAT_1 = "ghz_jax-results-1"
 _COMPRESSION = {"zlib": True, "complevel": 4, "shuffle": True}
@@ -64,15 +66,38 @@ def save(ensemble: Ensemble, path: str | os.PathLike, resolved_config_toml: str 
     if resolved_config_toml is None:
         resolved_config_toml = to_toml(ensemble.config) if ensemble.config else ""
     ds = ensemble.to_xarray(labels=point_labels(ensemble.config, ensemble.census.shape[0]))
-    ds.attrs.update(config_toml=resolved_config_toml, created_utc=_utc_now())
+    ds.attrs.update(config_toml=resolved_config_toml)
+    return write_dataset(ds, path, scalars=("V0", "seed"))
+
+
+def write_dataset(ds: xr.Dataset, path: str | os.PathLike, scalars=()) -> Path:
+    """Write a labelled dataset to ``path`` atomically with the h5netcdf engine.
+
+    Stamps ``created_utc``; compresses each data variable in chunks of one point / run /
+    epoch slab. The file goes to ``<path>.tmp`` first, is ``fsync``-ed and renamed into place
+    (the directory ``fsync``-ed too), so a crash leaves either the old file or the new one;
+    the temporary is removed on failure.
+
+    Args:
+        ds: the dataset.
+        path: the target file.
+        scalars: global attributes written as HDF5 scalars (netCDF writes a number as a
+            1-element array; plain h5py users get scalars).
+
+    Returns:
+        ``path``, as a :class:`~pathlib.Path`.
+    """
+    path = Path(path)
+    ds = ds.copy()
+    ds.attrs["created_utc"] = _utc_now()
     tmp = path.with_name(path.name + ".tmp")
     try:
         ds.to_netcdf(tmp, engine="h5netcdf", encoding=_encoding(ds))
-        with h5py.File(tmp, "r+") as f:
-            # netCDF writes a number as a 1-element array; plain h5py users get scalars.
-            for name in ("V0", "seed"):
-                if name in f.attrs:
-                    f.attrs[name] = f.attrs[name].item()
+        if scalars:
+            with h5py.File(tmp, "r+") as f:
+                for name in scalars:
+                    if name in f.attrs:
+                        f.attrs[name] = f.attrs[name].item()
         _fsync(tmp)  # the bytes are on disk before the name points at them
         os.replace(tmp, path)
     except BaseException:

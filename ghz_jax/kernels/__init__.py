@@ -6,7 +6,19 @@ the differentiable relaxed kernel (:class:`RelaxedKernel`). :func:`as_kernel` ma
 configuration's name to an object; nothing inside the package dispatches on a kernel's name."""
 
 from ._base import Kernel, Model
-from ._clock import ClockKernel, ClockState, ClockTables, clock_tables, event_capacity
+from ._clock import (
+    NEVER,
+    ORIGIN_FORCED,
+    ORIGIN_INITIAL,
+    ORIGIN_INTRINSIC,
+    ORIGIN_RESET,
+    CellRecord,
+    ClockKernel,
+    ClockState,
+    ClockTables,
+    clock_tables,
+    event_capacity,
+)
 from ._exact import CellState, ExactKernel, make_model, unit_hazards
 from ._relaxed import (
     DEFAULT_TEMPERATURE,

@@ -26,7 +26,8 @@ that results do not depend on the buffer size or on the order of processing.
 
 Every piece is a module-level function over a static :class:`ClockTables` (built once per
 setting by :func:`clock_tables`), so each can be tested alone; :class:`ClockKernel` wires
-them into a :class:`~ghz_jax.kernels.Model`.
+them into a :class:`~ghz_jax.kernels.Model`. With ``ClockKernel(record=True)`` the event
+rounds also keep a :class:`CellRecord` of how each cell's state arose (docs/model.md §7.1).
 """
 
 from __future__ import annotations
@@ -71,6 +72,38 @@ from ._base import Kernel, Model
 #: (bits 0–3, fast path).
 HIT_BIT, COUNT_MASK = 64, 15
 
+#: How a cell entered its current state (:attr:`CellRecord.how`, docs/model.md §7.1): never
+#: changed since t = 0; an intrinsic channel (k = 0); a forced channel (k = 1..4); a reset hit.
+ORIGIN_INITIAL, ORIGIN_INTRINSIC, ORIGIN_FORCED, ORIGIN_RESET = 0, 1, 2, 3
+#: :attr:`CellRecord.tc_left` of a cell that never held a TC: a step long before any run.
+NEVER = -(2**30)
+
+
+class CellRecord(NamedTuple):
+    """How each cell's current state arose (docs/model.md §7.1), kept with ``record=True``.
+
+    Updated only when a cell changes state; it draws no random numbers, so the lattice and the
+    clocks are bitwise those of a run without it. Steps follow the convention of
+    :attr:`ClockState.entered`: a transition in step ``t`` happens at ``t + 1``.
+
+    Attributes:
+        how: ``(n, n)`` uint8 how the current state was entered: :data:`ORIGIN_INITIAL` (the
+            state of t = 0, never changed), :data:`ORIGIN_INTRINSIC`, :data:`ORIGIN_FORCED`
+            or :data:`ORIGIN_RESET` (a hit changed the state).
+        came_from: ``(n, n)`` uint8 the state before the last change (the current state if
+            never changed; 4 on inert cells).
+        prev_entered: ``(n, n)`` int32 step at which that previous state had been entered, so
+            the previous sojourn lasted ``entered − prev_entered`` steps (Myr); 0 if never
+            changed.
+        tc_left: ``(n, n)`` int32 the last step at which the cell left σ = 3; :data:`NEVER`
+            if it never held a TC.
+    """
+
+    how: jax.Array
+    came_from: jax.Array
+    prev_entered: jax.Array
+    tc_left: jax.Array
+
 
 class ClockState(NamedTuple):
     """Per-run state of the clock kernel (a pytree).
@@ -89,6 +122,8 @@ class ClockState(NamedTuple):
         t_hab: ``(n, n)`` int32 onset step.
         census: ``(4,)`` int32 ``M_σ``, kept up to date by the event rounds.
         u_run: ``(n_elements,)`` float32 the per-run spread uniforms (spread ``"run"``).
+        record: the :class:`CellRecord` (``ClockKernel(record=True)``), or ``None`` (an
+            empty pytree node: no leaves).
     """
 
     lattice: jax.Array
@@ -100,6 +135,7 @@ class ClockState(NamedTuple):
     t_hab: jax.Array
     census: jax.Array
     u_run: jax.Array
+    record: CellRecord | None = None
 
 
 class ClockTables(NamedTuple):
@@ -275,8 +311,18 @@ def enter(tb: ClockTables, tensor: TransitionTensor, state, t_start, t_hab, u, u
     return t_int, j_int.astype(jnp.uint8), r_f, hz_f
 
 
-def init_clock(tb: ClockTables, galaxy: Galaxy, run_key, tensor: TransitionTensor) -> ClockState:
-    """A run's clock state at t = 0 (the keys of docs/model.md §11)."""
+def init_record(lattice) -> CellRecord:
+    """The :class:`CellRecord` at t = 0 of the ``(n, n)`` uint8 initial ``lattice``."""
+    zeros = jnp.zeros(lattice.shape, jnp.int32)
+    return CellRecord(how=jnp.full(lattice.shape, ORIGIN_INITIAL, jnp.uint8), came_from=lattice,
+                      prev_entered=zeros, tc_left=jnp.full(lattice.shape, NEVER, jnp.int32))
+
+
+def init_clock(tb: ClockTables, galaxy: Galaxy, run_key, tensor: TransitionTensor,
+               record: bool = False) -> ClockState:
+    """A run's clock state at t = 0 (the keys of docs/model.md §11).
+
+    With ``record`` the state carries the :class:`CellRecord` of t = 0 (no random numbers)."""
     k = init_key(run_key)
     shape = galaxy.geometry.shape
     lattice = initial_lattice(galaxy.geometry)
@@ -288,7 +334,7 @@ def init_clock(tb: ClockTables, galaxy: Galaxy, run_key, tensor: TransitionTenso
     # Known without counting (counting a constant lattice makes XLA constant-fold it slowly).
     counts = jnp.array([galaxy.geometry.V0, 0, 0, 0], jnp.int32)
     return ClockState(lattice, t_int, j_int, r_f, hz_f, jnp.zeros(shape, jnp.int32), t_hab,
-                      counts, u_run)
+                      counts, u_run, init_record(lattice) if record else None)
 
 
 # ----------------------------------------------------------------------------- forced clocks
@@ -382,6 +428,7 @@ class Carry(NamedTuple):
     hzf: jax.Array  # (F, N), or (0, N) when thresholds are in neighbour-steps
     entered: jax.Array
     census: jax.Array  # (4,)
+    rec: CellRecord | None = None  # flat (N,) fields, or None without a record
 
 
 class StepInputs(NamedTuple):
@@ -409,6 +456,23 @@ def forced_terms(tb: ClockTables, i, s0, inp: StepInputs, hzf, t):
     if tb.gate_onset:
         n_k = jnp.where(((s0 == 0) & (t < inp.t_hab[i]))[:, None], 0.0, n_k)
     return n_k if tb.scaled else hzf[:, i].T * n_k
+
+
+def record_round(rec: CellRecord | None, to, kind, s0, entered_before, t) -> CellRecord | None:
+    """The flat record after a round's changes (docs/model.md §7.1).
+
+    ``to``: (K,) flat indices of the cells that changed (sentinel N for the others); ``kind``:
+    (K,) their :data:`ORIGIN_INTRINSIC` / ``FORCED`` / ``RESET``; ``s0``: (K,) int32 the
+    states they left; ``entered_before``: (K,) int32 the steps they had entered them."""
+    if rec is None:
+        return None
+    left_tc = jnp.where(s0 == 3, to, rec.tc_left.size)
+    return CellRecord(
+        how=rec.how.at[to].set(kind.astype(jnp.uint8), mode="drop"),
+        came_from=rec.came_from.at[to].set(s0.astype(jnp.uint8), mode="drop"),
+        prev_entered=rec.prev_entered.at[to].set(entered_before, mode="drop"),
+        tc_left=rec.tc_left.at[left_tc].set(t + 1, mode="drop"),
+    )
 
 
 def process_round(tb: ClockTables, first, size: int, c: Carry, inp: StepInputs,
@@ -449,6 +513,7 @@ def process_round(tb: ClockTables, first, size: int, c: Carry, inp: StepInputs,
     to, any_ = jnp.where(changed, idx, N), jnp.where(ok, idx, N)
     delta = (jax.nn.one_hot(new, N_STATES, dtype=jnp.int32)
              - jax.nn.one_hot(s0, N_STATES, dtype=jnp.int32))
+    kind = jnp.where(hit, ORIGIN_RESET, jnp.where(phi_i <= phi_f, ORIGIN_INTRINSIC, ORIGIN_FORCED))
     return Carry(
         lat=c.lat.at[to].set(new.astype(jnp.uint8), mode="drop"),
         t_int=c.t_int.at[any_].set(jnp.where(changed, t_int_e, skipped), mode="drop"),
@@ -457,6 +522,7 @@ def process_round(tb: ClockTables, first, size: int, c: Carry, inp: StepInputs,
         hzf=c.hzf if tb.scaled else c.hzf.at[:, to].set(hz_f_e.T, mode="drop"),
         entered=c.entered.at[to].set(t + 1, mode="drop"),
         census=c.census + jnp.sum(jnp.where(changed[:, None], delta, 0), 0),
+        rec=record_round(c.rec, to, kind, s0, c.entered[i], t),
     )
 
 
@@ -477,8 +543,9 @@ def batch_step(tb: ClockTables, st: ClockState, t, run_keys, tensor: TransitionT
     r_f, aux, counts = forced_update(tb, lat, st.r_f.reshape(B, N), hzf, t_hab, t)
     aux, packed = jax.vmap(lambda *a: flag_events(tb, *a, t))(keys, st.t_int, aux, r_f)
     inputs = StepInputs(packed, aux, counts, keys, t_hab, st.u_run)
+    flat = jax.tree.map(lambda x: x.reshape(B, N), st.record)
     carry = Carry(lat, st.t_int.reshape(B, N), st.j_int.reshape(B, N), r_f, hzf,
-                  st.entered.reshape(B, N), st.census)
+                  st.entered.reshape(B, N), st.census, flat)
     axes = StepInputs(0, 0, None if counts is None else 0, 0, 0, 0)
 
     def one_round(first, size, c):
@@ -490,6 +557,7 @@ def batch_step(tb: ClockTables, st: ClockState, t, run_keys, tensor: TransitionT
     return ClockState(
         c.lat.reshape(full), c.t_int.reshape(full), c.j_int.reshape(full), c.rf.reshape(full),
         c.hzf.reshape(st.hz_f.shape), c.entered.reshape(full), st.t_hab, c.census, st.u_run,
+        jax.tree.map(lambda x: x.reshape(full), c.rec),
     )
 
 
@@ -501,9 +569,15 @@ class ClockKernel(Kernel):
             :func:`~ghz_jax.kernels.event_capacity` of the lattice, ≈ 0.2 % of its cells;
             forcing cells go in rounds of twice that). Results are bitwise independent of it;
             a small capacity only makes a step take more rounds.
+        record: carry a :class:`CellRecord` in the state (``ClockState.record``): how each
+            cell entered its state, the state and entry step before that, and when it last
+            left σ = 3 (docs/model.md §7.1), for the observers of
+            :func:`~ghz_jax.analysis.observers`. It draws no random numbers: the lattice,
+            census and entry steps are bitwise those of ``record=False``. 10 bytes per cell.
     """
 
     capacity: int | None = eqx.field(static=True, default=None)
+    record: bool = eqx.field(static=True, default=False)
 
     name: ClassVar[str] = "clock"
     state_type: ClassVar[type] = ClockState
@@ -511,6 +585,8 @@ class ClockKernel(Kernel):
     def __check_init__(self):
         if self.capacity is not None and not (isinstance(self.capacity, int) and self.capacity >= 1):
             raise ValueError(f"ClockKernel.capacity = {self.capacity!r}: must be None or an integer >= 1")
+        if not isinstance(self.record, bool):
+            raise TypeError(f"ClockKernel.record = {self.record!r}: must be True or False")
 
     def model(self, galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
         tb = clock_tables(galaxy, resets, structure, self.capacity)
@@ -523,14 +599,19 @@ class ClockKernel(Kernel):
             return state.census
 
         return Model(
-            init_fn=lambda run_key, tensor: init_clock(tb, galaxy, run_key, tensor),
+            init_fn=lambda run_key, tensor: init_clock(tb, galaxy, run_key, tensor, self.record),
             step_fn=step_fn,
             batch_step_fn=lambda st, t, run_keys, tensor: batch_step(tb, st, t, run_keys, tensor),
             census_fn=census_fn, counts_fn=census_fn, cells_fn=lambda state: state,
             layout=layout(structure),
         )
 
+    def result_key(self) -> str:
+        # A checkpoint of a run with a record holds a state of another shape.
+        return f"{self.name}+record" if self.record else self.name
+
     def bytes_per_cell(self, n_slots: int, spread: str) -> tuple[int, int]:
         # lattice, t_int, j_int, r_f, (hz_f), entered, t_hab; step temporaries: flags, words.
-        return 1 + 4 + 1 + 4 + 4 + 4 + 4, 8
+        # The record: how, came_from (uint8), prev_entered, tc_left (int32).
+        return 1 + 4 + 1 + 4 + 4 + 4 + 4 + (10 if self.record else 0), 8
 

@@ -37,3 +37,4 @@ from ._paper import (
     setting_text,
 )
 from ._paper import write_figures as write_paper_figures
+from ._atlas import MAPS, atlas_figure, plot_atlas_lines, plot_atlas_map, write_atlas_figures

@@ -1,0 +1,282 @@
+"""The Fermi atlas (docs/model.md §14): which transition tensors are consistent with the
+silence we observe, on the paper's own Galaxy.
+
+A grid over the free log-timescales of a :class:`~ghz_jax.inference.ParameterSpace`; at every
+point ``R`` full histories (the fast clock kernel recording how each TC arose), the same run
+keys at every point (common random numbers), and per run the Fermi tests of
+:class:`FermiTests`. Points are simulated one after another, so an atlas costs the sum of its
+points' costs, not ``P`` times its busiest point's; a point's result depends only on its θ
+and the run keys, so any split of the points over processes (:func:`atlas_points` with
+``process_index``/``process_count``) merges (:func:`merge_atlas`) to the single-process atlas
+bitwise. Finished points are kept in a work directory, so an interrupted atlas resumes point by
+point.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import os
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import xarray as xr
+from tqdm.auto import tqdm
+
+from ..analysis import (
+    FermiTests,
+    analyse_clusters,
+    fit_alpha_mle,
+    hart_never_held,
+    local_silence_at_sun,
+    observer_silence,
+    observers,
+)
+from ..ensemble import (
+    RunSpec,
+    check_memory,
+    chunk_bounds,
+    make_ensemble_fns,
+    memory_estimate,
+    run_keys,
+    versions,
+)
+from ..io import ATLAS_FORMAT
+from ..kernels import ClockKernel
+from ..model import Galaxy, Resets, census, tc_age
+from ._params import ParameterSpace
+
+#: Per-run variables of a point, in the order they are stored.
+RUN_VARIABLES = ("v_now", "v_max_window", "v_mean_window", "sun_silent", "n_observers",
+                 "n_observers_silent", "n_observers_never_held", "n_tc", "n_clusters",
+                 "spanning", "alpha")
+
+
+# ----------------------------------------------------------------------------- the grid
+def axis_name(group: tuple[str, ...]) -> str:
+    """The dimension name of a free parameter: ``("P_134", "P_234")`` → ``"tau_134_234"``."""
+    return "tau_" + "_".join(name.removeprefix("P_") for name in group)
+
+
+def grid_shape(space: ParameterSpace, shape) -> tuple[int, ...]:
+    """``shape`` (an int, or one per axis) as a tuple of ``space.dim`` ints ≥ 1."""
+    shape = tuple(int(n) for n in np.broadcast_to(shape, (space.dim,)))
+    if any(n < 1 for n in shape):
+        raise ValueError(f"shape = {shape}: every axis needs at least 1 point")
+    return shape
+
+
+def grid_axes(space: ParameterSpace, shape) -> list[np.ndarray]:
+    """The θ values (log10 yr) of each axis: ``shape[a]`` points evenly on ``[lower, upper]``."""
+    shape = grid_shape(space, shape)
+    lo, hi = np.asarray(space.lower, np.float64), np.asarray(space.upper, np.float64)
+    return [np.linspace(lo[a], hi[a], n) if n > 1 else np.array([(lo[a] + hi[a]) / 2])
+            for a, n in enumerate(shape)]
+
+
+def grid_points(space: ParameterSpace, shape) -> np.ndarray:
+    """``(P, d)`` θ of every point, the last axis varying fastest (C order)."""
+    return np.array(list(itertools.product(*grid_axes(space, shape))), np.float64).reshape(
+        -1, space.dim)
+
+
+def process_points(n_points: int, process_index: int, process_count: int) -> np.ndarray:
+    """The contiguous block of point indices of one process of ``process_count``."""
+    if not (0 <= process_index < process_count):
+        raise ValueError(f"process_index = {process_index}: must be in [0, {process_count})")
+    return np.array_split(np.arange(n_points), process_count)[process_index]
+
+
+# ----------------------------------------------------------------------------- one point
+def _pooled(num, den):
+    """Ratio estimator ``Σ num / Σ den`` over runs and its standard error (NaN if Σ den = 0)."""
+    num, den = np.asarray(num, float), np.asarray(den, float)
+    R, total = num.shape[-1], den.sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p = num.sum(-1) / total
+        resid = num - p[..., None] * den
+        se = np.sqrt((resid**2).sum(-1) / max(R * (R - 1), 1)) / (total / R)
+    return p, se
+
+
+def _alpha(masses) -> float:
+    """The mass index of one run's TC clusters (NaN with fewer than 2 clusters)."""
+    return fit_alpha_mle(masses, s_min=1, n_boot=0).alpha if len(masses) >= 2 else float("nan")
+
+
+def run_quantities(galaxy: Galaxy, tests: FermiTests, cells, census_t) -> dict[str, float]:
+    """The per-run atlas variables (:data:`RUN_VARIABLES`) of one run at ``t_now``.
+
+    Args:
+        galaxy: the setting.
+        tests: the Fermi tests.
+        cells: one run's clock state at ``t_now`` with its record (``lattice``, ``entered``
+            ``(n, n)``, ``record``).
+        census_t: ``(t_now + 1, 4)`` the run's census.
+    """
+    geo, T = galaxy.geometry, galaxy.t_now
+    v = np.asarray(census_t[:, 3], np.float64) / geo.V0
+    window = v[max(0, T - int(tests.window_myr)):]
+    lattice = np.asarray(cells.lattice)
+    age = np.asarray(tc_age(cells, T))
+    sun = local_silence_at_sun(lattice, age, geo, radius_kpc=tests.radius_kpc,
+                               min_age_myr=tests.min_age_myr, r_sun_kpc=tests.r_sun_kpc,
+                               azimuth_deg=tests.sun_azimuth_deg)
+    obs = observers(lattice, cells.entered, cells.record, geo, T,
+                    max_age_myr=tests.observer_max_age_myr,
+                    min_sojourn_myr=tests.observer_min_sojourn_myr, r_sun_kpc=tests.r_sun_kpc)
+    n_obs, n_silent = observer_silence(lattice, age, obs, geo, radius_kpc=tests.radius_kpc,
+                                       min_age_myr=tests.min_age_myr)
+    _, n_never = hart_never_held(cells.record, cells.entered, obs, T, window_myr=tests.hart_window_myr)
+    clusters = analyse_clusters(lattice, geo.active, geo.cell_kpc, geo.r_inner_kpc, geo.r_outer_kpc)
+    masses = np.array([c.mass for c in clusters], np.int64)
+    return {"v_now": v[-1], "v_max_window": window.max(), "v_mean_window": window.mean(),
+            "sun_silent": float(bool(sun)), "n_observers": int(n_obs),
+            "n_observers_silent": int(n_silent), "n_observers_never_held": int(n_never),
+            "n_tc": int(census_t[-1, 3]), "n_clusters": len(clusters),
+            "spanning": float(any(c.spanning for c in clusters)), "alpha": _alpha(masses)}
+
+
+class _PointRunner:
+    """The compiled programs of one atlas setting, simulating one point at a time."""
+
+    def __init__(self, galaxy: Galaxy, resets: Resets, space: ParameterSpace, runs: int, seed: int,
+                 chunk_steps: int, kernel: ClockKernel):
+        self.galaxy, self.space, self.chunk = galaxy, space, chunk_steps
+        self.keys = run_keys(RunSpec(runs=runs, seed=seed))
+        self.init, self.advance = make_ensemble_fns(galaxy, resets, space.base, kernel, "auto")
+        self.model = kernel.model(galaxy, resets, space.base)
+
+    def __call__(self, theta) -> tuple[object, np.ndarray]:
+        """``(final states (1, R, …), census (R, t_now + 1, 4))`` of the point θ ``(d,)``."""
+        T = self.galaxy.t_now
+        tensors = jax.tree.map(lambda x: x[None], self.space.to_tensor(np.asarray(theta)))
+        states = self.init(self.keys, tensors)
+        cen = np.zeros((self.keys.shape[0], T + 1, 4), np.int32)
+        cen[:, 0] = np.asarray(jax.vmap(census)(self.model.cells_fn(states).lattice[0]))
+        for a, b in chunk_bounds(T, self.chunk, ()):
+            states, c = self.advance(states, self.keys, tensors, a, min(self.chunk, T), b - a)
+            cen[:, a + 1:b + 1] = np.asarray(c)[0, :, : b - a]
+        return states, cen
+
+
+def _point_result(runner: _PointRunner, tests: FermiTests, theta) -> dict[str, np.ndarray]:
+    states, cen = runner(theta)
+    cells = runner.model.cells_fn(states)
+    per_run = [run_quantities(runner.galaxy, tests, jax.tree.map(lambda x: x[0, r], cells), cen[r])
+               for r in range(cen.shape[0])]
+    out = {k: np.array([q[k] for q in per_run]) for k in RUN_VARIABLES}
+    out["v_curve"] = (cen[:, :, 3].mean(0) / runner.galaxy.geometry.V0).astype(np.float32)
+    return out
+
+
+# ----------------------------------------------------------------------------- the work store
+def fingerprint(galaxy: Galaxy, resets: Resets, space: ParameterSpace, shape, runs: int, seed: int,
+                tests: FermiTests, config: dict | None = None) -> str:
+    """SHA-256 of everything that determines an atlas's numbers (its points are matched on it)."""
+    blob = json.dumps({
+        "galaxy": repr(galaxy), "resets": repr(resets), "tensor": repr(space.base),
+        "free": space.free, "lower": np.asarray(space.lower).tolist(),
+        "upper": np.asarray(space.upper).tolist(), "shape": grid_shape(space, shape),
+        "runs": runs, "seed": seed, "tests": dataclasses.asdict(tests), "config": config or {},
+    }, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _point_path(work_dir: Path, index: int) -> Path:
+    return work_dir / f"point{index:06d}.npz"
+
+
+def _save_point(work_dir: Path, index: int, key: str, result: dict) -> None:
+    """One finished point, atomically (a crash leaves the point absent, never half-written)."""
+    path = _point_path(work_dir, index)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, fingerprint=np.array(key), **result)
+    os.replace(tmp, path)
+
+
+def _load_point(work_dir: Path, index: int, key: str) -> dict | None:
+    """A finished point of this atlas, or ``None`` (absent, unreadable or of another atlas)."""
+    path = _point_path(work_dir, index)
+    if not path.exists():
+        return None
+    try:
+        with np.load(path) as f:
+            if str(f["fingerprint"]) != key:
+                return None
+            return {k: f[k] for k in f.files if k != "fingerprint"}
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+# ----------------------------------------------------------------------------- the atlas
+def atlas_points(galaxy: Galaxy, resets: Resets, space: ParameterSpace, shape, *, runs: int,
+                 seed: int = 0, tests: FermiTests = FermiTests(), chunk_steps: int = 1000,
+                 work_dir: str | os.PathLike | None = None, process_index: int = 0,
+                 process_count: int = 1, progress: bool = True,
+                 memory_limit_bytes: int | None = None, config: dict | None = None,
+                 kernel: ClockKernel = ClockKernel(record=True)) -> xr.Dataset:
+    """Simulate this process's block of atlas points (docs/model.md §14.1).
+
+    Args:
+        galaxy, resets: the setting (e.g. the paper's Galaxy, with resets and onsets).
+        space: the free log-timescales and their box; ``space.base`` gives every other element.
+        shape: points per axis (an int for all axes).
+        runs, seed: the Monte Carlo runs of every point (the same run keys at every point).
+        tests: the Fermi tests.
+        chunk_steps: steps per compiled chunk.
+        work_dir: where finished points are kept (resume: points already there for the same
+            atlas are loaded, not simulated); ``None`` keeps nothing.
+        process_index, process_count: this process's block of the points.
+        progress: a progress bar over points.
+        memory_limit_bytes: refuse a point estimated to need more (default: available).
+        config: the configuration to record (and match finished points against).
+        kernel: the forward model: a :class:`~ghz_jax.kernels.ClockKernel` with ``record``.
+
+    Returns:
+        The flat dataset of this block (:func:`assemble_atlas` makes the labelled grid).
+    """
+    if not (isinstance(kernel, ClockKernel) and kernel.record):
+        raise ValueError(f"kernel = {kernel!r}: the atlas needs ClockKernel(record=True), which "
+                         "records how each TC arose (docs/model.md §14.2)")
+    if not (isinstance(runs, int) and runs >= 1):
+        raise ValueError(f"runs = {runs!r}: must be an integer >= 1")
+    thetas = grid_points(space, shape)
+    block = process_points(len(thetas), process_index, process_count)
+    spec = RunSpec(runs=runs, seed=seed, kernel=kernel, snapshot_epochs=())
+    check_memory(memory_estimate(galaxy, space.base, spec), memory_limit_bytes)
+    key = fingerprint(galaxy, resets, space, shape, runs, seed, tests, config)
+    store = None if work_dir is None else Path(work_dir)
+    if store is not None:
+        store.mkdir(parents=True, exist_ok=True)
+    runner, results, t0 = None, [], time.perf_counter()
+    for index in tqdm(block, desc="ghz-jax atlas", unit="point", disable=not progress):
+        result = None if store is None else _load_point(store, index, key)
+        if result is None:
+            runner = runner or _PointRunner(galaxy, resets, space, runs, seed, chunk_steps, kernel)
+            result = _point_result(runner, tests, thetas[index])
+            if store is not None:
+                _save_point(store, index, key, result)
+        results.append(result)
+    return _flat_dataset(block, thetas, results, space, shape, runs, seed, tests, key, config,
+                         time.perf_counter() - t0)
+
+
+def _flat_dataset(block, thetas, results, space, shape, runs, seed, tests, key, config, wall_s):
+    data = {k: (("point", "run"), np.stack([r[k] for r in results]).reshape(len(block), runs))
+            for k in RUN_VARIABLES}
+    data["v_curve"] = (("point", "t"), np.stack([r["v_curve"] for r in results]).reshape(len(block), -1))
+    ds = xr.Dataset(data, coords={"point": block, "run": np.arange(runs)})
+    for a, group in enumerate(space.free):
+        ds.coords["log10_" + axis_name(group)] = ("point", thetas[block, a])
+    ds.attrs.update(format=ATLAS_FORMAT, fingerprint=key, seed=seed, runs=runs,
+                    free=json.dumps(space.free), shape=json.dumps(grid_shape(space, shape)),
+                    lower=json.dumps(np.asarray(space.lower).tolist()),
+                    upper=json.dumps(np.asarray(space.upper).tolist()),
+                    tests=json.dumps(dataclasses.asdict(tests)), config_json=json.dumps(config or {}),
+                    versions=json.dumps(versions()), wall_s=wall_s)
+    return ds
