@@ -38,6 +38,8 @@ from .model import ParameterError
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
+#: How long a process of a distributed atlas waits for the others before exiting, s (7 days).
+_ATLAS_SHUTDOWN_S = 7 * 24 * 3600
 
 
 class _InputError(Exception):
@@ -341,7 +343,11 @@ def _atlas(args) -> int:
     if args.distributed:  # before anything touches a JAX backend
         import jax
 
-        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+        # Points differ in cost, so one process may finish long before another: it then waits
+        # at JAX's shutdown barrier, whose default 5-min timeout killed the slower process of
+        # the first R = 10 atlas (its finished points survived in the work directory).
+        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id,
+                                   shutdown_timeout_seconds=_ATLAS_SHUTDOWN_S)
         index, count = jax.process_index(), jax.process_count()
     setup = atlas_setup(io.resolve(cfg))
     r, geo = setup.resolved, setup.resolved.galaxy.geometry

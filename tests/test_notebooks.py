@@ -13,7 +13,7 @@ NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("
 def test_the_notebooks_exist():
     names = {p.name for p in NOTEBOOKS}
     for want in ("01_quickstart.ipynb", "02_parameter_space.ipynb", "03_gradients.ipynb",
-                 "04_boundary.ipynb", "05_emcee.ipynb"):
+                 "04_boundary.ipynb", "05_emcee.ipynb", "06_fermi_atlas.ipynb"):
         assert want in names
 
 

@@ -32,11 +32,14 @@ from ._constraints import (
     solar_ring,
 )
 from ._fermi import (
+    candidate_silence,
+    candidates,
     hart_never_held,
     local_silence_at_sun,
     nearby_max,
     observer_silence,
     observers,
+    silent_candidates,
     sun_cell,
     tc_within,
 )

@@ -235,3 +235,56 @@ def hart_never_held(record, entered, obs_mask, t, *, window_myr: float = 4000.0)
     obs = jnp.asarray(obs_mask, bool)
     never = jnp.asarray(record.tc_left) <= t - window_myr / DT_MYR
     return jnp.sum(obs, dtype=jnp.int32), jnp.sum(obs & never, dtype=jnp.int32)
+
+
+# ----------------------------------------------------------------------------- would-be observers
+def candidates(lattice, entered, geometry: Geometry, t, *, min_sojourn_myr: float = 500.0,
+               r_sun_kpc: float = R_SUN_KPC) -> jax.Array:
+    """Where an observer like us could arise now: solar-ring cells in σ = 2 whose unbroken
+    σ = 2 sojourn has lasted at least ``min_sojourn_myr`` (docs/model.md §7.1).
+
+    Noogenesis (2 → 3) is an intrinsic channel: its hazard does not depend on the neighbours.
+    So a TC arising now in a candidate cell sees what the candidate sees, and the candidates'
+    tests estimate the observers' tests (exactly if every candidate has the same noogenesis
+    hazard, i.e. spread ``"none"`` or ``"run"``; weighted equally instead of by hazard under
+    ``"entry"``) from far more cells: a ring holds hundreds of candidates and rarely an
+    observer of age ≤ 1 Myr.
+
+    Args:
+        lattice: ``(n, n)`` uint8 states at step ``t``.
+        entered: ``(n, n)`` int32 step of each cell's last entry.
+        geometry: the lattice's geometry.
+        t: the step of the state (``t_now``), Myr.
+        min_sojourn_myr: the shortest σ = 2 sojourn so far, Myr (default 500).
+        r_sun_kpc: the radius of the solar ring, kpc (default 8).
+
+    Returns:
+        ``(n, n)`` bool mask of the candidate cells.
+    """
+    ring = jnp.asarray(solar_ring(geometry, r_sun_kpc))
+    grown = (t - jnp.asarray(entered)) >= min_sojourn_myr / DT_MYR
+    return ring & (jnp.asarray(lattice) == 2) & grown
+
+
+def candidate_silence(lattice, tc_age, cand_mask, geometry: Geometry, *, radius_kpc: float = 0.1,
+                      min_age_myr: float = 1.0) -> tuple[jax.Array, jax.Array]:
+    """:func:`observer_silence` for a TC of age 0 arising in each candidate cell: silent when
+    no TC of age ≥ ``min_age_myr`` lies within ``radius_kpc``.
+
+    Returns:
+        ``(n_candidates, n_silent)``, int32 scalars.
+    """
+    cand = jnp.asarray(cand_mask, bool)
+    silent = silent_candidates(lattice, tc_age, cand, geometry, radius_kpc=radius_kpc,
+                               min_age_myr=min_age_myr)
+    return jnp.sum(cand, dtype=jnp.int32), jnp.sum(silent, dtype=jnp.int32)
+
+
+def silent_candidates(lattice, tc_age, cand_mask, geometry: Geometry, *, radius_kpc: float = 0.1,
+                      min_age_myr: float = 1.0) -> jax.Array:
+    """``(n, n)`` bool: the candidates of ``cand_mask`` that :func:`candidate_silence` counts
+    as silent (no TC of age ≥ ``min_age_myr`` within ``radius_kpc``)."""
+    age = jnp.where(jnp.asarray(lattice) == 3, jnp.asarray(tc_age), -1).astype(jnp.int32)
+    oldest = nearby_max(age, geometry, radius_kpc, fill=-1)
+    loud = (oldest >= 0) & (oldest >= min_age_myr / DT_MYR)
+    return jnp.asarray(cand_mask, bool) & ~loud

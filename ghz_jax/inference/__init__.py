@@ -61,6 +61,7 @@ from ._sampling import (
 from ._validation import gradient_cost, joint_chain_census
 from ._atlas import (
     RUN_VARIABLES,
+    PointSimulator,
     atlas_points,
     axis_name,
     grid_axes,
@@ -69,5 +70,14 @@ from ._atlas import (
     process_points,
     run_quantities,
 )
-from ._atlas_data import TESTS, assemble_atlas, merge_atlas, open_atlas, save_atlas, summaries
+from ._atlas_data import (
+    ALL_TESTS,
+    TESTS,
+    assemble_atlas,
+    atlas_counts,
+    merge_atlas,
+    open_atlas,
+    save_atlas,
+    summaries,
+)
 from ._atlas_run import AtlasSetup, atlas, atlas_setup, part_path, run_atlas

@@ -30,11 +30,14 @@ from tqdm.auto import tqdm
 from ..analysis import (
     FermiTests,
     analyse_clusters,
+    candidate_silence,
+    candidates,
     fit_alpha_mle,
     hart_never_held,
     local_silence_at_sun,
     observer_silence,
     observers,
+    silent_candidates,
 )
 from ..ensemble import (
     RunSpec,
@@ -52,7 +55,9 @@ from ._params import ParameterSpace
 
 #: Per-run variables of a point, in the order they are stored.
 RUN_VARIABLES = ("v_now", "v_max_window", "v_mean_window", "sun_silent", "n_observers",
-                 "n_observers_silent", "n_observers_never_held", "n_tc", "n_clusters",
+                 "n_observers_silent", "n_observers_never_held", "n_candidates",
+                 "n_candidates_silent", "n_candidates_never_held", "n_candidates_both", "joint",
+                 "n_tc", "n_clusters",
                  "spanning", "alpha")
 
 
@@ -85,10 +90,13 @@ def grid_points(space: ParameterSpace, shape) -> np.ndarray:
 
 
 def process_points(n_points: int, process_index: int, process_count: int) -> np.ndarray:
-    """The contiguous block of point indices of one process of ``process_count``."""
+    """The point indices of one process of ``process_count``: every ``process_count``-th point
+    from ``process_index`` on. Strided rather than contiguous, because the cost of a point
+    follows its timescales: a contiguous block of the first axis (fast colonization, many TCs)
+    took 1.6× the time of the other half of the R = 10 atlas."""
     if not (0 <= process_index < process_count):
         raise ValueError(f"process_index = {process_index}: must be in [0, {process_count})")
-    return np.array_split(np.arange(n_points), process_count)[process_index]
+    return np.arange(process_index, n_points, process_count)
 
 
 # ----------------------------------------------------------------------------- one point
@@ -132,26 +140,49 @@ def run_quantities(galaxy: Galaxy, tests: FermiTests, cells, census_t) -> dict[s
     n_obs, n_silent = observer_silence(lattice, age, obs, geo, radius_kpc=tests.radius_kpc,
                                        min_age_myr=tests.min_age_myr)
     _, n_never = hart_never_held(cells.record, cells.entered, obs, T, window_myr=tests.hart_window_myr)
+    cand = candidates(lattice, cells.entered, geo, T, min_sojourn_myr=tests.observer_min_sojourn_myr,
+                      r_sun_kpc=tests.r_sun_kpc)
+    n_cand, c_silent = candidate_silence(lattice, age, cand, geo, radius_kpc=tests.radius_kpc,
+                                         min_age_myr=tests.min_age_myr)
+    _, c_never = hart_never_held(cells.record, cells.entered, cand, T, window_myr=tests.hart_window_myr)
+    quiet = silent_candidates(lattice, age, cand, geo, radius_kpc=tests.radius_kpc,
+                              min_age_myr=tests.min_age_myr)
+    _, c_both = hart_never_held(cells.record, cells.entered, quiet, T, window_myr=tests.hart_window_myr)
+    joint = float(v[-1] < tests.threshold) * (int(c_both) / int(n_cand) if int(n_cand) else 0.0)
     clusters = analyse_clusters(lattice, geo.active, geo.cell_kpc, geo.r_inner_kpc, geo.r_outer_kpc)
     masses = np.array([c.mass for c in clusters], np.int64)
     return {"v_now": v[-1], "v_max_window": window.max(), "v_mean_window": window.mean(),
             "sun_silent": float(bool(sun)), "n_observers": int(n_obs),
             "n_observers_silent": int(n_silent), "n_observers_never_held": int(n_never),
+            "n_candidates": int(n_cand), "n_candidates_silent": int(c_silent),
+            "n_candidates_never_held": int(c_never), "n_candidates_both": int(c_both),
+            "joint": joint,
             "n_tc": int(census_t[-1, 3]), "n_clusters": len(clusters),
             "spanning": float(any(c.spanning for c in clusters)), "alpha": _alpha(masses)}
 
 
-class _PointRunner:
-    """The compiled programs of one atlas setting, simulating one point at a time."""
+class PointSimulator:
+    """The compiled programs of one atlas setting: ``sim(θ)`` simulates the point θ ``(d,)``
+    (log10 yr) with the setting's run keys and returns its per-run variables
+    (:data:`RUN_VARIABLES`, each ``(R,)``) and ``v_curve`` ``(t_now + 1,)``, the mean ``V/V0``.
 
-    def __init__(self, galaxy: Galaxy, resets: Resets, space: ParameterSpace, runs: int, seed: int,
-                 chunk_steps: int, kernel: ClockKernel):
-        self.galaxy, self.space, self.chunk = galaxy, space, chunk_steps
+    Compiles once; every later point, including the re-simulations of a posterior predictive
+    check, reuses the programs."""
+
+    def __init__(self, galaxy: Galaxy, resets: Resets, space: ParameterSpace, *, runs: int,
+                 seed: int = 0, tests: FermiTests = FermiTests(), chunk_steps: int = 1000,
+                 kernel: ClockKernel = ClockKernel(record=True)):
+        if not (isinstance(kernel, ClockKernel) and kernel.record):
+            raise ValueError(f"kernel = {kernel!r}: the atlas needs ClockKernel(record=True), which "
+                             "records how each TC arose (docs/model.md §14.2)")
+        if not (isinstance(runs, int) and runs >= 1):
+            raise ValueError(f"runs = {runs!r}: must be an integer >= 1")
+        self.galaxy, self.space, self.tests, self.chunk = galaxy, space, tests, chunk_steps
         self.keys = run_keys(RunSpec(runs=runs, seed=seed))
         self.init, self.advance = make_ensemble_fns(galaxy, resets, space.base, kernel, "auto")
         self.model = kernel.model(galaxy, resets, space.base)
 
-    def __call__(self, theta) -> tuple[object, np.ndarray]:
+    def history(self, theta) -> tuple[object, np.ndarray]:
         """``(final states (1, R, …), census (R, t_now + 1, 4))`` of the point θ ``(d,)``."""
         T = self.galaxy.t_now
         tensors = jax.tree.map(lambda x: x[None], self.space.to_tensor(np.asarray(theta)))
@@ -163,15 +194,14 @@ class _PointRunner:
             cen[:, a + 1:b + 1] = np.asarray(c)[0, :, : b - a]
         return states, cen
 
-
-def _point_result(runner: _PointRunner, tests: FermiTests, theta) -> dict[str, np.ndarray]:
-    states, cen = runner(theta)
-    cells = runner.model.cells_fn(states)
-    per_run = [run_quantities(runner.galaxy, tests, jax.tree.map(lambda x: x[0, r], cells), cen[r])
-               for r in range(cen.shape[0])]
-    out = {k: np.array([q[k] for q in per_run]) for k in RUN_VARIABLES}
-    out["v_curve"] = (cen[:, :, 3].mean(0) / runner.galaxy.geometry.V0).astype(np.float32)
-    return out
+    def __call__(self, theta) -> dict[str, np.ndarray]:
+        states, cen = self.history(theta)
+        cells = self.model.cells_fn(states)
+        per_run = [run_quantities(self.galaxy, self.tests, jax.tree.map(lambda x: x[0, r], cells), cen[r])
+                   for r in range(cen.shape[0])]
+        out = {k: np.array([q[k] for q in per_run]) for k in RUN_VARIABLES}
+        out["v_curve"] = (cen[:, :, 3].mean(0) / self.galaxy.geometry.V0).astype(np.float32)
+        return out
 
 
 # ----------------------------------------------------------------------------- the work store
@@ -240,11 +270,6 @@ def atlas_points(galaxy: Galaxy, resets: Resets, space: ParameterSpace, shape, *
     Returns:
         The flat dataset of this block (:func:`assemble_atlas` makes the labelled grid).
     """
-    if not (isinstance(kernel, ClockKernel) and kernel.record):
-        raise ValueError(f"kernel = {kernel!r}: the atlas needs ClockKernel(record=True), which "
-                         "records how each TC arose (docs/model.md §14.2)")
-    if not (isinstance(runs, int) and runs >= 1):
-        raise ValueError(f"runs = {runs!r}: must be an integer >= 1")
     thetas = grid_points(space, shape)
     block = process_points(len(thetas), process_index, process_count)
     spec = RunSpec(runs=runs, seed=seed, kernel=kernel, snapshot_epochs=())
@@ -253,12 +278,13 @@ def atlas_points(galaxy: Galaxy, resets: Resets, space: ParameterSpace, shape, *
     store = None if work_dir is None else Path(work_dir)
     if store is not None:
         store.mkdir(parents=True, exist_ok=True)
-    runner, results, t0 = None, [], time.perf_counter()
+    sim, results, t0 = None, [], time.perf_counter()
     for index in tqdm(block, desc="ghz-jax atlas", unit="point", disable=not progress):
         result = None if store is None else _load_point(store, index, key)
         if result is None:
-            runner = runner or _PointRunner(galaxy, resets, space, runs, seed, chunk_steps, kernel)
-            result = _point_result(runner, tests, thetas[index])
+            sim = sim or PointSimulator(galaxy, resets, space, runs=runs, seed=seed, tests=tests,
+                                        chunk_steps=chunk_steps, kernel=kernel)
+            result = sim(thetas[index])
             if store is not None:
                 _save_point(store, index, key, result)
         results.append(result)

@@ -22,7 +22,14 @@ TESTS = {
     "p_sun_silence": "no TC min_age older than us within radius of the Sun",
     "p_observer_silence": "the same silence, seen by a random observer like us",
     "p_hart": "an observer like us whose cell never held a TC in hart_window",
+    "p_candidate_silence": "the silence, seen by a TC arising now where one like us could",
+    "p_candidate_hart": "a cell where one like us could arise never held a TC in hart_window",
+    "p_joint": "V/V0(t_now) < threshold, and a TC arising now like us sees the silence and an "
+               "uncolonized past (the per-run product)",
 }
+#: The tests every point can answer (the observers' tests are NaN without observers); a point
+#: is consistent with the silence when it is consistent with all of them.
+ALL_TESTS = ("p_global", "p_global_window", "p_sun_silence", "p_candidate_silence", "p_candidate_hart")
 
 
 def merge_atlas(parts) -> xr.Dataset:
@@ -81,13 +88,16 @@ def summaries(flat: xr.Dataset) -> dict[str, np.ndarray]:
     out["p_sun_silence"], out["p_sun_silence_se"] = _binomial(v["sun_silent"])
     out["p_observer_silence"], out["p_observer_silence_se"] = _pooled(v["n_observers_silent"], v["n_observers"])
     out["p_hart"], out["p_hart_se"] = _pooled(v["n_observers_never_held"], v["n_observers"])
+    out["p_candidate_silence"], out["p_candidate_silence_se"] = _pooled(v["n_candidates_silent"], v["n_candidates"])
+    out["p_candidate_hart"], out["p_candidate_hart_se"] = _pooled(v["n_candidates_never_held"], v["n_candidates"])
     out["p_spanning"], out["p_spanning_se"] = _binomial(v["spanning"])
-    for name in ("v_now", "v_mean_window", "alpha", "n_observers"):
+    out["p_joint"], out["p_joint_se"] = _mean_se(v["joint"])
+    for name in ("v_now", "v_mean_window", "alpha", "n_observers", "n_candidates"):
         out[f"{name}_mean"], out[f"{name}_mean_se"] = _mean_se(v[name])
-    consistent = [np.nan_to_num(out[t], nan=-1.0) >= tests.level for t in TESTS]
-    for t, c in zip(TESTS, consistent):
-        out["consistent_" + t.removeprefix("p_")] = c
-    out["consistent_all"] = np.logical_and.reduce(consistent)
+    for t in TESTS:
+        out["consistent_" + t.removeprefix("p_")] = np.nan_to_num(out[t], nan=-1.0) >= tests.level
+    out["consistent_all"] = np.logical_and.reduce([out["consistent_" + t.removeprefix("p_")]
+                                                   for t in ALL_TESTS])
     return out
 
 
@@ -141,3 +151,39 @@ def open_atlas(path: str | os.PathLike) -> xr.Dataset:
             raise ValueError(f"{path}: not a ghz_jax atlas file (format {ds.attrs.get('format')!r}, "
                              f"expected {ATLAS_FORMAT!r})")
         return ds.load()
+
+
+#: Per test, the per-run variables whose sums over runs are its successes and trials (``None``:
+#: the run count); a binary test's successes are the runs where its indicator holds.
+_COUNTS = {
+    "p_observer_silence": ("n_observers_silent", "n_observers"),
+    "p_hart": ("n_observers_never_held", "n_observers"),
+    "p_candidate_silence": ("n_candidates_silent", "n_candidates"),
+    "p_candidate_hart": ("n_candidates_never_held", "n_candidates"),
+    "p_joint": ("joint", None),
+    "p_sun_silence": ("sun_silent", None),
+    "p_spanning": ("spanning", None),
+}
+
+
+def atlas_counts(ds: xr.Dataset, test: str = "p_joint") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(θ (P, d) log10 yr, successes (P,), trials (P,))`` of one test of an assembled atlas,
+    the data of :func:`~ghz_jax.inference.fit_emulator`; points without trials are left out.
+
+    The successes of ``p_joint`` are sums of per-run fractions (a quasi-binomial count)."""
+    tests = FermiTests(**json.loads(ds.attrs["tests"]))
+    dims = list(ds["p_global"].dims)
+    flat = ds.stack(point=dims)
+    if test in ("p_global", "p_global_window"):
+        v = flat["v_now" if test == "p_global" else "v_max_window"]
+        k, n = (v < tests.threshold).sum("run"), xr.full_like(v.isel(run=0), ds.sizes["run"])
+    elif test in _COUNTS:
+        num, den = _COUNTS[test]
+        k = flat[num].astype(float).sum("run")
+        n = flat[den].sum("run") if den else xr.full_like(k, ds.sizes["run"])
+    else:
+        raise ValueError(f"test = {test!r}: allowed {sorted(set(_COUNTS) | {'p_global', 'p_global_window'})}")
+    theta = np.stack([flat["log10_" + d].to_numpy() for d in dims], -1)
+    k, n = k.transpose("point").to_numpy().astype(float), n.transpose("point").to_numpy().astype(float)
+    keep = n > 0
+    return theta[keep], k[keep], n[keep]

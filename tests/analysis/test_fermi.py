@@ -15,6 +15,8 @@ from helpers import NO_RESETS
 
 from ghz_jax import Galaxy, Geometry, Habitability, TransitionTensor
 from ghz_jax.analysis import (
+    candidate_silence,
+    candidates,
     hart_never_held,
     local_silence_at_sun,
     nearby_max,
@@ -253,3 +255,23 @@ def test_observers_of_a_clock_run_satisfy_their_definition():
     assert (n_obs, n_silent) == _brute_silence(lat, ages, obs, 3.0, 1.0)
     n_obs_h, n_never = (int(x) for x in hart_never_held(st.record, ent, obs, t_now, window_myr=300.0))
     assert n_obs_h == n_obs and n_never == int(np.sum(obs & (r["tc_left"] <= t_now - 300)))
+
+
+def test_candidates_are_long_lived_complex_life_on_the_ring_and_see_as_a_new_tc_would():
+    lat, age, entered, rec = _blank()
+    y, x = SUN
+    lat[y, x], entered[y, x] = 2, T_NOW - 500  # exactly 500 Myr of complex life: a candidate
+    lat[y, x - 1], entered[y, x - 1] = 2, T_NOW - 499  # one step short
+    lat[y + 30, x] = 2  # complex life, but off the ring
+    mask = np.asarray(candidates(lat, entered, G, T_NOW, min_sojourn_myr=500.0))
+    assert mask[y, x] and not mask[y, x - 1] and not mask[y + 30, x] and mask.sum() == 1
+    # A TC of age 0 one cell away does not break a new TC's silence; one of age 1 does.
+    _tc(lat, age, entered, (y + 1, x), 0)
+    assert tuple(map(int, candidate_silence(lat, age, mask, G, radius_kpc=0.1))) == (1, 1)
+    _tc(lat, age, entered, (y + 1, x), 1)
+    assert tuple(map(int, candidate_silence(lat, age, mask, G, radius_kpc=0.1))) == (1, 0)
+    # ... unless it lies beyond the radius (0.1 kpc = 1 cell; this one is 2 cells away).
+    lat[y + 1, x], age[y + 1, x] = 1, -1
+    _tc(lat, age, entered, (y + 2, x), 7)
+    assert tuple(map(int, candidate_silence(lat, age, mask, G, radius_kpc=0.1))) == (1, 1)
+    assert tuple(map(int, candidate_silence(lat, age, mask, G, radius_kpc=0.2))) == (1, 0)

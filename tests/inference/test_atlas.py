@@ -57,6 +57,7 @@ def test_a_point_equals_an_independent_run_with_the_same_keys(flat):
     np.testing.assert_array_equal(flat["v_curve"].isel(point=p).to_numpy(), curve)
     # The history has observers, TCs and clusters to test (else the atlas tests test nothing).
     assert flat["n_observers"].sum() > 0 and flat["n_clusters"].sum() > 0
+    assert flat["n_candidates"].sum() > flat["n_observers"].sum()
 
 
 def test_blocks_of_points_merge_bitwise_to_the_whole_atlas(flat):
@@ -73,16 +74,16 @@ def test_blocks_of_points_merge_bitwise_to_the_whole_atlas(flat):
 
 def test_finished_points_resume_and_foreign_points_are_redone(flat, tmp_path, monkeypatch):
     work = tmp_path / "points"
-    first = small_atlas(work_dir=work, process_index=0, process_count=2)  # points 0-2 only
-    assert sorted(p.name for p in work.iterdir()) == [f"point00000{i}.npz" for i in range(3)]
+    first = small_atlas(work_dir=work, process_index=0, process_count=2)  # points 0, 2, 4 only
+    assert sorted(p.name for p in work.iterdir()) == [f"point00000{i}.npz" for i in (0, 2, 4)]
     calls = []
-    real = inf._atlas._point_result
-    monkeypatch.setattr(inf._atlas, "_point_result", lambda *a: calls.append(a[2]) or real(*a))
+    real = inf.PointSimulator.__call__
+    monkeypatch.setattr(inf.PointSimulator, "__call__", lambda self, th: calls.append(th) or real(self, th))
     whole = small_atlas(work_dir=work)
-    assert len(calls) == 3  # points 3-5; 0-2 were loaded
+    assert len(calls) == 3  # points 1, 3, 5; 0, 2, 4 were loaded
     for name in flat.data_vars:
         np.testing.assert_array_equal(whole[name].to_numpy(), flat[name].to_numpy(), err_msg=name)
-    np.testing.assert_array_equal(first["v_now"].to_numpy(), flat["v_now"].isel(point=[0, 1, 2]).to_numpy())
+    np.testing.assert_array_equal(first["v_now"].to_numpy(), flat["v_now"].isel(point=[0, 2, 4]).to_numpy())
     calls.clear()
     galaxy, space = setting()
     inf.atlas_points(galaxy, NO_RESETS, space, (2, 3), runs=3, seed=6, tests=TESTS, chunk_steps=25,
@@ -95,9 +96,15 @@ def test_probabilities_and_standard_errors_of_a_constructed_atlas(flat):
     ds["v_now"][:] = 0.0
     ds["v_now"][0] = [0.1, 0.3, 0.5]  # 1 of 3 below θ = 0.2
     ds["sun_silent"][:] = 1.0
+    ds["v_max_window"][:] = 0.0
+    ds["n_observers"][:] = 0
     ds["n_observers"][0] = [2, 0, 4]
     ds["n_observers_silent"][0] = [1, 0, 4]
     ds["n_observers_never_held"][0] = [0, 0, 0]
+    ds["n_candidates"][:] = 10
+    ds["n_candidates_silent"][:] = 10
+    ds["n_candidates_never_held"][:] = 10
+    ds["n_candidates_never_held"][1] = 0
     s = inf.summaries(ds)
     np.testing.assert_allclose(s["p_global"][0], 1 / 3)
     np.testing.assert_allclose(s["p_global_se"][0], np.sqrt(1 / 3 * 2 / 3 / 3))
@@ -107,7 +114,12 @@ def test_probabilities_and_standard_errors_of_a_constructed_atlas(flat):
     resid = np.array([1, 0, 4]) - p * np.array([2, 0, 4])
     np.testing.assert_allclose(s["p_observer_silence"][0], p)
     np.testing.assert_allclose(s["p_observer_silence_se"][0], np.sqrt((resid**2).sum() / 6) / 2)
-    assert s["p_hart"][0] == 0.0 and not s["consistent_hart"][0] and not s["consistent_all"][0]
+    assert s["p_hart"][0] == 0.0 and not s["consistent_hart"][0]
+    assert np.isnan(s["p_observer_silence"][2]) and not s["consistent_observer_silence"][2]
+    # consistent_all asks the tests every point answers: global (point 0: p = 1/3), window,
+    # Sun and the candidates' tests (point 1 fails the candidates' Hart test).
+    assert s["consistent_all"][0] and not s["consistent_all"][1]
+    assert s["p_candidate_hart"][1] == 0.0 and s["p_candidate_silence"][1] == 1.0
 
 
 def test_the_assembled_atlas_is_labelled_and_round_trips(flat, tmp_path):
@@ -202,3 +214,15 @@ def test_cli_atlas_two_processes_merge_to_the_single_process_atlas(tmp_path):
         np.testing.assert_array_equal(a[name].to_numpy(), b[name].to_numpy(), err_msg=name)
     plot = _cli("plot", str(tmp_path / "merged.nc"), "--out", str(tmp_path / "fig2"))
     assert plot.returncode == 0 and (tmp_path / "fig2" / "atlas_p_hart.png").exists(), plot.stderr
+
+
+def test_atlas_counts_are_the_data_of_each_probability(flat):
+    ds = inf.assemble_atlas(flat)
+    for test in ("p_global", "p_sun_silence", "p_candidate_silence", "p_candidate_hart", "p_joint"):
+        theta, k, n = inf.atlas_counts(ds, test)
+        p = ds[test].stack(point=ds[test].dims).to_numpy()
+        keep = np.isfinite(p)
+        assert theta.shape == (int(keep.sum()), 2) and np.all(k <= n)
+        np.testing.assert_allclose(k / n, p[keep], err_msg=test)
+    with pytest.raises(ValueError, match="allowed"):
+        inf.atlas_counts(ds, "p_nothing")

@@ -1,0 +1,166 @@
+"""The analysis of experiments/fermi_atlas.md from the atlas files of experiments/atlas/.
+
+    ghz-jax atlas experiments/atlas/atlas_R10.toml      # (or --distributed, then ghz-jax merge)
+    ghz-jax atlas experiments/atlas/atlas_R10_3d.toml
+    ghz-jax atlas experiments/atlas/atlas_R25.toml
+    python experiments/fermi_atlas.py figures            # maps of every atlas
+    python experiments/fermi_atlas.py boundary --R 10    # optimistix boundary over the R = 10 atlas
+    python experiments/fermi_atlas.py posterior          # emulator, emcee, predictive check
+
+Each step writes its numbers into experiments/atlas/fermi_atlas_numbers.json (a key per step)
+and its figures into experiments/figures/atlas/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+import ghz_jax as gj
+from ghz_jax import inference as inf
+from ghz_jax.analysis import FermiTests
+from ghz_jax.plots import write_atlas_figures
+
+HERE = Path(__file__).resolve().parent
+ATLAS = HERE / "atlas"
+FIGURES = HERE / "figures" / "atlas"
+NUMBERS = ATLAS / "fermi_atlas_numbers.json"
+
+
+def _record(key: str, value) -> None:
+    numbers = json.loads(NUMBERS.read_text()) if NUMBERS.exists() else {}
+    numbers[key] = value
+    NUMBERS.write_text(json.dumps(numbers, indent=1, default=float) + "\n")
+
+
+def _setting(ds):
+    """Galaxy, resets, space and tests of an atlas file, from its recorded configuration."""
+    import tomllib
+
+    r = gj.resolve(tomllib.loads(ds.attrs["config_toml"]))
+    free = [tuple(g) for g in json.loads(ds.attrs["free"])]
+    space = inf.ParameterSpace(r.tensor, free, json.loads(ds.attrs["lower"]), json.loads(ds.attrs["upper"]))
+    return r, space, FermiTests(**json.loads(ds.attrs["tests"]))
+
+
+def _consistent(ds) -> dict:
+    """The consistent points of each test, as lists of log10 τ tuples, and their counts."""
+    out = {}
+    dims = list(ds["p_global"].dims)
+    for name in [v for v in ds.data_vars if v.startswith("consistent_")]:
+        flag = ds[name].stack(point=dims)
+        pts = flag.where(flag, drop=True)
+        out[name] = {"n": int(flag.sum()), "of": int(flag.size),
+                     "points": [[round(float(pts["log10_" + d][i]), 3) for d in dims]
+                                for i in range(pts.sizes["point"])]}
+    return out
+
+
+def figures(args) -> None:
+    for path in sorted(ATLAS.glob("atlas_R*.nc")):
+        ds = inf.open_atlas(path)
+        written = write_atlas_figures(ds, FIGURES / path.stem)
+        _record(f"consistent_{path.stem}", _consistent(ds))
+        _record(f"wall_{path.stem}", {"sum_of_process_wall_s": float(ds.attrs["wall_s"])})
+        print(path.name, len(written), "files")
+
+
+def boundary(args) -> None:
+    path = ATLAS / f"atlas_R{args.R}.nc"
+    ds = inf.open_atlas(path)
+    r, space, tests = _setting(ds)
+    along = np.asarray(ds["log10_tau_310"].to_numpy()[::args.every], np.float64)
+    # Newton starts where the atlas's mean V/V0 crosses the threshold (interpolated in log10 τ_col).
+    v = ds["v_now_mean"].transpose("tau_134_234", "tau_310").to_numpy()[:, ::args.every]
+    x = ds["log10_tau_134_234"].to_numpy()
+    theta0 = [np.interp(np.log(tests.threshold), np.log(np.maximum(v[::-1, j], 1e-9)), x[::-1])
+              for j in range(v.shape[1])]
+    keys = inf.keys_for(args.seed, args.runs)
+    t0 = time.perf_counter()
+    trace = inf.trace_boundary(r.galaxy, r.resets, space, along, threshold=tests.threshold, keys=keys,
+                               theta0=theta0, newton=not args.no_newton,
+                               newton_kernel=gj.RelaxedKernel() if not args.newton_kernel else args.newton_kernel)
+    wall = time.perf_counter() - t0
+    for name, value in trace.to_dataset_vars("tau_310").items():
+        ds[name] = value
+    inf.save_atlas(ds, path)
+    write_atlas_figures(ds, FIGURES / path.stem)
+    _record(f"boundary_R{args.R}", {
+        "log10_tau_310": along.tolist(), "newton": trace.newton.tolist(),
+        "bisection": trace.bisection.tolist(), "atlas_interpolated": list(map(float, theta0)),
+        "newton_steps": [None if r_ is None else r_.steps for r_ in trace.newton_roots],
+        "bisection_steps": [None if r_ is None else r_.steps for r_ in trace.bisection_roots],
+        "wall_s_each": trace.wall_s.tolist(), "wall_s": wall, "runs": args.runs, "seed": args.seed})
+    print(trace.newton, trace.bisection, wall)
+
+
+def posterior(args) -> None:
+    ds = inf.open_atlas(ATLAS / "atlas_R10_3d.nc")
+    r, space, tests = _setting(ds)
+    theta, k, n = inf.atlas_counts(ds, "p_joint")
+    emu, report = inf.fit_emulator(theta, k, n, space.lower, space.upper, degree=args.degree)
+    t0 = time.perf_counter()
+    post = inf.emulator_posterior(inf.emulator_log_prob([emu], space), space, chains=4, n_walkers=32,
+                                  n_steps=args.steps, backend_path=ATLAS / "posterior_chain.h5", seed=0)
+    mcmc_s = time.perf_counter() - t0
+    sim = inf.PointSimulator(r.galaxy, r.resets, space, runs=args.runs, seed=99, tests=tests)
+    draws = post.samples[np.random.default_rng(1).choice(len(post.samples), args.draws, replace=False)]
+    t0 = time.perf_counter()
+    check = inf.predictive_check(lambda th: (np.array([sim(th)["joint"].sum()]), np.array([float(args.runs)])),
+                                 draws, [emu])
+    ppc_s = time.perf_counter() - t0
+    q = np.percentile(post.samples, [2.5, 16, 50, 84, 97.5], axis=0)
+    _record("posterior", {
+        "names": list(space.names), "prior": "uniform on the box", "lower": np.asarray(space.lower).tolist(),
+        "upper": np.asarray(space.upper).tolist(), "likelihood": "emulated p_joint",
+        "fit": {k_: (v_.tolist() if hasattr(v_, "tolist") else v_) for k_, v_ in vars(report).items()
+                if k_ != "pearson_residuals"},
+        "quantiles_2.5_16_50_84_97.5": q.tolist(), "mean": post.mean.tolist(), "std": post.std.tolist(),
+        "r_hat": post.r_hat.tolist(), "ess_bulk": post.ess_bulk.tolist(), "tau_ratio": post.tau_ratio.tolist(),
+        "autocorr_time": post.autocorr_time.tolist(), "acceptance": post.acceptance.tolist(),
+        "converged": bool(post.converged), "n_steps": post.n_steps, "burn": post.burn, "mcmc_s": mcmc_s,
+        "ppc": {"draws": draws.tolist(), "successes": check.successes[:, 0].tolist(),
+                "predicted": check.predicted[:, 0].tolist(), "z": check.z[:, 0].tolist(),
+                "mean_z": check.mean_z.tolist(), "frac_outliers": check.frac_outliers.tolist(),
+                "p_value": check.p_value.tolist(), "runs": args.runs, "seed": 99, "wall_s": ppc_s}})
+    _corner(post, space, draws)
+    print(q, post.r_hat, post.tau_ratio, check.mean_z, check.p_value)
+
+
+def _corner(post, space, draws) -> None:
+    import corner
+
+    fig = corner.corner(post.samples, labels=list(space.names), quantiles=[0.16, 0.5, 0.84],
+                        show_titles=True, range=list(zip(np.asarray(space.lower), np.asarray(space.upper))))
+    fig.axes[0].figure.savefig(FIGURES / "posterior_corner.png", dpi=120)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="step", required=True)
+    sub.add_parser("figures").set_defaults(func=figures)
+    b = sub.add_parser("boundary")
+    b.add_argument("--R", type=int, default=10)
+    b.add_argument("--every", type=int, default=2, help="every n-th tau_310 of the atlas")
+    b.add_argument("--runs", type=int, default=4)
+    b.add_argument("--seed", type=int, default=2012)
+    b.add_argument("--no-newton", action="store_true")
+    b.add_argument("--newton-kernel", default=None)
+    b.set_defaults(func=boundary)
+    q = sub.add_parser("posterior")
+    q.add_argument("--degree", type=int, default=3)
+    q.add_argument("--steps", type=int, default=4000)
+    q.add_argument("--draws", type=int, default=20)
+    q.add_argument("--runs", type=int, default=4)
+    q.set_defaults(func=posterior)
+    args = p.parse_args(argv)
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    args.func(args)
+
+
+if __name__ == "__main__":
+    main()
