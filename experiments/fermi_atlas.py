@@ -73,9 +73,10 @@ def boundary(args) -> None:
     path = ATLAS / f"atlas_R{args.R}.nc"
     ds = inf.open_atlas(path)
     r, space, tests = _setting(ds)
-    along = np.asarray(ds["log10_tau_310"].to_numpy()[::args.every], np.float64)
+    pick = slice(None, None, args.every) if args.along is None else [int(i) for i in args.along.split(",")]
+    along = np.asarray(ds["log10_tau_310"].to_numpy()[pick], np.float64)
     # Newton starts where the atlas's mean V/V0 crosses the threshold (interpolated in log10 τ_col).
-    v = ds["v_now_mean"].transpose("tau_134_234", "tau_310").to_numpy()[:, ::args.every]
+    v = ds["v_now_mean"].transpose("tau_134_234", "tau_310").to_numpy()[:, pick]
     x = ds["log10_tau_134_234"].to_numpy()
     theta0 = [np.interp(np.log(tests.threshold), np.log(np.maximum(v[::-1, j], 1e-9)), x[::-1])
               for j in range(v.shape[1])]
@@ -83,13 +84,17 @@ def boundary(args) -> None:
     t0 = time.perf_counter()
     trace = inf.trace_boundary(r.galaxy, r.resets, space, along, threshold=tests.threshold, keys=keys,
                                theta0=theta0, newton=not args.no_newton,
-                               newton_kernel=gj.RelaxedKernel() if not args.newton_kernel else args.newton_kernel)
+                               newton_kernel=gj.RelaxedKernel(fused=True))
     wall = time.perf_counter() - t0
-    for name, value in trace.to_dataset_vars("tau_310").items():
-        ds[name] = value
+    if "boundary_bisection" not in ds:
+        for name, value in trace.to_dataset_vars("tau_310").items():
+            ds[name] = value
+    else:  # a later Newton run on some of the values: fill them in
+        at = [int(np.argmin(np.abs(ds["boundary_log10_tau_310"].to_numpy() - a))) for a in along]
+        ds["boundary_newton"][at] = trace.newton
     inf.save_atlas(ds, path)
     write_atlas_figures(ds, FIGURES / path.stem)
-    _record(f"boundary_R{args.R}", {
+    _record(f"boundary_R{args.R}" + ("_bisection" if args.no_newton else "_newton"), {
         "log10_tau_310": along.tolist(), "newton": trace.newton.tolist(),
         "bisection": trace.bisection.tolist(), "atlas_interpolated": list(map(float, theta0)),
         "newton_steps": [None if r_ is None else r_.steps for r_ in trace.newton_roots],
@@ -102,7 +107,7 @@ def posterior(args) -> None:
     ds = inf.open_atlas(ATLAS / "atlas_R10_3d.nc")
     r, space, tests = _setting(ds)
     theta, k, n = inf.atlas_counts(ds, "p_joint")
-    emu, report = inf.fit_emulator(theta, k, n, space.lower, space.upper, degree=args.degree)
+    emu, report = inf.fit_emulator(theta, k, n, space.lower, space.upper, degree=args.degree, max_steps=10000)
     t0 = time.perf_counter()
     post = inf.emulator_posterior(inf.emulator_log_prob([emu], space), space, chains=4, n_walkers=32,
                                   n_steps=args.steps, backend_path=ATLAS / "posterior_chain.h5", seed=0)
@@ -149,7 +154,7 @@ def main(argv=None) -> None:
     b.add_argument("--runs", type=int, default=4)
     b.add_argument("--seed", type=int, default=2012)
     b.add_argument("--no-newton", action="store_true")
-    b.add_argument("--newton-kernel", default=None)
+    b.add_argument("--along", default=None, help="comma-separated indices of the tau_310 axis")
     b.set_defaults(func=boundary)
     q = sub.add_parser("posterior")
     q.add_argument("--degree", type=int, default=3)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from ..analysis import FermiTests
 from ..io import ConfigError, Resolved, to_toml
-from ._atlas import atlas_points, grid_points
+from ._atlas import _point_path, atlas_points, grid_points
 from ._atlas_data import assemble_atlas, save_atlas
 from ._params import ParameterSpace
 
@@ -124,7 +124,14 @@ def run_atlas(setup: AtlasSetup, *, process_index: int = 0, process_count: int =
         out = save_atlas(assemble_atlas(flat), setup.path)
         shutil.rmtree(setup.work_dir, ignore_errors=True)  # only once the atlas is in place
         return out
-    return save_atlas(flat, part_path(setup.path, process_index, process_count))
+    out = save_atlas(flat, part_path(setup.path, process_index, process_count))
+    for index in flat["point"].to_numpy():  # now durably in the part file
+        _point_path(setup.work_dir, int(index)).unlink(missing_ok=True)
+    try:
+        setup.work_dir.rmdir()  # the last process to finish removes the emptied directory
+    except OSError:
+        pass
+    return out
 
 
 def atlas(galaxy, resets, space: ParameterSpace, shape, *, runs: int, seed: int = 0,

@@ -61,7 +61,7 @@ def history_fn(galaxy: Galaxy, resets: Resets, space: ParameterSpace, *,
     def one(theta, key, temp):
         k = kernel
         if temp is not None and isinstance(k, RelaxedKernel):
-            k = RelaxedKernel(k.mode, temp)
+            k = RelaxedKernel(k.mode, temp, k.fused)
         model = k.model(galaxy, resets, space.base)
         return rollout(model, space.to_tensor(theta), key, galaxy.t_now, chunk=chunk)
 

@@ -207,6 +207,7 @@ def test_cli_atlas_two_processes_merge_to_the_single_process_atlas(tmp_path):
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err[-2000:]
     parts = [str(tmp_path / f"mh.part00{i}-of-002.nc") for i in range(2)]
+    assert not (tmp_path / "mh.nc.points").exists()  # each part holds its points durably
     merged = _cli("merge", *parts, "--out", str(tmp_path / "merged.nc"))
     assert merged.returncode == 0, merged.stderr
     a, b = inf.open_atlas(tmp_path / "one.nc"), inf.open_atlas(tmp_path / "merged.nc")

@@ -13,6 +13,12 @@
 2. Moderate size: central finite differences of the *exact* simulator under common random
    numbers against the relaxed mean gradient (slow: 20 × 20 box).
 3. Reverse mode through chunked ``jax.checkpoint`` equals forward mode.
+4. The fused relaxed step (``RelaxedKernel(fused=True)``) and the warm start
+   (``rollout(grad_from=…)``) against the same exact gradient and tolerance. Measured at 4096
+   runs (fused, seed 0): bias (0.01, −0.07, 0.10)‖g‖, cosine 0.996 (the default: (0.03,
+   −0.07, 0.12)‖g‖, 0.994); with ``grad_from = 10`` (8 % of the runs have a TC before it, and
+   θ includes P_230, which acts before the first TC) the same to 0.002‖g‖; with
+   ``grad_from = 40`` (91 %) (0.07, −0.11, 0.14)‖g‖, cosine 0.994.
 """
 
 import functools
@@ -24,6 +30,7 @@ import numpy as np
 import pytest
 
 from ghz_jax import Galaxy, Geometry, Habitability, TransitionTensor
+from ghz_jax.kernels import RelaxedKernel, rollout
 from ghz_jax.inference import history_fn, joint_chain_census, keys_for, mean_v_over_v0_fn
 from ghz_jax.inference import ParameterSpace
 from helpers import NO_RESETS, assert_sample_mean
@@ -142,3 +149,51 @@ def test_relaxed_gradient_matches_finite_differences_of_exact_simulator():
     m, se = J.mean(0), J.std(0, ddof=1) / np.sqrt(runs)
     norm = np.linalg.norm(fd)
     assert np.all(np.abs(m - fd) <= 0.25 * norm + 4 * np.hypot(se, fd_se)), (m, se, fd, fd_se)
+
+
+def relaxed_jacobian(kernel, runs, seed=0, grad_from=None):
+    """Per-run ``d V/V0(t_now) / dθ`` on the plus world and the forward values."""
+    galaxy, space = plus_world()
+    model = kernel.model(galaxy, NO_RESETS, space.base)
+
+    def per_run(theta, key):
+        cen = rollout(model, space.to_tensor(theta), key, T_NOW, grad_from=grad_from,
+                      reattach=kernel.reattach)[1]
+        return cen[-1, 3] / PLUS.V0, cen[-1, 3] / PLUS.V0
+
+    jac = jax.jit(jax.vmap(jax.jacfwd(per_run, has_aux=True), (None, 0)))
+    return (np.asarray(a) for a in jac(space.from_tensor(), keys_for(seed, runs)))
+
+
+def assert_matches_exact_chain(J, g_exact):
+    """The tolerance of :func:`test_relaxed_mean_gradient_matches_exact_chain_gradient`."""
+    runs = J.shape[0]
+    m, se = J.mean(0), J.std(0, ddof=1) / np.sqrt(runs)
+    norm = np.linalg.norm(g_exact)
+    cos = m @ g_exact / (np.linalg.norm(m) * norm)
+    assert cos >= 0.98, (m, g_exact, cos)
+    assert np.all(np.abs(m - g_exact) <= 0.2 * norm + 3 * se), (m, g_exact, se)
+
+
+@pytest.mark.parametrize("grad_from", [None, 10])
+def test_fused_mean_gradient_matches_exact_chain_gradient(grad_from):
+    """RelaxedKernel(fused=True), from t = 0 and warm-started at t = 10 (the derivative of
+    the first 10 steps omitted, the hazards drawn before reattached): the exact chain's
+    gradient within the default kernel's tolerance; the forward pass is the exact simulator."""
+    _, _, v_exact, g_exact = chain_value_and_grad()
+    J, v = relaxed_jacobian(RelaxedKernel(fused=True), 2048, grad_from=grad_from)
+    assert_sample_mean(v, float(v_exact), what="V/V0(t_now), fused forward vs chain")
+    assert_matches_exact_chain(J, np.asarray(g_exact))
+
+
+def test_fused_reverse_mode_with_checkpointed_chunks_equals_forward_mode():
+    """The fused step's custom derivative transposes: jax.grad through chunked checkpoints
+    equals jax.jacfwd."""
+    galaxy, space = plus_world()
+    kernel = RelaxedKernel(fused=True)
+    keys = keys_for(1, 2)
+    theta0 = space.from_tensor()
+    f = mean_v_over_v0_fn(galaxy, NO_RESETS, space, keys, kernel=kernel)
+    fwd = jax.jit(jax.jacfwd(f))(theta0)
+    rev = jax.jit(jax.grad(mean_v_over_v0_fn(galaxy, NO_RESETS, space, keys, kernel=kernel, chunk=7)))(theta0)
+    np.testing.assert_allclose(np.asarray(rev), np.asarray(fwd), rtol=1e-4, atol=1e-6)

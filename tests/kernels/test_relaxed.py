@@ -14,6 +14,7 @@ from ghz_jax import Galaxy, Geometry, Resets, TransitionTensor, make_model
 from ghz_jax.inference import keys_for
 from ghz_jax.kernels import (
     DEFAULT_TEMPERATURE,
+    RelaxedKernel,
     category_logits,
     conditional_perturbed,
     gumbel,
@@ -21,7 +22,8 @@ from ghz_jax.kernels import (
     rollout,
     sample_categories,
 )
-from helpers import N_SE, NO_RESETS, assert_chi_square_fits, assert_two_sample_close
+from ghz_jax.kernels._relaxed import _soft_tangent, uniform, uniform_planes
+from helpers import N_SE, NO_RESETS, assert_chi_square_fits, assert_sample_mean, assert_two_sample_close
 from oracles import competing_hazards
 
 T_NOW = 60
@@ -97,9 +99,13 @@ def small_world(spread="entry", with_resets=True):
 
 @functools.lru_cache(maxsize=None)
 def histories(kind, spread="entry"):
-    """Jitted ``keys → (final states, census (R, T+1, 4))`` of the exact or relaxed model."""
+    """Jitted ``keys → (final states, census (R, T+1, 4))`` of the exact, relaxed or fused
+    relaxed model."""
     galaxy, resets, tensor = small_world(spread)
-    model = (make_model if kind == "exact" else make_relaxed_model)(galaxy, resets, tensor)
+    if kind == "exact":
+        model = make_model(galaxy, resets, tensor)
+    else:
+        model = make_relaxed_model(galaxy, resets, tensor, fused=kind == "fused")
     return jax.jit(jax.vmap(lambda key: rollout(model, tensor, key, T_NOW))), tensor
 
 
@@ -155,3 +161,143 @@ def test_bad_mode_raises():
     galaxy, resets, tensor = small_world("none")
     with pytest.raises(ValueError, match="mode"):
         make_relaxed_model(galaxy, resets, tensor, mode="hard")
+
+
+# ------------------------------------------------------------------ random numbers
+@pytest.mark.parametrize("shape, minval", [((20, 21), 0.0), ((4, 20, 21), 1e-12), ((3,), 0.0)])
+def test_uniform_is_jax_random_uniform_bit_for_bit(shape, minval):
+    """The unrolled Threefry of the relaxed kernel gives jax.random.uniform's bits (under
+    jit, where XLA simplifies both alike)."""
+    key = jax.random.fold_in(jax.random.PRNGKey(3), 7)
+    want = jax.jit(lambda k: jax.random.uniform(k, shape, minval=minval))(key)
+    got = jax.jit(lambda k: uniform(k, shape, minval))(key)
+    np.testing.assert_array_equal(np.asarray(got).view(np.uint32), np.asarray(want).view(np.uint32))
+
+
+def test_uniform_planes_are_uniform_and_independent():
+    """Both Threefry words as separate uniforms: mean 1/2, variance 1/12, uncorrelated planes."""
+    v = np.asarray(jax.jit(lambda k: uniform_planes(k, 3, (200, 200), 1e-12))(jax.random.PRNGKey(0)))
+    assert v.shape == (3, 200, 200) and v.min() >= 1e-12 and v.max() < 1.0
+    n = v[0].size
+    for plane in v:
+        assert_sample_mean(plane.ravel(), 0.5, what="mean")
+        assert abs(plane.var() - 1 / 12) < N_SE * np.sqrt(1 / 180 / n)  # var of (u - 1/2)^2 is 1/180
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        assert abs(np.corrcoef(v[a].ravel(), v[b].ravel())[0, 1]) < N_SE / np.sqrt(n)
+
+
+# ------------------------------------------------------------------ the fused step
+def test_fused_forward_is_the_default_bit_for_bit():
+    """RelaxedKernel(fused=True): lattice, entry steps, census and x are the default mode's
+    (hence the exact step's), with resets, spread "entry" and PFR onset."""
+    keys = keys_for(0, 16)
+    df_state, df_cen = histories("relaxed")[0](keys)
+    fu_state, fu_cen = histories("fused")[0](keys)
+    for a, b in zip(jax.tree.leaves(fu_state), jax.tree.leaves(df_state)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(np.asarray(fu_cen), np.asarray(df_cen))
+
+
+def test_fused_relaxed_sample_tangent_is_the_default_straight_through():
+    """Given the same uniforms (the default's per category, the fused one's per rank among the
+    categories other than the drawn one), the fused tangent of the relaxed sample (the
+    exponential race) equals the default sample_categories(..., "st") tangent."""
+    n, T = 2000, DEFAULT_TEMPERATURE
+    hz = np.concatenate([HAZARDS, [[1e-4, 3e-3], [20.0, 0.1]]]).astype(np.float32)
+    h = jnp.asarray(np.repeat(hz[:, :, None], n, 2).transpose(1, 0, 2))  # (S, rows, n)
+    key = jax.random.PRNGKey(0)
+    u = jax.random.uniform(jax.random.fold_in(key, 1), h.shape[1:])
+    v_rank = np.asarray(jax.random.uniform(jax.random.fold_in(key, 2), (3,) + h.shape[1:], minval=1e-12))
+    dh = jax.random.normal(jax.random.fold_in(key, 3), h.shape) * h
+    k = np.asarray(sample_categories(h, u, jnp.full((4,) + h.shape[1:], 0.5), T, "st")[0])
+    v_cat = np.full((4,) + h.shape[1:], 0.5, np.float32)
+    v_cat[0] = v_rank[0]
+    for c in range(3):
+        for drawn in range(3):
+            if c != drawn:
+                v_cat[1 + c][k == drawn] = v_rank[1 + c - (c > drawn)][k == drawn]
+    _, (_, want) = jax.jvp(lambda hh: sample_categories(hh, u, jnp.asarray(v_cat), T, "st"), (h,), (dh,))
+    for power in (4, None):  # integer 1/T and the general power
+        got = np.stack(_soft_tangent(h, dh, jnp.asarray(k), jnp.asarray(v_rank), 1 / T, power))
+        np.testing.assert_allclose(got, np.asarray(want), rtol=0, atol=1e-5 * np.abs(want).max())
+
+
+def test_fused_gradient_has_the_default_law():
+    """Per run, d M_σ(t_now) / d log τ (every element at once) of the fused and the default
+    kernel on the same keys: the same forward history, different Gumbel noise, so their
+    paired difference has mean zero."""
+    galaxy, resets, tensor = small_world("entry")
+
+    def jac(fused):
+        model = make_relaxed_model(galaxy, resets, tensor, fused=fused)
+
+        def one(key):
+            def f(log_tau):
+                t = TransitionTensor(tensor.elements, jnp.exp(log_tau), tensor.dtau_myr,
+                                     tensor.reset, tensor.spread, tensor.conversion)
+                return rollout(model, t, key, T_NOW)[1][-1]
+            lt = jnp.log(tensor.tau_myr)
+            return jax.jvp(f, (lt,), (jnp.ones_like(lt),))[1]
+        return np.asarray(jax.jit(jax.vmap(one))(keys_for(5, RUNS)))
+
+    fused, default = jac(True), jac(False)
+    assert np.abs(default).max() > 1.0  # the gradient is exercised
+    assert_sample_mean(fused - default, 0.0, what="fused − default d M(t_now)")
+
+
+def test_fused_needs_straight_through():
+    with pytest.raises(ValueError, match="fused"):
+        RelaxedKernel(mode="soft", fused=True)
+
+
+# ------------------------------------------------------------------ warm starts
+@pytest.mark.parametrize("fused", [False, True])
+def test_rollout_from_its_own_state_at_t0_is_the_full_rollout(fused):
+    """rollout(state=s(t0), t0=t0) continues the full history bit for bit."""
+    galaxy, resets, tensor = small_world("entry")
+    model = make_relaxed_model(galaxy, resets, tensor, fused=fused)
+    key, t0 = keys_for(6, 1)[0], 25
+
+    @jax.jit
+    def both(key):
+        full_state, full = rollout(model, tensor, key, T_NOW)
+        mid, head = rollout(model, tensor, key, t0)
+        state, tail = rollout(model, tensor, key, T_NOW - t0, state=mid, t0=t0)
+        return full_state, full, state, jnp.concatenate([head, tail[1:]])
+
+    full_state, full, state, joined = both(key)
+    np.testing.assert_array_equal(np.asarray(joined), np.asarray(full))
+    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(full_state)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize("spread", ["entry", "run"])
+def test_grad_from_is_exact_before_the_first_tc(spread):
+    """rollout(grad_from=t, reattach=kernel.reattach): the values are the full history's bit
+    for bit; for colonization and TC lifetime (no effect on the lattice before the first TC)
+    the derivative is the full history's in every run whose first TC comes at or after t,
+    and differs in the others (the omitted share)."""
+    galaxy, resets, tensor = small_world(spread, with_resets=False)
+    kernel = RelaxedKernel(fused=True)
+    model = kernel.model(galaxy, resets, tensor)
+    idx = jnp.array([tensor.elements.index(e) for e in ("P_134", "P_234", "P_310")])
+
+    def tangents(grad_from):
+        def one(key):
+            def f(log_tau):
+                t = TransitionTensor(tensor.elements, tensor.tau_myr.at[idx].set(jnp.exp(log_tau)),
+                                     tensor.dtau_myr, tensor.reset, tensor.spread, tensor.conversion)
+                return rollout(model, t, key, T_NOW, grad_from=grad_from, reattach=kernel.reattach)[1]
+            lt = jnp.log(tensor.tau_myr[idx])
+            return jax.jvp(f, (lt,), (jnp.ones_like(lt),))
+        return [np.asarray(a) for a in jax.jit(jax.vmap(one))(keys_for(7, 16))]
+
+    cen, full = tangents(None)
+    first_tc = np.argmax(cen[:, :, 3] > 0, axis=1)
+    grad_from = int(np.median(first_tc))
+    cen_w, warm = tangents(grad_from)
+    np.testing.assert_array_equal(cen_w, cen)
+    quiet = first_tc > grad_from  # no TC up to the state at grad_from
+    assert 0 < quiet.sum() < len(quiet), first_tc
+    np.testing.assert_allclose(warm[quiet], full[quiet], rtol=0, atol=1e-5 * np.abs(full).max())
+    assert np.abs(warm[~quiet] - full[~quiet]).max() > 1e-3 * np.abs(full).max()
