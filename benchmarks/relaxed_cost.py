@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 
 from .plan import Config
-from .worker import _summary, machine_info, tensor_points
+from .worker import _summary, machine_info, relaxed_block, tensor_points
 
 VARIANTS = ("clock", "exact", "relaxed", "relaxed_jvp", "fused", "fused_jvp")
 
@@ -78,15 +78,7 @@ def _relaxed_block(kernel, galaxy, tensors, cfg: Config, jvp: bool):
     model = kernel.model(galaxy, Resets(), template)
     keys = run_keys(RunSpec(runs=1, seed=cfg.seed, snapshot_epochs=()))
 
-    def block(states, tau, t0):
-        tens = template.__class__(template.elements, tau, template.dtau_myr, template.reset,
-                                  template.spread, template.conversion)
-
-        def body(s, t):
-            s = jax.vmap(model.step_fn, (0, None, 0, None))(s, t, keys, tens)
-            return s, jax.vmap(model.census_fn)(s)
-
-        return jax.lax.scan(body, states, t0 + jnp.arange(cfg.steps))
+    block = relaxed_block(model, template, keys, cfg.steps)
 
     def with_tangent(states, tau, t0):
         return jax.jvp(lambda tt: block(states, tt, t0), (tau,), (tau,))

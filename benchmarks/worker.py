@@ -211,6 +211,25 @@ def _warm_state(cfg, treedef, keys, tensors, block, advance, init, cache_dir: Pa
 
 
 # --------------------------------------------------------------------------- relaxed step
+def relaxed_block(model, template, keys, steps: int):
+    """``block(states, tau, t0) → (states, census)``: ``steps`` steps of a batch of runs with
+    the element timescales ``tau`` (Myr) as the traced input, for forward and jvp timings."""
+    import jax
+    import jax.numpy as jnp
+
+    def block(states, tau, t0):
+        tens = template.__class__(template.elements, tau, template.dtau_myr, template.reset,
+                                  template.spread, template.conversion)
+
+        def body(s, t):
+            s = jax.vmap(model.step_fn, (0, None, 0, None))(s, t, keys, tens)
+            return s, jax.vmap(model.census_fn)(s)
+
+        return jax.lax.scan(body, states, t0 + jnp.arange(steps))
+
+    return block
+
+
 def _measure_relaxed(cfg: Config) -> dict:
     """The relaxed step (mode "st", the default temperature) on the fiducial model, one run per
     key, vmapped: ``relaxed`` times the forward pass, ``relaxed_jvp`` the forward pass with one
@@ -231,15 +250,7 @@ def _measure_relaxed(cfg: Config) -> dict:
     model = make_relaxed_model(galaxy, Resets(), template)
     keys = run_keys(RunSpec(runs=cfg.runs, seed=cfg.seed))
 
-    def block(states, tau, t0):
-        tens = template.__class__(template.elements, tau, template.dtau_myr, template.reset,
-                                  template.spread, template.conversion)
-
-        def body(s, t):
-            s = jax.vmap(model.step_fn, (0, None, 0, None))(s, t, keys, tens)
-            return s, jax.vmap(model.census_fn)(s)
-
-        return jax.lax.scan(body, states, t0 + jnp.arange(cfg.steps))
+    block = relaxed_block(model, template, keys, cfg.steps)
 
     if cfg.kernel == "relaxed":
         fn = block

@@ -83,7 +83,7 @@ def boundary(args) -> None:
     keys = inf.keys_for(args.seed, args.runs)
     t0 = time.perf_counter()
     trace = inf.trace_boundary(r.galaxy, r.resets, space, along, threshold=tests.threshold, keys=keys,
-                               theta0=theta0, newton=not args.no_newton,
+                               theta0=theta0, newton=not args.no_newton, ytol=args.ytol, ftol=args.ftol,
                                newton_kernel=gj.RelaxedKernel(fused=True))
     wall = time.perf_counter() - t0
     if "boundary_bisection" not in ds:
@@ -99,7 +99,9 @@ def boundary(args) -> None:
         "bisection": trace.bisection.tolist(), "atlas_interpolated": list(map(float, theta0)),
         "newton_steps": [None if r_ is None else r_.steps for r_ in trace.newton_roots],
         "bisection_steps": [None if r_ is None else r_.steps for r_ in trace.bisection_roots],
-        "wall_s_each": trace.wall_s.tolist(), "wall_s": wall, "runs": args.runs, "seed": args.seed})
+        "wall_s_each": trace.wall_s.tolist(), "wall_s": wall, "runs": args.runs, "seed": args.seed,
+        "ytol": args.ytol, "ftol": args.ftol, "newton_kernel": "RelaxedKernel(fused=True)",
+        "bisection_kernel": "ClockKernel()"})
     print(trace.newton, trace.bisection, wall)
 
 
@@ -154,6 +156,10 @@ def main(argv=None) -> None:
     b.add_argument("--runs", type=int, default=4)
     b.add_argument("--seed", type=int, default=2012)
     b.add_argument("--no-newton", action="store_true")
+    b.add_argument("--ytol", type=float, default=2e-2, help="bracket / step tolerance, dex")
+    b.add_argument("--ftol", type=float, default=1.0,
+                   help="relative residual tolerance (1: stop on ytol alone; the Monte Carlo "
+                   "objective is a staircase)")
     b.add_argument("--along", default=None, help="comma-separated indices of the tau_310 axis")
     b.set_defaults(func=boundary)
     q = sub.add_parser("posterior")

@@ -4,11 +4,13 @@ equals a threshold, by ``optimistix.Newton`` (relaxed kernel, forward-mode deriv
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
@@ -57,17 +59,37 @@ def _root(sol, value) -> Root:
     return Root(float(value), int(sol.stats["num_steps"]), bool(sol.result == optx.RESULTS.successful))
 
 
+@functools.cache  # the same f gives the same wrapped function, so optimistix compiles once
+def _forward_derivative(f: Callable) -> Callable:
+    """``f((1,), args)`` whose derivative is one ``jax.jvp`` taken as a value: optimistix
+    linearizes its function, and ``jax.linearize`` of a long scan keeps every step's
+    residuals (≈ 100 GB for 10⁴ steps at R = 10), whereas this keeps one number."""
+
+    @jax.custom_jvp
+    def g(theta, args):
+        return f(theta, args)
+
+    @g.defjvp
+    def g_jvp(primals, tangents):
+        theta, args = primals
+        y, dy = jax.jvp(lambda th: f(th, args), (theta,), (jnp.ones_like(theta),))
+        return y, dy * tangents[0][0]
+
+    return g
+
+
 def boundary_newton(f: Callable, threshold: float, theta0: float, *, lower: float, upper: float,
                     args=None, ytol: float = 1e-3, ftol: float = 1e-2, max_steps: int = 20) -> Root:
     """θ with ``f(θ, args) = threshold`` by ``optimistix.Newton``. ``f``: ``((1,), args) →
-    ()``, differentiable in θ; its derivative is taken by ``jax.linearize`` (forward mode: no
+    ()``, differentiable in θ; its derivative is one ``jax.jvp`` per step (forward mode: no
     memory growing with the horizon). Stops when the θ step is below ``ytol`` (dex) and
     ``|f/threshold − 1| < ftol``; iterates are clipped to ``[lower, upper]``. With common
     random numbers ``f`` is a fine, rough staircase, so ``ftol`` must exceed its roughness.
     Pass data that changes between calls (run keys) in ``args``, not in a closure, so the
     solver compiles once."""
     sol = optx.root_find(
-        _RelativeResidual(f, float(threshold), ytol, ftol, False), optx.Newton(rtol=0.0, atol=ytol),
+        _RelativeResidual(_forward_derivative(f), float(threshold), ytol, ftol, False),
+        optx.Newton(rtol=0.0, atol=ytol),
         jnp.atleast_1d(jnp.asarray(theta0, jnp.float32)), args,
         options={"lower": jnp.asarray([lower], jnp.float32), "upper": jnp.asarray([upper], jnp.float32)},
         max_steps=max_steps, throw=False,
