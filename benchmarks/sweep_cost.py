@@ -50,8 +50,9 @@ def measure(args) -> dict:
                                    programs=progs)
 
     singles = [_median_s(single(th), args.repeats) for th in thetas]
-    sweep = _median_s(lambda: inf.atlas_points(r.galaxy, r.resets, space, args.points, runs=args.runs,
-                                               seed=1, progress=False), args.repeats)
+    # The atlas's own loop (atlas_points builds one PointSimulator per atlas, compiling once).
+    sim = inf.PointSimulator(r.galaxy, r.resets, space, runs=args.runs, seed=1)
+    sweep = _median_s(lambda: [sim(th) for th in thetas], args.repeats)
     batch = stack([space.to_tensor(th) for th in thetas])
     vspec = gj.RunSpec(runs=args.runs, seed=1, snapshot_epochs=(), batching="vmap")
     vmapped = _median_s(lambda: gj.simulate(r.galaxy, batch, r.resets, vspec, progress=False,
