@@ -225,8 +225,17 @@ def _save_point(work_dir: Path, index: int, key: str, result: dict) -> None:
     """One finished point, atomically (a crash leaves the point absent, never half-written)."""
     path = _point_path(work_dir, index)
     tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, fingerprint=np.array(key), **result)
-    os.replace(tmp, path)
+    for attempt in range(3):
+        # Another process of a distributed atlas removes the directory once it has emptied
+        # its own points into its part file (run_atlas): make it again and retry.
+        work_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            np.savez(tmp, fingerprint=np.array(key), **result)
+            os.replace(tmp, path)
+            return
+        except FileNotFoundError:
+            if attempt == 2:
+                raise
 
 
 def _load_point(work_dir: Path, index: int, key: str) -> dict | None:
