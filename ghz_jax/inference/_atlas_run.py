@@ -12,7 +12,7 @@ from pathlib import Path
 
 from ..analysis import FermiTests
 from ..io import ConfigError, Resolved, to_toml
-from ._atlas import _point_path, atlas_points, grid_points
+from ._atlas import _point_path, atlas_points
 from ._atlas_data import assemble_atlas, save_atlas
 from ._params import ParameterSpace
 
@@ -113,7 +113,6 @@ def run_atlas(setup: AtlasSetup, *, process_index: int = 0, process_count: int =
     :func:`~ghz_jax.inference.merge_atlas`). Finished points stay in ``setup.work_dir`` until
     the file is durably saved, so a rerun after an interruption resumes point by point."""
     r = setup.resolved
-    grid_points(setup.space, setup.shape)  # checks the grid before any work
     flat = atlas_points(r.galaxy, r.resets, setup.space, setup.shape, runs=r.spec.runs,
                         seed=r.spec.seed, tests=setup.tests, chunk_steps=r.spec.chunk_steps,
                         work_dir=setup.work_dir, process_index=process_index,
