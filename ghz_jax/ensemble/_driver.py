@@ -275,7 +275,7 @@ def simulate(
     """
     spec.validate_for(galaxy)
     batch = as_batch(tensor)
-    est = memory_estimate(galaxy, batch, spec)
+    est = memory_estimate(galaxy, batch, spec, resets)
     check_memory(est, memory_limit_bytes)
     config = dict(config or {})
     fingerprint = _fingerprint(galaxy, batch, resets, spec, config)

@@ -128,7 +128,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "grid": {
         "cells_per_kpc": Key(_GEO.cells_per_kpc, "float",
             "Lattice resolution R (paper: 100, i.e. 10-pc cells); the box has 2*r_outer_kpc*R "
-            "cells a side. Unit: cells per kpc. Allowed: > 0, at least 3 cells a side. docs/model.md §1."),
+            "cells a side. Unit: cells per kpc. Allowed: > 0, 3 to 46340 cells a side (int32 "
+            "cell indices); a run too large for the memory is refused before it starts. "
+            "docs/model.md §1, §12.1."),
         "r_inner_kpc": Key(_GEO.r_inner_kpc, "float",
             "Inner radius of the GHZ annulus r_inner <= r < r_outer (r of the cell centre). "
             "Unit: kpc. Allowed: 0 <= r_inner_kpc < r_outer_kpc. docs/model.md §1."),
@@ -175,14 +177,16 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "resets": {
         "sn_rate": Key(_RES.sn_rate, "float",
             "Type II supernova hits per cell per Myr today, scaled in time by SFR(a)/SFR(0); "
-            "a calibration knob, not a measurement. Unit: 1/(cell Myr). Allowed: finite, >= 0 "
-            "(0 = no supernovae). docs/model.md §5."),
+            "a calibration knob, not a measurement. Unit: 1/(cell Myr). Allowed: "
+            f"[0, {Resets.MAX_RATE:g}] (0 = no supernovae; at {Resets.MAX_RATE:g} every cell is "
+            "hit in every step). docs/model.md §5."),
         "grb_rate": Key(_RES.grb_rate, "float",
             "Gamma-ray burst hits per cell per Myr today, scaled like sn_rate; a calibration "
-            "knob. Unit: 1/(cell Myr). Allowed: finite, >= 0 (0 = no GRBs). docs/model.md §5."),
+            f"knob. Unit: 1/(cell Myr). Allowed: [0, {Resets.MAX_RATE:g}] (0 = no GRBs). "
+            "docs/model.md §5."),
         "grb_radius_kpc": Key(_RES.grb_radius_kpc, "float",
             "Radius of the disc of cells one GRB hits (area-equivalent of a beamed burst). "
-            "Unit: kpc. Allowed: finite, >= 0. docs/model.md §5."),
+            f"Unit: kpc. Allowed: [0, {Resets.MAX_GRB_RADIUS_KPC:g}]. docs/model.md §5."),
         "correlated": Key(_RES.correlated, "bool",
             "true: spatially correlated events (a supernova hits one cell, a GRB a whole disc); "
             "false: independent per-cell coin flips at the same per-cell rate (an explicit "
@@ -645,7 +649,10 @@ def resolve(cfg: Mapping) -> Resolved:
     if not (0.0 <= run["memory_limit_gb"] < math.inf):
         raise ConfigError("run.memory_limit_gb",
                           f"run.memory_limit_gb = {run['memory_limit_gb']}: must be finite and >= 0")
-    memory = None if run["memory_limit_gb"] == 0 else max(1, int(run["memory_limit_gb"] * 2**30))
+    # A limit beyond 2^63 bytes (8 EiB) limits nothing: capped, so that a huge one (1e300) is no
+    # float overflow (inf bytes) when turned into an integer.
+    gib = min(run["memory_limit_gb"], 2.0**33)
+    memory = None if gib == 0 else max(1, int(gib * 2**30))
 
     out = cfg["output"]
     _check_target("output.path", out["path"])

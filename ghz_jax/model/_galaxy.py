@@ -23,6 +23,10 @@ RADIAL_MODES = ("uniform", "exponential")
 ONSET_MODES = ("pfr", "immediate")
 #: Lattice value of an inert cell (outside the annulus): never changes, never a neighbour.
 INERT = 4
+#: Most cells a side of the box: flat cell indices (and their sentinel ``n·n``) are int32.
+MAX_SIDE = 46_340
+#: The largest float32, the dtype the reset rates' SFR scaling is held in (docs/model.md §5).
+_F32_MAX = float(np.finfo(np.float32).max)
 
 
 # --------------------------------------------------------------------------- input curves
@@ -186,6 +190,12 @@ class Geometry:
             problems.append(Problem(
                 "cells_per_kpc", f"gives a box of {self.n} cells a side (2 * r_outer_kpc * "
                 "cells_per_kpc, rounded), need >= 3", R, "a box of >= 3 cells a side"))
+        elif not problems and self.n > MAX_SIDE:
+            problems.append(Problem(
+                "cells_per_kpc", f"gives a box of {self.n} cells a side (2 * r_outer_kpc * "
+                f"cells_per_kpc, rounded), need <= {MAX_SIDE}: cells are indexed by int32 flat "
+                f"indices, so n * n must stay below 2^31", R,
+                f"a box of 3 to {MAX_SIDE} cells a side"))
         if problems:
             raise ParameterError("Geometry", problems)
 
@@ -221,15 +231,45 @@ class Geometry:
         """Flat indices (into the ``n·n`` box) of the active cells, int32."""
         return np.flatnonzero(self.active.ravel()).astype(np.int32)
 
-    @property
+    @functools.cached_property
     def V0(self) -> int:
-        """Number of active cells (the GHZ volume of the paper's ``V/V0``)."""
-        return int(self.active_index.size)
+        """Number of active cells (the GHZ volume of the paper's ``V/V0``).
+
+        Counted row by row in ``O(n)`` memory, without the ``(n, n)`` arrays, so that the memory
+        a run needs is known before any lattice-sized array exists (docs/model.md §12.1); the
+        count is exactly ``active.sum()`` (:func:`_active_per_row`)."""
+        if "active_index" in self.__dict__:
+            return int(self.active_index.size)
+        return int(_active_per_row(self).sum())
 
     def extent_kpc(self) -> tuple[float, float, float, float]:
         """``(x_min, x_max, y_min, y_max)`` of the box, kpc (for ``imshow``)."""
         h = self.n / 2 * self.cell_kpc
         return (-h, h, -h, h)
+
+
+def _active_per_row(geo: Geometry, window: int = 4) -> np.ndarray:
+    """``(n,)`` int64 number of active cells in each row of the box, in ``O(n)`` memory.
+
+    Bitwise the row sums of :attr:`Geometry.active`: each cell's radius is the same
+    ``np.hypot`` of the same ``float64`` coordinates. In a row at height ``y`` the radius grows
+    with ``|x|``, so the cells with ``r < ρ`` are the ``k`` smallest ``|x|``, ``k`` found from the
+    half-chord ``sqrt(ρ² − y²)``; the ``2·window`` sorted ``|x|`` around it are evaluated
+    exactly, so no rounding of the chord (nor of ``np.hypot``, within 1 ulp) can move a cell
+    across the edge: the cells outside the window are at least a cell away from it."""
+    n = geo.n
+    c = (np.arange(n) + 0.5 - n / 2) * geo.cell_kpc  # as in radius_kpc
+    u = np.sort(np.abs(c))
+    span = np.arange(2 * window)
+
+    def below(rho):  # (n,) per row: cells with hypot(x, y) < rho
+        k = np.searchsorted(u, np.sqrt(np.maximum(rho * rho - c * c, 0.0)))
+        lo, hi = np.clip(k - window, 0, n), np.clip(k + window, 0, n)
+        j = lo[:, None] + span
+        exact = np.hypot(u[np.minimum(j, n - 1)], c[:, None]) < rho
+        return lo + (exact & (j < hi[:, None])).sum(1)
+
+    return below(geo.r_outer_kpc) - below(geo.r_inner_kpc)
 
 
 # --------------------------------------------------------------------------- planet formation
@@ -283,7 +323,9 @@ class Galaxy:
     """Geometry, time span and astrophysical inputs (docs/model.md §1, §4).
 
     Bad values raise a :class:`~ghz_jax.model.ParameterError` (kind ``"Galaxy"``), also when
-    the planet formation rate vanishes at every step.
+    the planet formation rate vanishes at every step, when its sum over the steps is not finite
+    (an SFR table of values near 1e308) or when ``SFR(a)/SFR(0)``, which scales the reset rates
+    in float32 (docs/model.md §5), exceeds the float32 range (param ``"sfr"``).
 
     Attributes:
         geometry: the lattice and annulus (:class:`~ghz_jax.model.Geometry`).
@@ -316,9 +358,27 @@ class Galaxy:
                 "sfr", "SFR at lookback age 0 must be > 0 (rates scale by it)", sfr_today,
                 "SFR(0) > 0", self.sfr.source, show_value=False))
         elif t_ok:
-            # The onset of habitability is drawn from the PFR, so it must not vanish (§4).
+            # The onset of habitability is drawn from the PFR, so it must not vanish (§4), and
+            # its sum must be finite: an inf sum would normalize it to all zeros.
             a = self.lookback_gyr(np.arange(self.t_now + 1))
-            if not (self.sfr(a) * p_habitable_earth(self.amr(a))).sum() > 0:
+            sfr = self.sfr(a)
+            with np.errstate(over="ignore"):
+                total = (sfr * p_habitable_earth(self.amr(a))).sum()
+                ratio = float(sfr.max()) / sfr_today
+            if not np.isfinite(total):
+                problems.append(Problem(
+                    "sfr", f"the planet formation rate SFR * P_HE([Fe/H]) sums to {total} over the "
+                    f"{self.t_now + 1} steps of [0, t_now]: the SFR values (largest "
+                    f"{float(sfr.max()):.3g}) are too large; rescale the table (its unit is "
+                    "arbitrary)", total, "a finite sum", self.sfr.source, show_value=False))
+            elif not ratio <= _F32_MAX:
+                # The reset rates scale by SFR(a)/SFR(0), held in float32 (docs/model.md §5).
+                problems.append(Problem(
+                    "sfr", f"SFR(a)/SFR(0) reaches {ratio:.3g}, beyond float32 (largest "
+                    f"{_F32_MAX:.3g}): SFR(0) = {sfr_today:.3g} is too small against the table's "
+                    "largest value", ratio, "SFR(a)/SFR(0) <= 3.4e38", self.sfr.source,
+                    show_value=False))
+            elif not total > 0:
                 problems.append(Problem(
                     "amr", "the planet formation rate SFR * P_HE([Fe/H]) is 0 at every step of "
                     "[0, t_now]: P_HE > 0 needs -1 < [Fe/H] < 0.76 dex where the SFR is > 0",
@@ -340,11 +400,13 @@ class Galaxy:
     def pfr(self) -> np.ndarray:
         """``(t_now + 1,)`` float64 planet formation pmf over onset steps ``t = 0..t_now``.
 
-        It sums to 1 (docs/model.md §4); ``ValueError`` if it vanishes everywhere."""
+        It sums to 1 (docs/model.md §4); ``ValueError`` if it vanishes everywhere or its sum is
+        not finite."""
         a = self.lookback_gyr(np.arange(self.t_now + 1))
         w = self.sfr(a) * p_habitable_earth(self.amr(a))
-        if not (w.sum() > 0):
-            raise ValueError("planet formation rate is zero over [0, t_now]: check the SFR/AMR tables")
+        if not (0 < w.sum() < np.inf):
+            raise ValueError(f"planet formation rate sums to {w.sum()} over [0, t_now], need a "
+                             "finite sum > 0: check the SFR/AMR tables")
         return w / w.sum()
 
     def p_ever_habitable(self) -> np.ndarray:

@@ -11,6 +11,7 @@ away from the annulus edges (a disc centred near an edge loses its outside part)
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -28,11 +29,12 @@ class Resets:
     :class:`~ghz_jax.model.ParameterError` (kind ``"Resets"``) naming every one.
 
     Attributes:
-        sn_rate: supernova hit rate today, ``Γ_SN,0``, per cell per Myr (default 1e-4; 0
-            switches the class off).
-        grb_rate: gamma-ray-burst hit rate today, ``Γ_GRB,0``, per cell per Myr (default 1e-4).
-        grb_radius_kpc: GRB footprint radius, kpc (default 0.093, the area-equivalent disc of
-            a beamed burst).
+        sn_rate: supernova hit rate today, ``Γ_SN,0``, per cell per Myr, in ``[0, MAX_RATE]``
+            (default 1e-4; 0 switches the class off).
+        grb_rate: gamma-ray-burst hit rate today, ``Γ_GRB,0``, per cell per Myr, in
+            ``[0, MAX_RATE]`` (default 1e-4).
+        grb_radius_kpc: GRB footprint radius, kpc, in ``[0, MAX_GRB_RADIUS_KPC]`` (default
+            0.093, the area-equivalent disc of a beamed burst).
         correlated: ``True`` (default) draws spatially correlated events; ``False`` replaces
             them by independent per-cell coin flips at the same per-cell rate (an explicit
             approximation, docs/model.md §5).
@@ -43,16 +45,37 @@ class Resets:
     grb_radius_kpc: float = 0.093
     correlated: bool = True
 
+    #: Largest ``sn_rate`` and ``grb_rate``, per cell per Myr: at 100 hits per cell per Myr every
+    #: cell is hit in every step (``1 − exp(−100 · 0.44) = 1`` in float64 even at the shipped
+    #: SFR's lowest ratio), so a larger rate changes nothing but the event buffers (docs/model.md
+    #: §5, "Fixed buffer"), which grow with it; it is most likely a unit mistake.
+    MAX_RATE: ClassVar[float] = 100.0
+    #: Largest ``grb_radius_kpc``, kpc: the default outer radius of the GHZ annulus (§1).
+    #: A burst that large sterilises a region the size of the Galactic disc; its footprint of
+    #: ``π (radius · cells_per_kpc)²`` cells enters every step's buffers (§5), and a radius in pc
+    #: typed as kpc (93 for 0.093) is the likely mistake.
+    MAX_GRB_RADIUS_KPC: ClassVar[float] = 10.0
+
     def __post_init__(self):
         problems = []
+        top = self.MAX_RATE
         for name in ("sn_rate", "grb_rate"):
             v = getattr(self, name)
             if not (0.0 <= v < np.inf):
-                problems.append(Problem(name, "must be finite and >= 0 (per cell per Myr)", v,
-                                        "finite, >= 0"))
-        if not (0.0 <= self.grb_radius_kpc < np.inf):
-            problems.append(Problem("grb_radius_kpc", "must be finite and >= 0 (kpc)",
-                                    self.grb_radius_kpc, "finite, >= 0"))
+                problems.append(Problem(name, f"must be finite and >= 0 (per cell per Myr; "
+                                        f"allowed [0, {top:g}])", v, f"[0, {top:g}]"))
+            elif v > top:
+                problems.append(Problem(
+                    name, f"must be <= {top:g} per cell per Myr (allowed [0, {top:g}]): at "
+                    f"{top:g} every cell is already hit in every step", v, f"[0, {top:g}]"))
+        r, top = self.grb_radius_kpc, self.MAX_GRB_RADIUS_KPC
+        if not (0.0 <= r < np.inf):
+            problems.append(Problem("grb_radius_kpc", f"must be finite and >= 0 (kpc; allowed "
+                                    f"[0, {top:g}])", r, f"[0, {top:g}]"))
+        elif r > top:
+            problems.append(Problem(
+                "grb_radius_kpc", f"must be <= {top:g} kpc (allowed [0, {top:g}]: a disc as large as "
+                "the default GHZ; a radius in pc typed as kpc?)", r, f"[0, {top:g}]"))
         if problems:
             raise ParameterError("Resets", problems)
 
@@ -68,6 +91,39 @@ def _capacity(mean_max: float) -> int:
     # Poisson(λ) exceeds λ + 10√λ + 10 with probability < 1e-15 for every λ: a fixed buffer
     # that never truncates in practice keeps shapes static under jit.
     return int(np.ceil(mean_max + 10.0 * np.sqrt(mean_max) + 10.0))
+
+
+def disc_size(radius_cells: float) -> int:
+    """Cells of :func:`disc_offsets` ``(radius_cells)``, counted row by row in ``O(radius)``
+    memory (the mask itself has ``(2m+1)²`` cells; the rows go in blocks of 2^20); the same
+    comparison, so the same count."""
+    m = int(np.floor(radius_cells))
+    top = radius_cells**2 + 1e-9
+    total = 0
+    for first in range(-m, m + 1, 2**20):
+        d2 = np.arange(first, min(first + 2**20, m + 1)) ** 2
+        k = np.floor(np.sqrt(np.maximum(top - d2, 0.0))).astype(np.int64)
+        k += (d2 + (k + 1) ** 2) <= top  # the float root may be one off either way
+        k -= (d2 + k**2) > top
+        total += int((2 * np.minimum(k, m) + 1).sum())
+    return total
+
+
+def hit_buffer_sizes(resets: Resets, galaxy: Galaxy) -> tuple[int, int, int]:
+    """``(cap_sn, cap_grb, footprint)``: the event buffers of :func:`make_hit_indices`.
+
+    The slots of the supernova and GRB centre buffers (docs/model.md §5, "Fixed buffer"; 0 for
+    a class switched off) and the cells of one GRB footprint, from the configuration alone:
+    no lattice-sized array is built (the memory estimate uses it before any work starts).
+    ``make_hit_indices(...).capacity == cap_sn + cap_grb · footprint``."""
+    V0 = galaxy.geometry.V0
+    footprint = disc_size(resets.grb_radius_kpc * galaxy.geometry.cells_per_kpc)
+    lam_sn = resets.sn_rate * V0  # expected SN per step today
+    lam_grb = resets.grb_rate * V0 / footprint
+    top = float(galaxy.sfr_ratio().max())
+    cap_sn = _capacity(lam_sn * top) if lam_sn > 0 else 0
+    cap_grb = _capacity(lam_grb * top) if lam_grb > 0 else 0
+    return cap_sn, cap_grb, footprint
 
 
 def make_hit_indices(resets: Resets, galaxy: Galaxy):
@@ -89,9 +145,7 @@ def make_hit_indices(resets: Resets, galaxy: Galaxy):
     dy, dx = (jnp.asarray(a - disc.shape[0] // 2) for a in np.nonzero(disc))
     lam_sn = resets.sn_rate * V0  # expected SN per step today
     lam_grb = resets.grb_rate * V0 / disc.sum()
-    top = float(galaxy.sfr_ratio().max())
-    cap_sn = _capacity(lam_sn * top) if lam_sn > 0 else 0
-    cap_grb = _capacity(lam_grb * top) if lam_grb > 0 else 0
+    cap_sn, cap_grb, _ = hit_buffer_sizes(resets, galaxy)
     active_index = jnp.asarray(geo.active_index)
 
     def centres(key, lam, cap):

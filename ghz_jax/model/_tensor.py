@@ -51,12 +51,20 @@ PAPER_TABLE2_YR: dict[str, tuple[float, float]] = {
 #: What a sub-step timescale's error suggests (:meth:`TransitionTensor.from_timescales`).
 SUB_STEP_HINT = "pass allow_sub_step=True to accept it"
 
+#: The range of a timescale once cast to the tensor's float32, Myr (docs/model.md §2): a finite
+#: ``τ`` or ``δτ`` above ``F32_MAX_MYR`` would become ``inf`` (switching the element off), a
+#: positive one below ``F32_TINY_MYR`` (the smallest normal float32) would lose its precision
+#: or become 0. The constructors refuse both, checked after the cast.
+F32_MAX_MYR = float(np.finfo(np.float32).max)
+F32_TINY_MYR = float(np.finfo(np.float32).tiny)
+
 _NAME = re.compile(r"^P_([0-3])([0-3])([0-5])$")
 
 
 def parse_element(name: str) -> tuple[int, int, int]:
-    """``"P_134"`` → ``(1, 3, 4)``; raises ``ValueError`` on a malformed name."""
-    m = _NAME.match(name)
+    """``"P_134"`` → ``(1, 3, 4)``; raises ``ValueError`` on a malformed name (also on one that
+    is not a string, docs/model.md §2)."""
+    m = _NAME.match(name) if isinstance(name, str) else None
     if m is None:
         raise ValueError(
             f"element {name!r}: expected 'P_ijk' with i, j in 0..3 and k in 0..5 (docs/model.md §2)"
@@ -143,7 +151,11 @@ class TransitionTensor(eqx.Module):
         conversion: ``"exp"`` (default, ``p = 1 − exp(−dt/τ)``) or ``"linear"`` (``p = dt/τ``).
 
     Build one with :meth:`from_timescales`, :meth:`from_probabilities` or :func:`fiducial`;
-    those validate every value and name each bad element in one error.
+    those validate every value and name each bad element in one error. Built directly, the
+    structure is checked (values may be tracers): ``elements`` a tuple of distinct off-diagonal
+    k = 0..4 names, ``tau_myr``/``dtau_myr`` of shape ``(..., n_elements)`` and ``reset`` of
+    ``(..., 4, 4)``, numeric, with one batch shape ``...``; a
+    :class:`~ghz_jax.model.ParameterError` names the field or element.
     """
 
     elements: tuple[str, ...] = eqx.field(static=True)
@@ -154,20 +166,36 @@ class TransitionTensor(eqx.Module):
     conversion: str = eqx.field(static=True, default="exp")
 
     def __check_init__(self):
-        # Only structural checks here: values may be tracers under jit/vmap.
+        # Only structural checks here (docs/model.md §2): values may be tracers under jit/vmap.
         problems = [
             Problem(name, f"allowed {modes}", value, str(modes))
             for name, value, modes in (("spread", self.spread, SPREAD_MODES),
                                        ("conversion", self.conversion, CONVERSIONS))
             if value not in modes
         ]
-        n = len(self.elements)
+        problems += _element_problems(self.elements)
+        named = isinstance(self.elements, tuple) and all(isinstance(e, str) for e in self.elements)
+        n = len(self.elements) if named else None
+        batches = {}
         for field, want in (("tau_myr", (n,)), ("dtau_myr", (n,)), ("reset", (4, 4))):
-            shape = tuple(jnp.shape(getattr(self, field)))
+            if n is None and field != "reset":
+                continue  # no element count to check the shapes against
+            value = getattr(self, field)
+            shape = tuple(jnp.shape(value))
             if shape[-len(want):] != want:
                 expected = "(..., " + ", ".join(map(str, want)) + ")"
                 problems.append(Problem(field, f"shape {shape}, expected {expected}", shape,
                                         expected, show_value=False))
+            elif not _numeric(value):
+                problems.append(Problem(field, f"dtype {np.asarray(value).dtype}, expected numbers",
+                                        None, "a float array", show_value=False))
+            else:
+                batches[field] = shape[:len(shape) - len(want)]
+        if len(batches) == 3 and len(set(batches.values())) > 1:
+            problems.append(Problem(
+                "tau_myr", "batch shapes differ: " + ", ".join(f"{f} {b}" for f, b in batches.items())
+                + "; tau_myr, dtau_myr and reset must share their leading (batch) axes (stack() "
+                "builds a batch)", batches, "equal batch shapes", show_value=False))
         if problems:
             raise ParameterError("TransitionTensor", problems)
 
@@ -187,7 +215,10 @@ class TransitionTensor(eqx.Module):
 
         Args:
             timescales: ``{"P_ijk": τ or (τ, δτ)}`` for k = 0..4, off-diagonal, in ``unit``;
-                ``τ = inf`` switches an element off.
+                ``τ = inf`` switches an element off. Numbers only (not strings or bools); once
+                cast to the tensor's float32 a finite ``τ``, ``δτ`` and ``τ + δτ`` must stay
+                within ``[F32_TINY_MYR, F32_MAX_MYR]`` Myr (about 1.2e-38 to 3.4e38; ``δτ`` may
+                be 0).
             unit: ``"yr"``, ``"Myr"`` or ``"Gyr"``; required, never guessed.
             resets: the reset response (k = 5): a preset name (``"sterilize"``,
                 ``"simple_life_survives"``) or ``{"P_ij5": probability}`` (row sums ≤ 1),
@@ -205,11 +236,14 @@ class TransitionTensor(eqx.Module):
 
         Raises:
             ParameterError: kind ``"TransitionTensor"``, naming every bad element (param
-                ``"P_ijk"``) and option (``"unit"``, ``"resets"``, ``"spread"``,
-                ``"conversion"``) at once; a ``τ`` below the step (unless
-                ``allow_sub_step``) as ``"P_ijk: tau = 600 yr is below the step dt = 1 Myr
-                (1e6 yr); pass allow_sub_step=True to accept it"``.
+                ``"P_ijk"``) and argument (``"timescales"``, ``"unit"``, ``"resets"``,
+                ``"spread"``, ``"conversion"``, ``"allow_sub_step"``) at once; a ``τ`` below the
+                step (unless ``allow_sub_step``) as ``"P_ijk: tau = 600 yr is below the step
+                dt = 1 Myr (1e6 yr); pass allow_sub_step=True to accept it"``, a value out of
+                the float32 range as ``"P_ijk: dtau = 1e+300 yr overflows float32 (largest
+                3.4e+38 Myr)"``.
         """
+        _check_flag(allow_sub_step)
         return _build(cls, timescales, unit, resets, spread, conversion,
                       sub_step_ok=lambda name: allow_sub_step)
 
@@ -232,10 +266,16 @@ class TransitionTensor(eqx.Module):
             The tensor, as :meth:`from_timescales` builds it.
 
         Raises:
-            ParameterError: kind ``"TransitionTensor"``, for a wrong shape or every entry
-                outside ``[0, 1]`` or on the diagonal.
+            ParameterError: kind ``"TransitionTensor"``, for something that is no array of
+                numbers, a wrong shape, or every entry outside ``[0, 1]``, on the diagonal or
+                (k = 0..4) so small that its timescale would overflow float32.
         """
-        P = np.asarray(P, dtype=np.float64)
+        try:
+            P = np.asarray(P, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ParameterError("TransitionTensor", Problem(
+                "P", f"expected a (4, 4, 6) array of probabilities, got {_what(P)}", P,
+                "(4, 4, 6) numbers in [0, 1]", show_value=False)) from None
         if P.shape != (N_STATES, N_STATES, N_KINDS):
             raise ParameterError("TransitionTensor", Problem(
                 "P", f"shape {P.shape}, expected (4, 4, 6)", P.shape, "(4, 4, 6)", show_value=False))
@@ -246,6 +286,11 @@ class TransitionTensor(eqx.Module):
                 problems.append(_out_of_unit(name, p))
             elif i == j and p != 0:
                 problems.append(_diagonal(name, p))
+            elif k != RESET_KIND and p > 0 and _tau_of(p, conversion) > F32_MAX_MYR:
+                problems.append(Problem(
+                    name, f"p = {p:g} is below the smallest per-step probability a float32 "
+                    f"timescale holds (tau = dt/p would exceed {F32_MAX_MYR:.3g} Myr); give p = 0 "
+                    "to switch the element off", p, "0 or [1 / 3.4e38, 1]", show_value=False))
         if problems:
             raise ParameterError("TransitionTensor", problems)
         scales = {}
@@ -332,12 +377,13 @@ class TransitionTensor(eqx.Module):
             ParameterError: kind ``"TransitionTensor"``, for a bad unit or value, as
                 :meth:`from_timescales`.
         """
+        _check_flag(allow_sub_step)
         if unit is None:
             raise TypeError(
                 "TransitionTensor.replace() needs the unit of the timescales: pass "
                 f"unit= one of {', '.join(map(repr, UNITS))} (keyword-only, never guessed), "
                 "e.g. tensor.replace(unit=\"Myr\", P_134=(50, 10))")
-        if unit not in UNITS:
+        if not (isinstance(unit, str) and unit in UNITS):
             raise ParameterError("TransitionTensor", Problem(
                 "unit", f"allowed {tuple(UNITS)}", unit, str(tuple(UNITS))))
         per_unit = UNITS[unit]  # Myr per unit
@@ -390,6 +436,10 @@ class TransitionTensor(eqx.Module):
         ``unit`` is required; ``allow_sub_step`` accepts a mean ``τ`` below the step
         ``dt = 1 Myr``, as in :meth:`from_timescales` (which raises the errors)."""
         allowed = {"unit", "spread", "conversion", "timescales", "resets"}
+        if not isinstance(d, Mapping):
+            raise ParameterError("TransitionTensor", Problem(
+                "d", f"expected a mapping with keys {sorted(allowed)}, got {_what(d)}", d,
+                "a mapping", show_value=False))
         problems = [
             Problem(key, f"unknown key; allowed {sorted(allowed)}", d[key], str(sorted(allowed)),
                     show_value=False)
@@ -431,10 +481,16 @@ def _build(cls, timescales, unit, resets, spread, conversion, sub_step_ok) -> Tr
         ParameterError: kind ``"TransitionTensor"``, every problem found.
     """
     problems: list[Problem] = []
-    if unit not in UNITS:
+    unit_ok = isinstance(unit, str) and unit in UNITS
+    if not unit_ok:
         problems.append(Problem("unit", f"allowed {tuple(UNITS)}", unit, str(tuple(UNITS))))
-    scale = UNITS.get(unit, 1.0)
+    scale = UNITS[unit] if unit_ok else 1.0
     names, taus, dtaus = [], [], []
+    if not isinstance(timescales, Mapping):
+        problems.append(Problem("timescales", "expected a mapping {'P_ijk': tau or (tau, dtau)}, "
+                                f"got {_what(timescales)}", timescales,
+                                "{'P_ijk': tau or (tau, dtau)}", show_value=False))
+        timescales = {}
     for name, value in timescales.items():
         try:
             i, j, k = parse_element(name)
@@ -448,20 +504,20 @@ def _build(cls, timescales, unit, resets, spread, conversion, sub_step_ok) -> Tr
         if i == j:
             problems.append(_diagonal(name, value))
             continue
-        try:
-            tau, dtau = (value, 0.0) if np.isscalar(value) else tuple(value)
-            tau, dtau = float(tau), float(dtau)
-        except (TypeError, ValueError):
-            problems.append(Problem(name, f"expected tau or (tau, dtau), numbers in {unit}",
-                                    value, "tau or (tau, dtau)"))
+        pair = _timescale_pair(value)
+        if pair is None:
+            problems.append(Problem(name, f"expected tau or (tau, dtau), numbers in {unit}; got "
+                                    f"{_what(value)}", value, "tau or (tau, dtau)"))
             continue
+        tau, dtau = pair
+        found = len(problems)
         if not (tau > 0):  # also catches NaN
             problems.append(Problem(name, f"tau = {tau} {unit}, must be > 0 (inf switches it "
                                     "off)", tau, "tau > 0", show_value=False))
         if not (0 <= dtau < np.inf):
             problems.append(Problem(name, f"dtau = {dtau} {unit}, must be finite and >= 0",
                                     dtau, "dtau finite, >= 0", show_value=False))
-        if tau > 0 and unit in UNITS and below_step(tau * scale) and (
+        if tau > 0 and unit_ok and below_step(tau * scale) and (
                 conversion == "linear" or not sub_step_ok(name)):
             if conversion == "linear":
                 message = (f"tau = {tau:g} {unit} is below the step dt = {step_text()} with "
@@ -471,6 +527,8 @@ def _build(cls, timescales, unit, resets, spread, conversion, sub_step_ok) -> Tr
                            f"{SUB_STEP_HINT}")
             problems.append(Problem(name, message, tau, f"tau >= dt = {step_text()}",
                                     show_value=False))
+        if len(problems) == found and unit_ok:  # the values are fine in float64: and in float32?
+            problems += _float32_problems(name, tau, dtau, unit, scale)
         names.append(name)
         taus.append(tau * scale)
         dtaus.append(dtau * scale)
@@ -509,6 +567,143 @@ def draw_tau(tau_myr, dtau_myr, u):
     return jnp.maximum(tau_myr + dtau_myr * (2.0 * u - 1.0), DT_MYR)
 
 
+def _number(x) -> float | None:
+    """``x`` as a float if it is one real number (not a string, bool or array), else ``None``."""
+    if isinstance(x, (str, bytes, bool, np.bool_, Sequence, Mapping)):
+        return None
+    try:
+        return float(x) if np.ndim(x) == 0 else None
+    except (TypeError, ValueError):
+        return None
+
+
+def _timescale_pair(value) -> tuple[float, float] | None:
+    """``(τ, δτ)`` of a timescale given as ``τ`` or ``(τ, δτ)`` (docs/model.md §2), or ``None``
+    for anything else (a string, ``None``, a sequence of other than two numbers)."""
+    tau = _number(value)
+    if tau is not None:
+        return tau, 0.0
+    if isinstance(value, (str, bytes, Mapping)):
+        return None
+    if not isinstance(value, Sequence):  # an array of two numbers will do too
+        try:
+            if np.ndim(value) != 1:
+                return None
+        except (TypeError, ValueError):
+            return None
+    if len(value) != 2:
+        return None
+    tau, dtau = (_number(v) for v in value)
+    return None if tau is None or dtau is None else (tau, dtau)
+
+
+def _what(value) -> str:
+    """What a value is, for an error message: ``"None"``, ``"a string ('1e8')"``, ``"3 items"``."""
+    if value is None:
+        return "None"
+    if isinstance(value, (str, bytes)):
+        return f"a string ({value!r})"
+    if isinstance(value, (bool, np.bool_)):
+        return f"a bool ({value!r})"
+    if isinstance(value, Sequence):
+        return f"{len(value)} item" + ("" if len(value) == 1 else "s")
+    if isinstance(value, np.ndarray):
+        return f"an array of shape {value.shape}"
+    return f"a value of type {type(value).__name__}"
+
+
+def _float32(x: float) -> float:
+    """``x`` once cast to float32 (as the tensor holds it), as a Python float."""
+    with np.errstate(over="ignore", under="ignore"):
+        return float(np.float32(x))
+
+
+def _float32_problems(name: str, tau: float, dtau: float, unit: str, scale: float) -> list[Problem]:
+    """Float32 overflow and underflow of an element's ``τ`` and ``δτ`` (docs/model.md §2).
+
+    Checked after the cast the tensor makes: a finite ``τ`` that becomes ``inf`` would switch
+    the element off, one below the smallest normal float32 would become 0 or lose precision;
+    likewise ``δτ``, and the largest draw ``τ + δτ`` of the spread must stay finite.
+
+    Args:
+        name: the element, ``"P_ijk"``.
+        tau: its mean timescale in ``unit``, > 0 (``inf``: off).
+        dtau: its spread in ``unit``, finite and >= 0.
+        unit: the unit of ``tau`` and ``dtau``.
+        scale: Myr per ``unit``.
+
+    Returns:
+        A :class:`Problem` per value out of the float32 range, each naming ``name``.
+    """
+    out = []
+    allowed = f"{F32_TINY_MYR:.3g} to {F32_MAX_MYR:.3g} Myr (float32), tau = inf for off"
+    t32, d32 = _float32(tau * scale), _float32(dtau * scale)
+    if tau < np.inf and t32 == np.inf:
+        out.append(Problem(name, f"tau = {tau:g} {unit} overflows float32 (largest "
+                           f"{F32_MAX_MYR:.3g} Myr) and would switch the element off; give tau = "
+                           "inf for that", tau, allowed, show_value=False))
+    elif t32 < F32_TINY_MYR:
+        out.append(Problem(name, f"tau = {tau:g} {unit} underflows float32 (smallest normal "
+                           f"{F32_TINY_MYR:.3g} Myr)", tau, allowed, show_value=False))
+    if d32 == np.inf:
+        out.append(Problem(name, f"dtau = {dtau:g} {unit} overflows float32 (largest "
+                           f"{F32_MAX_MYR:.3g} Myr)", dtau, allowed, show_value=False))
+    elif 0 < dtau and d32 < F32_TINY_MYR:
+        out.append(Problem(name, f"dtau = {dtau:g} {unit} underflows float32 (smallest normal "
+                           f"{F32_TINY_MYR:.3g} Myr); give dtau = 0 for no spread", dtau, allowed,
+                           show_value=False))
+    elif t32 < np.inf and _float32(t32 + d32) == np.inf:
+        out.append(Problem(name, f"tau + dtau = {tau + dtau:g} {unit} overflows float32 (largest "
+                           f"{F32_MAX_MYR:.3g} Myr): the draws of the spread would become inf",
+                           tau + dtau, allowed, show_value=False))
+    return out
+
+
+def _tau_of(p: float, conversion: str) -> float:
+    """The timescale (Myr) of a per-step probability ``p > 0``, float64, ``inf`` past its range."""
+    with np.errstate(over="ignore", divide="ignore"):
+        return float(tau_from_probability(p, conversion))
+
+
+def _check_flag(allow_sub_step) -> None:
+    """Refuse an ``allow_sub_step`` that is not a bool (``"no"`` would read as true)."""
+    if not isinstance(allow_sub_step, (bool, np.bool_)):
+        raise ParameterError("TransitionTensor", Problem(
+            "allow_sub_step", "must be True or False", allow_sub_step, "True or False"))
+
+
+def _numeric(x) -> bool:
+    """Whether an array (or tracer) holds numbers: a float or integer dtype."""
+    try:
+        dtype = jnp.result_type(x)
+    except (TypeError, ValueError):
+        return False
+    return bool(jnp.issubdtype(dtype, jnp.floating) or jnp.issubdtype(dtype, jnp.integer))
+
+
+def _element_problems(elements) -> list[Problem]:
+    """Problems of a tensor's ``elements`` field: a tuple of distinct names of k = 0..4,
+    off-diagonal elements ``P_ijk`` (docs/model.md §2)."""
+    if not (isinstance(elements, tuple) and all(isinstance(n, str) for n in elements)):
+        return [Problem("elements", f"expected a tuple of element names 'P_ijk', got "
+                        f"{_what(elements)}", elements, "a tuple of 'P_ijk'", show_value=False)]
+    problems = []
+    for name in elements:
+        try:
+            i, j, k = parse_element(name)
+        except ValueError:
+            problems.append(_malformed(name))
+            continue
+        if k == RESET_KIND or i == j:
+            problems.append(Problem(name, "not a timescale element: elements are off-diagonal "
+                                    "P_ijk with k in 0..4 (k = 5 is the reset response)", name,
+                                    "i != j, k in 0..4", show_value=False))
+    if len(set(elements)) != len(elements):
+        problems.append(Problem("elements", "an element is listed twice", elements,
+                                "each element once", show_value=False))
+    return problems
+
+
 def _malformed(name) -> Problem:
     return Problem(str(name), "not an element name: expected 'P_ijk' with i, j in 0..3 and k in "
                    "0..5 (docs/model.md §2)", name, "P_ijk, i, j in 0..3, k in 0..5",
@@ -535,17 +730,23 @@ def _reset_matrix(resets, problems: list[Problem]) -> np.ndarray:
             return np.zeros((4, 4))
         resets = RESET_PRESETS[resets]
     m = np.zeros((N_STATES, N_STATES))
+    if not isinstance(resets, Mapping):
+        problems.append(Problem(
+            "resets", f"expected a preset name {tuple(RESET_PRESETS)} or a mapping of P_ij5 "
+            f"probabilities, got {_what(resets)}", resets,
+            f"{tuple(RESET_PRESETS)} or {{'P_ij5': p}}", show_value=False))
+        return m
     for name, p in resets.items():
         try:
             i, j, k = parse_element(name)
         except ValueError:
             problems.append(_malformed(name))
             continue
-        try:
-            p = float(p)
-        except (TypeError, ValueError):
-            problems.append(Problem(name, "expected a probability (a number in [0, 1])", p, "[0, 1]"))
+        if _number(p) is None:
+            problems.append(Problem(name, f"expected a probability (a number in [0, 1]), got "
+                                    f"{_what(p)}", p, "[0, 1]"))
             continue
+        p = _number(p)
         if k != RESET_KIND:
             problems.append(Problem(name, "resets take k = 5 elements only", p, "k = 5",
                                     show_value=False))
@@ -600,20 +801,37 @@ def stack(tensors: Iterable[TransitionTensor]) -> TransitionTensor:
     """Stack tensors with the same elements and options into one batched tensor.
 
     The batch has a leading "points" axis, for ``vmap`` over transition-tensor space
-    (docs/model.md §2); tensors that differ raise a :class:`~ghz_jax.model.ParameterError`."""
+    (docs/model.md §2); tensors that differ (elements, spread, conversion or shapes) and items
+    that are no tensors raise a :class:`~ghz_jax.model.ParameterError` naming each
+    (``"tensors[1]"``)."""
     tensors = list(tensors)
     if not tensors:
         raise ParameterError("TransitionTensor", Problem(
             "tensors", "need at least one tensor", [], "a non-empty sequence", show_value=False))
-    first = tensors[0]
     problems = [
-        Problem(f"tensors[{a}]", "elements/spread/conversion differ from tensors[0]; a batch must "
+        Problem(f"tensors[{a}]", f"not a TransitionTensor: {_what(t)}", None, "a TransitionTensor",
+                show_value=False)
+        for a, t in enumerate(tensors) if not isinstance(t, TransitionTensor)
+    ]
+    if problems:
+        raise ParameterError("TransitionTensor", problems)
+    first = tensors[0]
+
+    def shapes(t):
+        return tuple(tuple(jnp.shape(x)) for x in (t.tau_myr, t.dtau_myr, t.reset))
+
+    for a, t in enumerate(tensors[1:], 1):
+        if (t.elements, t.spread, t.conversion) != (first.elements, first.spread, first.conversion):
+            problems.append(Problem(
+                f"tensors[{a}]", "elements/spread/conversion differ from tensors[0]; a batch must "
                 "share them (switch an element off with tau = inf instead)",
                 (t.elements, t.spread, t.conversion), "the elements, spread and conversion of "
-                "tensors[0]", show_value=False)
-        for a, t in enumerate(tensors[1:], 1)
-        if (t.elements, t.spread, t.conversion) != (first.elements, first.spread, first.conversion)
-    ]
+                "tensors[0]", show_value=False))
+        elif shapes(t) != shapes(first):
+            problems.append(Problem(
+                f"tensors[{a}]", f"tau_myr shape {shapes(t)[0]} differs from tensors[0]'s "
+                f"{shapes(first)[0]}; stack tensors of one shape (all single tensors, or batches "
+                "of one size)", shapes(t), "the shapes of tensors[0]", show_value=False))
     if problems:
         raise ParameterError("TransitionTensor", problems)
     return jax.tree.map(lambda *xs: jnp.stack(xs), *tensors)
