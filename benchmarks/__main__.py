@@ -18,6 +18,19 @@ from multiprocessing import get_context
 from . import report, worker
 from .plan import FULL, KERNELS, QUICK, plan
 
+#: The raw numbers BENCHMARKS.md cites (committed): where a full-plan run writes by default.
+COMMITTED_JSON = "benchmarks/results.json"
+#: Where a ``--quick`` run writes by default: outside the repository, so that a quick check
+#: never overwrites the committed numbers (issue #13 D16).
+QUICK_JSON = os.path.join(tempfile.gettempdir(), "ghz_jax_benchmarks_quick.json")
+
+
+def default_json(quick: bool) -> str:
+    """The output file when ``--json`` is not given: :data:`QUICK_JSON` for a ``--quick`` run,
+    :data:`COMMITTED_JSON` otherwise (naming it with ``--json`` is the way to overwrite the
+    committed numbers with a quick run's)."""
+    return QUICK_JSON if quick else COMMITTED_JSON
+
 
 def isolated(fn, *args):
     """``fn(*args)`` in a fresh spawned process (not forked: no JAX state is inherited)."""
@@ -31,7 +44,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         description="Time the ghz_jax kernels and the NumPy baseline (benchmarks/README.md).")
     p.add_argument("--quick", action="store_true",
                    help="R = 25 and 50, few batches, short blocks (under two minutes)")
-    p.add_argument("--json", default="benchmarks/results.json", help="output file (default %(default)s)")
+    p.add_argument("--json", help=f"output file (default {COMMITTED_JSON}, the committed numbers; "
+                   f"with --quick {QUICK_JSON}, so that a quick check never overwrites them)")
     p.add_argument("--sizes", type=lambda s: [int(x) for x in s.split(",")],
                    help="comma-separated R (cells per kpc) to keep from the plan, e.g. 25,50")
     p.add_argument("--kernels", type=lambda s: s.split(","), default=list(KERNELS),
@@ -43,6 +57,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, help="steps per timed block (default 20, quick 10)")
     p.add_argument("--repeats", type=int, default=5, help="timed blocks, median reported (>= 5)")
     args = p.parse_args(argv)
+    args.json = args.json or default_json(args.quick)
     args.t0 = args.t0 if args.t0 is not None else (1000 if args.quick else 3000)
     args.steps = args.steps or (10 if args.quick else 20)
     known = sorted((QUICK if args.quick else FULL)["clock"])

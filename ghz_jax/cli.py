@@ -31,7 +31,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from . import io
-from .ensemble import n_points, process_share, simulate, use_compilation_cache
+from .ensemble import n_points, process_share, resume_notice, simulate, use_compilation_cache
 from .io import ConfigError
 from .model import ParameterError
 
@@ -47,15 +47,16 @@ class _InputError(Exception):
 
 
 @contextmanager
-def _reading(what):
-    """Reading files named on the command line (``what``: the path, or how they were given):
+def _reading(*what):
+    """Reading files named on the command line (``what``: their paths, or how they were given):
     a file that cannot be read, is not a results file or does not fit the others is an input
-    error naming it, not a bug."""
+    error naming it, not a bug. A message that already names one of them is kept as it is (so
+    that it blames the file it names, not all of them); any other gets the names in front."""
     try:
         yield
     except (OSError, ValueError) as e:
-        text, what = _one_line(e), str(what)
-        raise _InputError(text if what in text else f"{what}: {text}") from e
+        text, names = _one_line(e), [str(w) for w in what]
+        raise _InputError(text if any(n in text for n in names) else f"{' '.join(names)}: {text}") from e
 
 
 def _one_line(e: BaseException) -> str:
@@ -63,6 +64,23 @@ def _one_line(e: BaseException) -> str:
     if isinstance(e, ParameterError):
         return "; ".join(e.lines())
     return "; ".join(ln.strip() for ln in str(e).splitlines() if ln.strip()) or type(e).__name__
+
+
+def _say(message: str) -> None:
+    """Print ``message`` on stderr on a line of its own: a progress bar that an interrupt left
+    open (tqdm ends its line only when closed, and a Ctrl-C inside its first drawing leaves it
+    unclosed) is closed first, so the message does not join its line."""
+    from tqdm import tqdm
+
+    for bar in list(getattr(tqdm, "_instances", ())):
+        if getattr(bar, "disable", True):
+            continue
+        try:
+            bar.close()
+        except (AttributeError, ValueError, OSError):  # a bar interrupted while being built: end its line
+            bar.disable = True
+            print(file=sys.stderr)
+    print(message, file=sys.stderr)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -272,19 +290,29 @@ def _run(args) -> int:
     resolved = io.resolve(cfg)
     if args.distributed:
         resolved = _process_share(resolved)
-    out, geo = resolved.output, resolved.galaxy.geometry
+    # The memory check first, from the configuration alone: a run too large is refused in one
+    # line before any lattice-sized array exists (simulate checks again; it costs milliseconds).
+    from .ensemble import check_memory, memory_estimate
+
+    check_memory(memory_estimate(resolved.galaxy, resolved.tensor, resolved.spec, resolved.resets),
+                 resolved.memory_limit_bytes)
+    out, geo = resolved.output, resolved.galaxy.geometry  # geo.V0 is counted row by row
     points = n_points(resolved.tensor) or 1
     print(f"ghz-jax: {points} tensor point(s) x {resolved.spec.runs} runs, {resolved.galaxy.t_now} "
           f"steps, {geo.n} x {geo.n} lattice (V0 = {geo.V0} cells) -> {out['path']}", file=sys.stderr)
     checkpoint = Path(out["checkpoint"]) if out["checkpoint"] else None
-    if checkpoint is not None and checkpoint.exists():
-        print(f"ghz-jax: resuming from the checkpoint {checkpoint}", file=sys.stderr)
+
+    def resuming(path, t_done):  # only once the checkpoint has passed every check
+        print(f"ghz-jax: resuming from the checkpoint {path} (t = {t_done} of {resolved.galaxy.t_now})",
+              file=sys.stderr)
+
     try:
-        ensemble = simulate(
-            resolved.galaxy, resolved.tensor, resolved.resets, resolved.spec,
-            checkpoint=out["checkpoint"], keep_checkpoint=True, progress=out["progress"],
-            memory_limit_bytes=resolved.memory_limit_bytes, config=resolved.result_config,
-        )
+        with resume_notice(resuming):
+            ensemble = simulate(
+                resolved.galaxy, resolved.tensor, resolved.resets, resolved.spec,
+                checkpoint=out["checkpoint"], keep_checkpoint=True, progress=out["progress"],
+                memory_limit_bytes=resolved.memory_limit_bytes, config=resolved.result_config,
+            )
     except KeyboardInterrupt:
         if checkpoint is None:
             hint = "nothing was written; use --checkpoint PATH to make a long run resumable"
@@ -292,7 +320,7 @@ def _run(args) -> int:
             hint = f"the checkpoint {checkpoint} keeps the completed chunks: rerun the same command to resume"
         else:
             hint = f"no chunk had completed, so there is no checkpoint {checkpoint} yet"
-        print(f"ghz-jax: interrupted; {hint}", file=sys.stderr)
+        _say(f"ghz-jax: interrupted; {hint}")
         return EXIT_INTERRUPTED
     ensemble.config = resolved.config  # the record keeps the [output] section too
     try:
@@ -389,12 +417,12 @@ def _merge(args) -> int:
     if _is_atlas(args.parts[0]):
         from .inference import assemble_atlas, merge_atlas, save_atlas
 
-        with _reading(" ".join(map(str, args.parts))):
+        with _reading(*args.parts):
             merged = merge_atlas(args.parts)
         save_atlas(assemble_atlas(merged), args.out)
         print(f"wrote {args.out} ({merged.sizes['point']} points from {len(args.parts)} parts)")
         return 0
-    with _reading(" ".join(map(str, args.parts))):
+    with _reading(*args.parts):
         merged = io.merge_results(args.parts)
     io.save_results(merged, args.out, io.to_toml(merged.config))
     print(f"wrote {args.out} ({merged.census.shape[1]} runs from {len(args.parts)} parts)")
@@ -480,10 +508,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (ConfigError, ParameterError, _InputError, MemoryError, OSError) as e:
-        print(f"ghz-jax: error: {_one_line(e)}", file=sys.stderr)
+        _say(f"ghz-jax: error: {_one_line(e)}")
         return EXIT_ERROR
     except KeyboardInterrupt:
-        print("ghz-jax: interrupted", file=sys.stderr)
+        _say("ghz-jax: interrupted")
         return EXIT_INTERRUPTED
 
 

@@ -388,3 +388,85 @@ def test_resume_with_a_different_chunk_steps_is_bitwise_identical(tiny_run, caps
     with h5py.File(tmp_path / "r.h5", "r") as a, h5py.File(tiny_run[1] / "ghz_results.h5", "r") as b:
         for name in ("census", "lattice", "tc_age"):
             np.testing.assert_array_equal(a[name][...], b[name][...])
+
+
+# ----------------------------------------------------------------------------- issue #13 D8, D16, cosmetics
+def _part(ens, path, **run):
+    """``ens`` saved to ``path`` as a part of a distributed launch: its ``[run]`` keys updated."""
+    import copy
+
+    ens = copy.deepcopy(ens)
+    ens.config["run"].update(run)
+    return gio.save_results(ens, path)
+
+
+def test_merge_names_the_part_that_differs(tiny_run, capsys, tmp_path):
+    """D8: ``merge partB.h5 good.h5`` blamed good.h5 for partB's seed (the parts sorted by run,
+    zipped with the paths as given). The message names partB, and what differs."""
+    ens = gio.load_results(tiny_run[1] / "ghz_results.h5")  # runs 0-1, seed 0
+    good = _part(ens, tmp_path / "good.h5")
+    part_b = _part(ens, tmp_path / "partB.h5", first_run=2, seed=1)
+    for order in ([part_b, good], [good, part_b]):
+        code, stdout, err = run_cli(capsys, "merge", *map(str, order), "--out", str(tmp_path / "m.h5"))
+        assert code == 2 and stdout == ""
+        assert _one_error(err) == (f"ghz-jax: error: merge: {part_b} was run with a different configuration "
+                                   f"from {good} (run.seed = 1, not 0)")
+    assert not (tmp_path / "m.h5").exists()
+    far = _part(ens, tmp_path / "far.h5", first_run=5)
+    code, _, err = run_cli(capsys, "merge", str(far), str(good), "--out", str(tmp_path / "m.h5"))
+    assert code == 2 and f"merge: {far} has run.first_run = 5, expected 2" in _one_error(err)
+    # Parts given out of order merge in run order.
+    part_b = _part(ens, tmp_path / "partB.h5", first_run=2)
+    code, stdout, _ = run_cli(capsys, "merge", str(part_b), str(good), "--out", str(tmp_path / "m.h5"))
+    assert code == 0 and stdout == f"wrote {tmp_path / 'm.h5'} (4 runs from 2 parts)\n"
+    merged = gio.load_results(tmp_path / "m.h5")
+    np.testing.assert_array_equal(merged.census, np.concatenate([ens.census, ens.census], axis=1))
+    assert merged.metadata["merged_from"] == [str(good), str(part_b)]
+
+
+def test_a_quick_benchmark_does_not_overwrite_the_committed_numbers():
+    """D16: ``python -m benchmarks --quick`` wrote benchmarks/results.json, the raw numbers
+    BENCHMARKS.md cites. Its default is now outside the repository; the full plan's is
+    unchanged, and --json still names any file."""
+    from benchmarks.__main__ import COMMITTED_JSON, default_json, parse_args
+
+    root = Path(cli.__file__).resolve().parents[1]
+    committed = {p.resolve() for p in (root / "benchmarks").glob("*.json")}
+    assert (root / COMMITTED_JSON).resolve() in committed
+    quick = Path(parse_args(["--quick"]).json).resolve()
+    assert quick == Path(default_json(True)).resolve() and root not in quick.parents
+    assert quick not in committed
+    assert parse_args([]).json == default_json(False) == COMMITTED_JSON
+    assert parse_args(["--quick", "--json", "/tmp/b.json"]).json == "/tmp/b.json"
+    assert parse_args(["--quick", "--json", COMMITTED_JSON]).json == COMMITTED_JSON  # asked for
+
+
+@pytest.mark.parametrize("how", ["truncated", "results"])
+def test_no_resuming_message_before_a_refusal(tiny_run, capsys, tmp_path, how):
+    """Cosmetic (#13): "resuming from the checkpoint" was printed before the checkpoint was
+    refused; it is printed only once a checkpoint is accepted."""
+    ck = tmp_path / "ck.h5"
+    results = (tiny_run[1] / "ghz_results.h5").read_bytes()
+    ck.write_bytes(results[:1000] if how == "truncated" else results)
+    code, _, err = run_cli(capsys, "run", *TINY, "--out", str(tmp_path / "r.h5"), "--checkpoint", str(ck),
+                           "--no-progress")
+    assert code == 2 and str(ck) in _one_error(err) and "resuming from" not in err
+
+
+def test_an_interrupt_while_the_progress_bar_starts_keeps_messages_apart(capsys, tmp_path, monkeypatch):
+    """Cosmetic (#13): a Ctrl-C while the progress bar drew itself for the first time left its
+    line open (tqdm ends it only when closed), and the "interrupted" message joined it."""
+
+    class InterruptedBar(simulation.tqdm):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)  # drawn, never closed
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(simulation, "tqdm", InterruptedBar)
+    ck = tmp_path / "ck.h5"
+    code, _, err = run_cli(capsys, "run", *TINY, "--out", str(tmp_path / "r.h5"), "--checkpoint", str(ck))
+    assert code == 130 and "ghz-jax (compiling)" in err
+    lines = err.split("\n")  # the bar redraws itself with "\r" within its line
+    assert lines[-2:] == [f"ghz-jax: interrupted; no chunk had completed, so there is no checkpoint {ck} yet", ""]
+    assert all(ln.count("ghz-jax:") <= 1 for ln in lines)
+    assert list(tmp_path.iterdir()) == []

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from ..ensemble import Ensemble
+from ..ensemble import Ensemble, write_atomically
 from ._clusters import Cluster, analyse_clusters, cluster_table, label_clusters
 from ._paper import disk_age_of, geometry_of
 
@@ -161,18 +161,13 @@ def write_catalogue(catalogue: xr.Dataset, path: str | os.PathLike) -> Path:
 
     Args:
         catalogue: the Dataset of :func:`cluster_catalogue`.
-        path: the file; written to ``<path>.tmp`` first and moved into place.
+        path: the file; written to ``<path>.tmp`` first and moved into place
+            (:func:`~ghz_jax.ensemble.write_atomically`).
 
     Returns:
         ``path``, as a :class:`~pathlib.Path`.
     """
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
     encoding = {name: {"_FillValue": None} for name, v in catalogue.variables.items() if v.dtype.kind == "f"}
-    try:
-        catalogue.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
+    # Built in memory, so a full disk fails in a plain write, never inside HDF5.
+    return write_atomically(path, catalogue.to_netcdf(engine="h5netcdf", encoding=encoding),
+                            "the cluster catalogue")

@@ -4,11 +4,20 @@ The state after a chunk, written atomically and durably (``fsync`` of the file, 
 directory), and proved on resume: the file carries a SHA-256 over every stored array (name,
 dtype, shape and bytes), ``t_done`` and the configuration's fingerprint, and the state it holds
 must satisfy the model's invariants (lattice values, census rows, ``t_done``). A checkpoint
-that fails any check is refused with a :class:`~ghz_jax.model.ParameterError`, never resumed."""
+that fails any check is refused with a :class:`~ghz_jax.model.ParameterError`, never resumed.
+
+Every file this package writes (checkpoints here, results and atlas files in :mod:`ghz_jax.io`)
+goes through :func:`write_atomically`: the HDF5 file is built in memory and only its finished
+bytes touch the disk, so a full disk, a file-size limit or a read-only or vanished directory is
+one plain ``OSError`` naming the file, with the previous file intact and no temporary left
+behind (issue #13 D3: HDF5 failing inside its own clean-up flooded stderr and crashed)."""
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import hashlib
+import io
 import json
 import os
 from pathlib import Path
@@ -26,6 +35,103 @@ FORMAT = "ghz_jax-checkpoint-2"
 #: under other values of them.
 _NOT_RESULT = {"run": ("chunk_steps", "batching", "memory_limit_gb"), "output": None}
 _AFRESH = "remove the file to start afresh"
+#: Who is told that a checkpoint was accepted (:func:`resume_notice`): ``callback(path, t_done)``.
+_RESUME_NOTICE: contextvars.ContextVar = contextvars.ContextVar("ghz_jax_resume_notice", default=None)
+
+
+@contextlib.contextmanager
+def resume_notice(callback):
+    """Within the ``with`` block, ``callback(path, t_done)`` is called once a checkpoint has
+    passed every check (checksum, configuration, shapes, the model's invariants) and is about to
+    be resumed: never for a checkpoint that is refused (docs/model.md §12.1).
+
+    Args:
+        callback: called with the checkpoint's path and the step it holds.
+    """
+    token = _RESUME_NOTICE.set(callback)
+    try:
+        yield
+    finally:
+        _RESUME_NOTICE.reset(token)
+
+
+# ----------------------------------------------------------------------------- writing files
+def write_atomically(path, data, what: str) -> Path:
+    """Write ``data`` to ``path`` atomically and durably (docs/model.md §12.1, §12.2).
+
+    The bytes go to ``<path>.tmp``, which is ``fsync``-ed and renamed over ``path`` (then the
+    directory is ``fsync``-ed): ``path`` is the complete new file or the previous one, even
+    across a crash. Callers build an HDF5 file in memory (:func:`hdf5_image`), so a failed
+    write (a full disk, a file-size limit, a read-only or vanished directory) is a plain
+    ``OSError`` raised here, never an error inside the HDF5 library.
+
+    Args:
+        path: the target file.
+        data: its complete contents (bytes-like).
+        what: what the file is, for the message (``"the checkpoint"``).
+
+    Returns:
+        ``path``, as a :class:`~pathlib.Path`.
+
+    Raises:
+        OSError: the write failed: one line naming ``path`` and the reason, saying whether the
+            previous ``path`` is still in place (it is never touched by a failed write); the
+            ``errno`` is that of the failure, and the temporary is removed.
+    """
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        _write_file(tmp, data)
+        os.replace(tmp, path)
+    except BaseException as e:
+        left = _remove(tmp)
+        if isinstance(e, OSError):
+            raise _write_error(path, what, e, left) from e
+        raise
+    _fsync_dir(path)  # and the new name survives a crash too
+    return path
+
+
+def _write_file(tmp: Path, data) -> None:
+    """Write ``data`` to a new file ``tmp`` and ``fsync`` it: the bytes are on disk before a
+    name points at them."""
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def hdf5_image(fill) -> memoryview:
+    """The bytes of the HDF5 file that ``fill(f)`` writes into an open, empty
+    :class:`h5py.File`, built in memory: no HDF5 write can fail on the disk (docs/model.md §12)."""
+    buf = io.BytesIO()
+    with h5py.File(buf, "w") as f:
+        fill(f)
+    return buf.getbuffer()
+
+
+def _remove(tmp: Path) -> str:
+    """Remove a temporary file; ``""``, or what keeps it there, for a message."""
+    try:
+        tmp.unlink(missing_ok=True)
+    except OSError as e:
+        return f"; {tmp} could not be removed ({e.strerror or e})"
+    return ""
+
+
+def _write_error(path: Path, what: str, e: OSError, left: str = "") -> OSError:
+    """The one-line ``OSError`` of a failed write of ``path`` (``e``: the failure)."""
+    reason = e.strerror or _first_line(e)
+    if not path.parent.is_dir():
+        reason += f" (its directory {path.parent} does not exist)"
+    kept = "the previous file is unchanged" if path.is_file() else "nothing was written"
+    err = OSError(f"cannot write {what} {path}: {reason}; {kept}{left}")
+    err.errno = e.errno
+    return err
+
+
+def _first_line(e: BaseException) -> str:
+    return next((ln.strip() for ln in str(e).splitlines() if ln.strip()), type(e).__name__)
 
 
 # ----------------------------------------------------------------------------- checkpoints
@@ -98,31 +204,31 @@ def _fsync_dir(path: Path) -> None:
 
 
 def _save_checkpoint(path, fingerprint, states, t_done, cen, snaps):
+    """Write the state after a chunk to ``path`` (:func:`write_atomically`); a failed write
+    raises a one-line ``OSError`` that says whether the previous checkpoint is kept."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
     arrays = {name: np.asarray(leaf) for name, leaf in zip(_leaf_names(states), jax.tree.leaves(states))}
     arrays["census"] = np.asarray(cen[:, :, : t_done + 1])
     for epoch, d in snaps.items():
         for name, arr in d.items():
             arrays[f"snapshots/{epoch}/{name}"] = np.asarray(arr)
+
+    def fill(f):
+        f.attrs["format"] = FORMAT
+        f.attrs["fingerprint"] = fingerprint
+        f.attrs["t_done"] = t_done
+        f.attrs["sha256"] = _checksum(arrays, t_done, fingerprint)
+        for name, arr in arrays.items():
+            f.create_dataset(name, data=arr, compression="lzf")
+
     try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["format"] = FORMAT
-            f.attrs["fingerprint"] = fingerprint
-            f.attrs["t_done"] = t_done
-            f.attrs["sha256"] = _checksum(arrays, t_done, fingerprint)
-            for name, arr in arrays.items():
-                f.create_dataset(name, data=arr, compression="lzf")
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _fsync_dir(path)
+        write_atomically(path, hdf5_image(fill), "the checkpoint")
+    except OSError as e:
+        if not path.is_file():
+            raise
+        err = OSError(f"{e}: rerun the same command to resume from it")
+        err.errno = e.errno
+        raise err from e
 
 
 def _read_all(f: h5py.File) -> dict[str, np.ndarray]:
@@ -138,7 +244,9 @@ def _read_all(f: h5py.File) -> dict[str, np.ndarray]:
 
 
 def _read_checkpoint(path, fingerprint):
-    """``(t_done, arrays)`` of a checkpoint whose format, configuration and checksum hold."""
+    """``(t_done, arrays)`` of a checkpoint whose format, configuration and checksum hold. A
+    fingerprint that differs is told apart from a damaged one by the checksum over the stored
+    fingerprint."""
     try:
         with h5py.File(path, "r") as f:
             attrs = {k: f.attrs.get(k) for k in ("format", "fingerprint", "t_done", "sha256")}
@@ -146,10 +254,14 @@ def _read_checkpoint(path, fingerprint):
                     and isinstance(attrs["fingerprint"], str) and isinstance(attrs["sha256"], str)):
                 raise _refuse(path, f"is not a ghz_jax checkpoint (no {FORMAT!r} format attribute, "
                               f"perhaps a results file or an older checkpoint); {_AFRESH}")
+            arrays, t_done = _read_all(f), int(attrs["t_done"])
             if attrs["fingerprint"] != fingerprint:
+                if _checksum(arrays, t_done, attrs["fingerprint"]) != attrs["sha256"]:
+                    raise _refuse(path, "is damaged or was written by a different configuration (its "
+                                  "fingerprint differs and its SHA-256 checksum does not match its "
+                                  f"contents); {_AFRESH}")
                 raise _refuse(path, "was written by a different configuration; remove it or run with "
                               "the configuration that wrote it")
-            arrays, t_done = _read_all(f), int(attrs["t_done"])
     except (OSError, KeyError, ValueError, TypeError, RuntimeError) as e:
         if isinstance(e, ParameterError):
             raise
@@ -197,7 +309,8 @@ def _check_state(path, lattice, t_done: int, cen, snaps, active, V0: int, epochs
     """Refuse a loaded checkpoint whose state breaks the model's invariants: lattice values
     0..3 on active cells and INERT elsewhere (state and snapshots), census rows ``t ≤ t_done``
     summing to ``V0`` and the last equal to the lattice's counts, one snapshot per epoch
-    ``≤ t_done``."""
+    ``≤ t_done``. The last check of a resume: a checkpoint that passes it is accepted, and the
+    :func:`resume_notice` callback, if any, is told so."""
     active = np.asarray(active, bool)
 
     def bad_lattice(lat) -> bool:
@@ -218,3 +331,6 @@ def _check_state(path, lattice, t_done: int, cen, snaps, active, V0: int, epochs
     if set(snaps) != due or any(bad_lattice(d.get("lattice", -1)) or "tc_age" not in d for d in snaps.values()):
         raise _refuse(path, f"is inconsistent: its snapshots are not those of the epochs up to "
                       f"t = {t_done}, or hold impossible lattice values; {_AFRESH}")
+    notice = _RESUME_NOTICE.get()
+    if notice is not None:
+        notice(path, t_done)

@@ -15,7 +15,9 @@ point.
 from __future__ import annotations
 
 import dataclasses
+import errno
 import hashlib
+import io
 import itertools
 import json
 import os
@@ -47,6 +49,7 @@ from ..ensemble import (
     memory_estimate,
     run_keys,
     versions,
+    write_atomically,
 )
 from ..io import ATLAS_FORMAT
 from ..kernels import ClockKernel
@@ -223,18 +226,17 @@ def _point_path(work_dir: Path, index: int) -> Path:
 
 def _save_point(work_dir: Path, index: int, key: str, result: dict) -> None:
     """One finished point, atomically (a crash leaves the point absent, never half-written)."""
-    path = _point_path(work_dir, index)
-    tmp = path.with_name(path.name + ".tmp.npz")
+    buf = io.BytesIO()
+    np.savez(buf, fingerprint=np.array(key), **result)
     for attempt in range(3):
         # Another process of a distributed atlas removes the directory once it has emptied
         # its own points into its part file (run_atlas): make it again and retry.
         work_dir.mkdir(parents=True, exist_ok=True)
         try:
-            np.savez(tmp, fingerprint=np.array(key), **result)
-            os.replace(tmp, path)
+            write_atomically(_point_path(work_dir, index), buf.getbuffer(), "the atlas point")
             return
-        except FileNotFoundError:
-            if attempt == 2:
+        except OSError as e:
+            if e.errno != errno.ENOENT or attempt == 2:
                 raise
 
 
@@ -282,7 +284,7 @@ def atlas_points(galaxy: Galaxy, resets: Resets, space: ParameterSpace, shape, *
     thetas = grid_points(space, shape)
     block = process_points(len(thetas), process_index, process_count)
     spec = RunSpec(runs=runs, seed=seed, kernel=kernel, snapshot_epochs=())
-    check_memory(memory_estimate(galaxy, space.base, spec), memory_limit_bytes)
+    check_memory(memory_estimate(galaxy, space.base, spec, resets), memory_limit_bytes)
     key = fingerprint(galaxy, resets, space, shape, runs, seed, tests, config)
     store = None if work_dir is None else Path(work_dir)
     if store is not None:

@@ -17,15 +17,19 @@ HDF5 tool) still reads every array by name:
   ``references``, ``config_toml`` and ``config_json`` (the full resolved configuration),
   ``seed``, ``versions_json``, ``metadata_json``, ``V0``, ``created_utc``.
 
-Files are written to ``<path>.tmp``, flushed to disk (``os.fsync``) and moved into place with
-``os.replace``, then the directory is synced, so ``path`` is either the complete new file or
-untouched, even across a crash; an existing regular file at ``path`` is replaced. Files of the first format (``"ghz_jax-results-1"``,
-one HDF5 group per snapshot) still load.
+Files are built in memory, written to ``<path>.tmp``, flushed to disk (``os.fsync``) and moved
+into place with ``os.replace``, then the directory is synced, so ``path`` is either the complete
+new file or untouched, even across a crash; an existing regular file at ``path`` is replaced. A
+write that fails (a full disk, a read-only or vanished directory) is one ``OSError`` naming the
+file, with the previous file intact and no temporary left. Files of the first format
+(``"ghz_jax-results-1"``, one HDF5 group per snapshot) still load.
 """
 
 from __future__ import annotations
 
 import datetime
+import errno
+import io
 import json
 import os
 from pathlib import Path
@@ -34,7 +38,7 @@ import h5py
 import numpy as np
 import xarray as xr
 
-from ..ensemble import Ensemble
+from ..ensemble import Ensemble, write_atomically
 from ._config import point_labels, to_toml
 
 FORMAT = Ensemble.FORMAT
@@ -71,12 +75,16 @@ def save(ensemble: Ensemble, path: str | os.PathLike, resolved_config_toml: str 
 
 
 def write_dataset(ds: xr.Dataset, path: str | os.PathLike, scalars=()) -> Path:
-    """Write a labelled dataset to ``path`` atomically with the h5netcdf engine.
+    """Write a labelled dataset to ``path`` atomically with the h5netcdf engine
+    (docs/model.md §12.2).
 
     Stamps ``created_utc``; compresses each data variable in chunks of one point / run /
-    epoch slab. The file goes to ``<path>.tmp`` first, is ``fsync``-ed and renamed into place
-    (the directory ``fsync``-ed too), so a crash leaves either the old file or the new one;
-    the temporary is removed on failure.
+    epoch slab. The file is built in memory and written by
+    :func:`~ghz_jax.ensemble.write_atomically`: to ``<path>.tmp``, ``fsync``-ed
+    and renamed into place (the directory ``fsync``-ed too), so a crash leaves either the old
+    file or the new one. HDF5 never writes to the disk itself, so a failed write (a full disk,
+    a file-size limit, a read-only or vanished directory) is one ``OSError`` naming ``path``,
+    the previous file is untouched and the temporary removed.
 
     Args:
         ds: the dataset.
@@ -86,43 +94,22 @@ def write_dataset(ds: xr.Dataset, path: str | os.PathLike, scalars=()) -> Path:
 
     Returns:
         ``path``, as a :class:`~pathlib.Path`.
+
+    Raises:
+        OSError: the file could not be written (one line; see ``write_atomically``).
     """
     path = Path(path)
     ds = ds.copy()
     ds.attrs["created_utc"] = _utc_now()
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        ds.to_netcdf(tmp, engine="h5netcdf", encoding=_encoding(ds))
-        if scalars:
-            with h5py.File(tmp, "r+") as f:
-                for name in scalars:
-                    if name in f.attrs:
-                        f.attrs[name] = f.attrs[name].item()
-        _fsync(tmp)  # the bytes are on disk before the name points at them
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _fsync(path.parent, directory=True)  # and the new name survives a crash too
-    return path
-
-
-def _fsync(path: Path, directory: bool = False) -> None:
-    """``os.fsync`` a written file, or a directory after a rename in it (skipped where the
-    platform cannot open a directory)."""
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        if directory:
-            return
-        raise
-    try:
-        os.fsync(fd)
-    except OSError:
-        if not directory:
-            raise
-    finally:
-        os.close(fd)
+    buf = io.BytesIO()
+    ds.to_netcdf(buf, engine="h5netcdf", encoding=_encoding(ds))
+    if scalars:
+        with h5py.File(buf, "r+") as f:
+            for name in scalars:
+                if name in f.attrs:
+                    f.attrs[name] = f.attrs[name].item()
+    what = {FORMAT: "the results file", ATLAS_FORMAT: "the atlas file"}.get(ds.attrs.get("format"), "the file")
+    return write_atomically(path, buf.getbuffer(), what)
 
 
 def _utc_now() -> str:
@@ -177,7 +164,13 @@ def open_results(path: str | os.PathLike, **kwargs) -> xr.Dataset:
 
 
 def _check_format(path: Path) -> str:
-    """The ``format`` attribute of ``path``, a format this module reads, or ``ValueError``."""
+    """The ``format`` attribute of ``path``, a format this module reads, or ``ValueError``;
+    ``FileNotFoundError`` / ``IsADirectoryError`` (in plain words, naming it) where ``path`` is
+    no file."""
+    if not path.exists():
+        raise FileNotFoundError(errno.ENOENT, "no such file", str(path))
+    if path.is_dir():
+        raise IsADirectoryError(errno.EISDIR, "a directory, not a results file", str(path))
     try:
         f = h5py.File(path, "r")
     except OSError:
@@ -201,13 +194,31 @@ def load(path: str | os.PathLike) -> Ensemble:
     The arrays come back bitwise as written. ``metadata`` holds what the run recorded (seed,
     versions, timings) plus ``created_utc`` and ``config_toml``. Files of the first format
     (``"ghz_jax-results-1"``) load too. Raises ``ValueError`` on a file that is not a ghz_jax
-    results file, naming the file and the format found."""
+    results file, naming the file and the format found, or one that has the format but is
+    damaged (a part missing or unreadable, docs/model.md §12.2), naming the file and the part."""
     path = Path(path)
-    if _check_format(path) == FORMAT_1:
-        with h5py.File(path, "r") as f:
-            return _load_format_1(f)
-    with open_results(path) as ds:
-        return _from_dataset(ds)
+    found = _check_format(path)
+    try:
+        if found == FORMAT_1:
+            with h5py.File(path, "r") as f:
+                return _load_format_1(f)
+        with open_results(path) as ds:
+            return _from_dataset(ds)
+    except (KeyError, ValueError, TypeError, OSError) as e:
+        raise ValueError(f"{path}: a damaged ghz_jax results file ({_what_failed(e)}); write it "
+                         "again with `ghz-jax run`") from e
+
+
+def _what_failed(e: BaseException) -> str:
+    """What part of a results file could not be read, in a few words, one line."""
+    if isinstance(e, KeyError):
+        text = str(e.args[0]) if e.args else ""
+        if text.startswith("No variable named"):  # xarray's words: keep their first sentence
+            return text.split(". ")[0].replace("No variable", "no variable")
+        return f"no {text!r}"
+    if isinstance(e, json.JSONDecodeError):
+        return f"an attribute is not valid JSON: {e.msg}"
+    return "; ".join(ln.strip() for ln in str(e).splitlines() if ln.strip()) or type(e).__name__
 
 
 def _from_dataset(ds: xr.Dataset) -> Ensemble:
@@ -243,10 +254,16 @@ def merge(paths) -> Ensemble:
 
     The parts must share every configuration key except ``run.first_run``, ``run.runs`` and
     ``[output]``, and their runs must be contiguous. Run ``r`` always uses the key
-    ``fold_in(PRNGKey(seed), r)``, so the merged ensemble equals the same runs done at once."""
-    parts = sorted((load(p) for p in paths), key=lambda e: e.config["run"]["first_run"])
-    if not parts:
+    ``fold_in(PRNGKey(seed), r)``, so the merged ensemble equals the same runs done at once.
+
+    Raises:
+        ValueError: no files, or a part that does not fit: the message names that part (the
+            first in run order is the reference) and the keys that differ.
+    """
+    loaded = sorted(((load(p), p) for p in paths), key=lambda ep: ep[0].config["run"]["first_run"])
+    if not loaded:
         raise ValueError("merge: no results files given")
+    parts, paths = [e for e, _ in loaded], [p for _, p in loaded]  # both in run order
 
     def invariant(cfg):
         cfg = json.loads(json.dumps(cfg))
@@ -256,12 +273,15 @@ def merge(paths) -> Ensemble:
         cfg["run"].pop("memory_limit_gb", None)
         return cfg
 
-    expect = parts[0].config["run"]["first_run"]
+    ref, expect = invariant(parts[0].config), parts[0].config["run"]["first_run"]
     for e, p in zip(parts, paths):
-        if invariant(e.config) != invariant(parts[0].config):
-            raise ValueError(f"merge: {p} was run with a different configuration")
+        if invariant(e.config) != ref:
+            keys = _differences(invariant(e.config), ref)
+            raise ValueError(f"merge: {p} was run with a different configuration from {paths[0]} "
+                             f"({'; '.join(keys[:5])}{'; ...' if len(keys) > 5 else ''})")
         if e.config["run"]["first_run"] != expect:
-            raise ValueError(f"merge: runs are not contiguous (expected first_run = {expect})")
+            raise ValueError(f"merge: {p} has run.first_run = {e.config['run']['first_run']}, expected "
+                             f"{expect}: the parts' runs are not contiguous")
         expect += e.config["run"]["runs"]
     config = json.loads(json.dumps(parts[0].config))
     config["run"]["runs"] = expect - config["run"]["first_run"]
@@ -272,3 +292,12 @@ def merge(paths) -> Ensemble:
     metadata = dict(parts[0].metadata, runs=config["run"]["runs"], merged_from=[str(p) for p in paths])
     return Ensemble(np.concatenate([e.census for e in parts], axis=1), snapshots, parts[0].V0,
                     config, metadata)
+
+
+def _differences(a, b, prefix: str = "") -> list[str]:
+    """``key = value (not other)`` for each dotted key where configuration ``a`` differs from
+    ``b``."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b), key=str)
+                for d in _differences(a.get(k), b.get(k), f"{prefix}{k}.")]
+    return [] if a == b else [f"{prefix[:-1]} = {a!r}, not {b!r}"]
