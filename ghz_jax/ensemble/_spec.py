@@ -83,6 +83,11 @@ class RunSpec:
             if not (_is_int(v) and lo <= v <= hi):
                 problems.append(Problem(name, f"must be an integer in [{lo}, {hi}]", v,
                                         f"integer in [{lo}, {hi}]"))
+        if (not problems and _is_int(self.runs) and _is_int(self.first_run)
+                and self.first_run + self.runs - 1 > 2**31 - 1):
+            problems.append(Problem(  # run ids are int32 (docs/model.md §11)
+                "first_run", f"first_run + runs - 1 = {self.first_run + self.runs - 1} exceeds "
+                f"the largest run id 2**31 - 1", self.first_run, f"integer in [0, {2**31 - self.runs}]"))
         try:
             epochs = list(self.snapshot_epochs)
         except TypeError:
@@ -112,7 +117,15 @@ def n_points(tensor: TransitionTensor) -> int | None:
 
 
 def as_batch(tensor: TransitionTensor) -> TransitionTensor:
-    """The tensor as a batch of points: a single tensor becomes a batch of one (leading axis)."""
+    """The tensor as a batch of points: a single tensor becomes a batch of one (leading axis).
+
+    Raises :class:`~ghz_jax.model.ParameterError` for a tensor of more than one batch axis
+    (e.g. a grid of points): a run takes a flat batch (``stack`` or a reshape makes one)."""
+    if jnp.ndim(tensor.tau_myr) > 2:
+        raise ParameterError("TransitionTensor", Problem(
+            "tensor", f"batch shape {tuple(jnp.shape(tensor.tau_myr)[:-1])}: a run takes one "
+            "tensor or a flat batch of points (one leading axis); flatten the grid first",
+            None, "one batch axis", show_value=False))
     return stack([tensor]) if n_points(tensor) is None else tensor
 
 

@@ -149,3 +149,23 @@ def test_a_huge_memory_limit_resolves_as_no_limit_beyond_8_eib():
     cfg = {"grid": {"cells_per_kpc": 2.0}, "time": {"t_now": 50},
            "run": {"runs": 2, "snapshot_epochs": [0], "memory_limit_gb": 1e300}}
     assert gio.resolve(cfg).memory_limit_bytes == 2**63
+
+
+def test_run_ids_past_int32_are_refused_naming_first_run():
+    from ghz_jax.ensemble import RunSpec
+
+    with pytest.raises(ParameterError, match=r"first_run \+ runs - 1 = 2147483648") as info:
+        RunSpec(runs=2, first_run=2**31 - 1)
+    assert str(info.value).count("\n") == 0 and str(info.value).startswith("run.first_run")
+    assert RunSpec(runs=2, first_run=2**31 - 2).first_run == 2**31 - 2
+
+
+def test_a_grid_of_tensors_is_refused_before_a_run_and_a_flat_batch_is_not():
+    import jax
+
+    from ghz_jax import Resets, RunSpec, simulate
+
+    flat = stack([fiducial()] * 4)
+    grid = jax.tree.map(lambda x: x.reshape((2, 2) + x.shape[1:]), flat)
+    with pytest.raises(ParameterError, match=r"tensor: batch shape \(2, 2\)"):
+        simulate(Galaxy(TINY, t_now=5), grid, Resets(), RunSpec(runs=1, snapshot_epochs=()))
