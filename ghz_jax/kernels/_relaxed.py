@@ -426,11 +426,8 @@ def _soft_delta(t, h, k, v, inv_t, power):
 @_soft_delta.defjvp
 def _soft_delta_jvp(power, primals, tangents):
     t, h, k, v, inv_t = primals
-    # One stacked output: XLA then fuses the whole sample into one loop. As S + 1 separate
-    # outputs, every shared logarithm and division became a fusion of its own that wrote a
-    # plane (74 MB of traffic per step at R = 25 instead of 10).
-    ds = _materialized(t, lambda: jnp.stack(_soft_tangent(h, tangents[1], k, v, inv_t, power)))
-    return _soft_delta(t, h, k, v, inv_t, power), tuple(ds)
+    ds = _materialized(t, lambda: _soft_tangent(h, tangents[1], k, v, inv_t, power))
+    return _soft_delta(t, h, k, v, inv_t, power), ds
 
 
 def _inverse_power(temperature) -> int | None:
