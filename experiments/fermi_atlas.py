@@ -98,6 +98,8 @@ def boundary(args) -> None:
         "log10_tau_310": along.tolist(), "newton": trace.newton.tolist(),
         "bisection": trace.bisection.tolist(), "atlas_interpolated": list(map(float, theta0)),
         "newton_steps": [None if r_ is None else r_.steps for r_ in trace.newton_roots],
+        "newton_ok": [None if r_ is None else r_.ok for r_ in trace.newton_roots],
+        "newton_last_iterate": [None if r_ is None else r_.theta for r_ in trace.newton_roots],
         "bisection_steps": [None if r_ is None else r_.steps for r_ in trace.bisection_roots],
         "wall_s_each": trace.wall_s.tolist(), "wall_s": wall, "runs": args.runs, "seed": args.seed,
         "ytol": args.ytol, "ftol": args.ftol, "newton_kernel": "RelaxedKernel(fused=True)",

@@ -180,8 +180,10 @@ class BoundaryTrace:
     """The boundary ``⟨V/V0⟩(t_now) = threshold`` traced across a 2-D space (θ in log10 yr).
 
     ``along``: ``(m,)`` values of the second parameter; ``newton``, ``bisection``: ``(m,)``
-    roots in the first (NaN where the box holds no crossing); ``newton_roots``,
-    ``bisection_roots``: the :class:`Root` tuples; ``wall_s``: ``(m, 2)`` seconds of each."""
+    roots in the first (NaN where the box holds no crossing or the solver did not converge);
+    ``newton_roots``, ``bisection_roots``: the :class:`Root` tuples (with the last iterate
+    and the step count of a solver that did not converge); ``wall_s``: ``(m, 2)`` seconds of
+    each."""
 
     along: np.ndarray
     newton_roots: list[Root | None]
@@ -190,7 +192,7 @@ class BoundaryTrace:
 
     @staticmethod
     def _theta(roots):
-        return np.array([np.nan if r is None else r.theta for r in roots])
+        return np.array([np.nan if r is None or not r.ok else r.theta for r in roots])
 
     @property
     def newton(self) -> np.ndarray:

@@ -227,3 +227,14 @@ def test_atlas_counts_are_the_data_of_each_probability(flat):
         np.testing.assert_allclose(k / n, p[keep], err_msg=test)
     with pytest.raises(ValueError, match="allowed"):
         inf.atlas_counts(ds, "p_nothing")
+
+
+def test_a_boundary_root_that_did_not_converge_is_not_drawn():
+    from ghz_jax.inference._boundary import BoundaryTrace, Root
+
+    trace = BoundaryTrace(np.array([6.0, 6.9, 7.6]),
+                          [None, Root(8.42, 20, False), Root(8.69, 1, True)],
+                          [None, Root(7.65, 7, True), Root(8.68, 7, True)], np.zeros((3, 2)))
+    np.testing.assert_array_equal(trace.newton, [np.nan, np.nan, 8.69])
+    np.testing.assert_array_equal(trace.bisection, [np.nan, 7.65, 8.68])
+    assert trace.newton_roots[1].theta == 8.42  # the last iterate stays on record
