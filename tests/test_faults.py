@@ -340,6 +340,16 @@ def _dirs(tmp_path: Path, checkpoint: Path | None = None) -> tuple[Path, Path, l
     return out, cks, ["run", *ARGS, "--out", out / "r.h5", "--checkpoint", cks / "ck.h5", "--no-progress"]
 
 
+def _fault_target(tmp_path: Path, reference: dict, which: str):
+    """``(out, cks, argv, directory, target, what)`` of a fault on the results file (the run
+    resumes from the reference's final checkpoint) or on the checkpoint (a fresh run)."""
+    if which == "results":
+        out, cks, argv = _dirs(tmp_path, reference["final"])
+        return out, cks, argv, out, out / "r.h5", "the results file"
+    out, cks, argv = _dirs(tmp_path)
+    return out, cks, argv, cks, cks / "ck.h5", "the checkpoint"
+
+
 PREVIOUS = b"the previous results\n"
 
 
@@ -520,12 +530,7 @@ def test_a_read_only_directory(reference, tmp_path, monkeypatch, read_only, whic
     """The results' directory turns read-only during the run, before the results are written,
     or the checkpoint's after the first chunk: exit 2, one line, the previous file intact
     (the results one completed once writable again)."""
-    if which == "results":
-        out, cks, argv = _dirs(tmp_path, reference["final"])
-        d, target, what = out, out / "r.h5", "the results file"
-    else:
-        out, cks, argv = _dirs(tmp_path)
-        d, target, what = cks, cks / "ck.h5", "the checkpoint"
+    out, cks, argv, d, target, what = _fault_target(tmp_path, reference, which)
     state = {}
 
     def lock():
@@ -556,12 +561,7 @@ def test_a_vanished_directory(reference, tmp_path, monkeypatch, which):
     """The results' directory is removed during the run, before the results are written, or
     the checkpoint's after the first chunk: exit 2 and one line that says so (the results one
     completed once the directory is back)."""
-    if which == "results":
-        out, cks, argv = _dirs(tmp_path, reference["final"])
-        d, target, what = out, out / "r.h5", "the results file"
-    else:
-        out, cks, argv = _dirs(tmp_path)
-        d, target, what = cks, cks / "ck.h5", "the checkpoint"
+    out, cks, argv, d, target, what = _fault_target(tmp_path, reference, which)
     with monkeypatch.context() as m:
         if which == "results":
             _after_resume(m, lambda: shutil.rmtree(d))
