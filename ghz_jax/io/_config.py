@@ -235,7 +235,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "is reproducible. Allowed: integer in [0, 2147483647]."),
         "first_run": Key(_RUN.first_run, "int",
             "Id of the first run: split one ensemble over machines by giving each the same seed "
-            "and disjoint run ids. Allowed: integer in [0, 2147483647]."),
+            "and disjoint run ids. Allowed: integer in [0, 2147483647], with first_run + runs - 1 "
+            "at most 2147483647 (run ids are int32)."),
         "chunk_steps": Key(_RUN.chunk_steps, "int",
             "Steps per compiled chunk; progress, checkpoints and snapshots happen between "
             "chunks, the results do not depend on it. Allowed: integer in [1, 1000000]."),

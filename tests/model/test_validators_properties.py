@@ -92,7 +92,8 @@ NUMERIC = [
      st.one_of(_floats(-1e300, 0.0), _non_finite())),
     ("run.runs", st.integers(1, 100_000), st.one_of(st.integers(-10**9, 0), st.integers(100_001, 10**12))),
     ("run.seed", st.integers(0, 2**31 - 1), st.one_of(st.integers(-10**9, -1), st.integers(2**31, 2**40))),
-    ("run.first_run", st.integers(0, 2**31 - 1), st.one_of(st.integers(-10**9, -1), st.integers(2**31, 2**40))),
+    # BASE has 2 runs, so the last run id first_run + 1 stays within int32 (docs/model.md §11).
+    ("run.first_run", st.integers(0, 2**31 - 2), st.one_of(st.integers(-10**9, -1), st.integers(2**31, 2**40))),
     ("run.chunk_steps", st.integers(1, 10**6), st.one_of(st.integers(-10**9, 0), st.integers(10**6 + 1, 10**12))),
     ("run.memory_limit_gb", _floats(0.0, 1e300), st.one_of(_floats(-1e300, -1e-300), _non_finite())),
 ]
