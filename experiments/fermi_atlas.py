@@ -84,17 +84,19 @@ def boundary(args) -> None:
     t0 = time.perf_counter()
     trace = inf.trace_boundary(r.galaxy, r.resets, space, along, threshold=tests.threshold, keys=keys,
                                theta0=theta0, newton=not args.no_newton, ytol=args.ytol, ftol=args.ftol,
-                               newton_kernel=gj.RelaxedKernel(fused=True))
+                               newton_kernel=gj.RelaxedKernel(fused=True), safeguard=args.safeguard)
     wall = time.perf_counter() - t0
-    if "boundary_bisection" not in ds:
-        for name, value in trace.to_dataset_vars("tau_310").items():
-            ds[name] = value
-    else:  # a later Newton run on some of the values: fill them in
-        at = [int(np.argmin(np.abs(ds["boundary_log10_tau_310"].to_numpy() - a))) for a in along]
-        ds["boundary_newton"][at] = trace.newton
-    inf.save_atlas(ds, path)
-    write_atlas_figures(ds, FIGURES / path.stem)
-    _record(f"boundary_R{args.R}" + ("_bisection" if args.no_newton else "_newton"), {
+    if not args.safeguard:  # a safeguarded trace goes to the numbers only; the maps draw Newton
+        if "boundary_bisection" not in ds:
+            for name, value in trace.to_dataset_vars("tau_310").items():
+                ds[name] = value
+        else:  # a later Newton run on some of the values: fill them in
+            at = [int(np.argmin(np.abs(ds["boundary_log10_tau_310"].to_numpy() - a))) for a in along]
+            ds["boundary_newton"][at] = trace.newton
+        inf.save_atlas(ds, path)
+        write_atlas_figures(ds, FIGURES / path.stem)
+    name = "_bisection" if args.no_newton else "_safeguarded" if args.safeguard else "_newton"
+    _record(f"boundary_R{args.R}" + name, {
         "log10_tau_310": along.tolist(), "newton": trace.newton.tolist(),
         "bisection": trace.bisection.tolist(), "atlas_interpolated": list(map(float, theta0)),
         "newton_steps": [None if r_ is None else r_.steps for r_ in trace.newton_roots],
@@ -102,7 +104,8 @@ def boundary(args) -> None:
         "newton_last_iterate": [None if r_ is None else r_.theta for r_ in trace.newton_roots],
         "bisection_steps": [None if r_ is None else r_.steps for r_ in trace.bisection_roots],
         "wall_s_each": trace.wall_s.tolist(), "wall_s": wall, "runs": args.runs, "seed": args.seed,
-        "ytol": args.ytol, "ftol": args.ftol, "newton_kernel": "RelaxedKernel(fused=True)",
+        "ytol": args.ytol, "ftol": args.ftol, "safeguard": args.safeguard,
+        "newton_kernel": "RelaxedKernel(fused=True)",
         "bisection_kernel": "ClockKernel()"})
     print(trace.newton, trace.bisection, wall)
 
@@ -158,6 +161,8 @@ def main(argv=None) -> None:
     b.add_argument("--runs", type=int, default=4)
     b.add_argument("--seed", type=int, default=2012)
     b.add_argument("--no-newton", action="store_true")
+    b.add_argument("--safeguard", action="store_true",
+                   help="Newton steps inside the bisection bracket (SafeguardedNewton)")
     b.add_argument("--ytol", type=float, default=2e-2, help="bracket / step tolerance, dex")
     b.add_argument("--ftol", type=float, default=1.0,
                    help="relative residual tolerance (1: stop on ytol alone; the Monte Carlo "

@@ -12,7 +12,8 @@ the solvers and for MCMC). Run keys are :func:`ghz_jax.ensemble.run_keys`'s.
   the ensemble mean ``V/V0(t_now)`` equals a threshold, by ``optimistix.Newton`` (relaxed model,
   forward-mode derivatives) and ``optimistix.Bisection`` (exact model);
   :func:`boundary_by_seed_batches` repeats both over independent seed batches for the Monte
-  Carlo uncertainty.
+  Carlo uncertainty; ``boundary_newton(..., safeguard=True)`` keeps Newton inside the
+  bisection bracket (:class:`SafeguardedNewton`, an optimistix root finder).
 * :func:`fit_census` — ``optimistix.least_squares`` (Levenberg–Marquardt or Gauss–Newton) of
   the log-timescales to a target census curve.
 * :func:`make_log_prob`, :func:`run_emcee`, :func:`posterior_summary` — an emcee posterior
@@ -50,6 +51,7 @@ from ._emulator import (
 from ._fit import census_curve, fit_census
 from ._history import history_fn, keys_for, mean_v_over_v0_fn
 from ._params import DTAU_MODES, PRIORS, ParameterSpace
+from ._safeguarded import SafeguardedNewton
 from ._sampling import (
     FermiConstraint,
     corner_plot,

@@ -25,6 +25,7 @@ from ..model import (
 )
 from ._history import history_fn, keys_for
 from ._params import ParameterSpace
+from ._safeguarded import SafeguardedNewton
 
 
 # ----------------------------------------------------------------------------- 1-D boundary
@@ -79,14 +80,27 @@ def _forward_derivative(f: Callable) -> Callable:
 
 
 def boundary_newton(f: Callable, threshold: float, theta0: float, *, lower: float, upper: float,
-                    args=None, ytol: float = 1e-3, ftol: float = 1e-2, max_steps: int = 20) -> Root:
+                    args=None, ytol: float = 1e-3, ftol: float = 1e-2, max_steps: int = 20,
+                    safeguard: bool = False) -> Root:
     """θ with ``f(θ, args) = threshold`` by ``optimistix.Newton``. ``f``: ``((1,), args) →
     ()``, differentiable in θ; its derivative is one ``jax.jvp`` per step (forward mode: no
     memory growing with the horizon). Stops when the θ step is below ``ytol`` (dex) and
     ``|f/threshold − 1| < ftol``; iterates are clipped to ``[lower, upper]``. With common
     random numbers ``f`` is a fine, rough staircase, so ``ftol`` must exceed its roughness.
     Pass data that changes between calls (run keys) in ``args``, not in a closure, so the
-    solver compiles once."""
+    solver compiles once.
+
+    ``safeguard=True`` uses :class:`SafeguardedNewton` instead: Newton steps inside the
+    bracket that the signs of ``f − threshold`` establish on ``[lower, upper]`` (two more
+    forward evaluations, at the ends), bisection where a step would leave it; it also stops
+    once the bracket is below ``ytol``. For objectives whose derivative estimate can be too
+    shallow (experiments/fermi_atlas.md §3)."""
+    if safeguard:
+        sol = optx.root_find(
+            _RelativeResidual(_forward_derivative(f), float(threshold), ytol, ftol, True),
+            SafeguardedNewton(rtol=0.0, atol=ytol), jnp.asarray(theta0, jnp.float32), args,
+            options={"lower": lower, "upper": upper}, max_steps=max_steps, throw=False)
+        return _root(sol, sol.value)
     sol = optx.root_find(
         _RelativeResidual(_forward_derivative(f), float(threshold), ytol, ftol, False),
         optx.Newton(rtol=0.0, atol=ytol),
@@ -222,14 +236,16 @@ def slice_space(space: ParameterSpace, value: float) -> ParameterSpace:
 def trace_boundary(galaxy: Galaxy, resets: Resets, space: ParameterSpace, along, *, threshold: float,
                    keys, theta0=None, temperature: float = DEFAULT_TEMPERATURE,
                    newton_kernel: Kernel | str = "relaxed", bisection_kernel: Kernel | str = "clock",
-                   ytol: float = 1e-2, ftol: float = 5e-2, newton: bool = True) -> BoundaryTrace:
+                   ytol: float = 1e-2, ftol: float = 5e-2, newton: bool = True,
+                   safeguard: bool = False) -> BoundaryTrace:
     """For each second-parameter value of ``along``, the first parameter's root of
     ``⟨V/V0⟩(t_now) = threshold``: ``optimistix.Newton`` on ``newton_kernel`` (differentiable;
     started at ``theta0[i]``, e.g. the crossing interpolated in an atlas) and
     ``optimistix.Bisection`` on ``bisection_kernel``, with the same run ``keys``.
 
     A value whose box ends do not bracket the threshold (by the bisection model) has no
-    crossing: NaN roots, no solver run."""
+    crossing: NaN roots, no solver run. ``safeguard``: Newton inside the bracket
+    (:class:`SafeguardedNewton`, see :func:`boundary_newton`)."""
     along = np.asarray(along, np.float64)
     theta0 = np.full(along.shape, np.nan) if theta0 is None else np.asarray(theta0, np.float64)
     V0, lo, hi = galaxy.geometry.V0, float(space.lower[0]), float(space.upper[0])
@@ -251,7 +267,8 @@ def trace_boundary(galaxy: Galaxy, resets: Resets, space: ParameterSpace, along,
         t0 = time.perf_counter()
         start = theta0[i] if np.isfinite(theta0[i]) else 0.5 * (lo + hi)
         newton_roots.append(boundary_newton(fn["newton"], threshold, start, lower=lo, upper=hi,
-                                            args=keys, **tol) if newton else None)
+                                            args=keys, safeguard=safeguard, **tol)
+                            if newton else None)
         wall[i, 0] = time.perf_counter() - t0
     return BoundaryTrace(along, newton_roots, bisection_roots, wall)
 

@@ -197,3 +197,35 @@ def test_arviz_diagnostics_of_independent_chains():
     assert np.all(np.abs(table["ess_bulk"].to_numpy() / 4000 - 1.0) < 0.2)
     chain[:, 0] += 5.0  # one walker in another mode
     assert np.all(az.summary(inf.inference_data(chain, ("a", "b")))["r_hat"].to_numpy() > 1.1)
+
+
+def _steep_drop_with_shallow_derivative(shallow: float, sign: float):
+    """``f(θ) = 0.01·exp(sign·10·(θ − 7.65))`` (root of f = 0.01 at 7.65, a factor 6 per
+    0.18 dex as across the atlas's drop), whose derivative is reported ``shallow`` times too
+    small, as the straight-through estimator's was on the 10-Gyr history."""
+    def f(theta, args):
+        return 0.01 * jnp.exp(sign * 10.0 * (theta[0] - 7.65))
+
+    @jax.custom_jvp
+    def g(theta, args):
+        return f(theta, args)
+
+    @g.defjvp
+    def g_jvp(primals, tangents):
+        y, dy = jax.jvp(lambda th: f(th, primals[1]), (primals[0],), (tangents[0],))
+        return y, dy / shallow
+
+    return g
+
+
+@pytest.mark.parametrize("sign", [-1.0, 1.0], ids=["falling", "rising"])
+def test_safeguarded_newton_converges_where_a_too_shallow_derivative_defeats_newton(sign):
+    g = _steep_drop_with_shallow_derivative(6.0, sign)
+    kw = dict(lower=7.0, upper=9.0, ytol=0.02, ftol=1.0, max_steps=20)
+    plain = inf.boundary_newton(g, 0.01, 7.95, **kw)
+    safe = inf.boundary_newton(g, 0.01, 7.95, safeguard=True, **kw)
+    assert not plain.ok and plain.steps == 20
+    assert safe.ok and safe.steps <= 10 and abs(safe.theta - 7.65) < 0.02, safe
+    exact = inf.boundary_newton(_steep_drop_with_shallow_derivative(1.0, sign), 0.01, 7.95,
+                                safeguard=True, **kw)  # a good derivative: Newton's own rate
+    assert exact.ok and exact.steps <= 5 and abs(exact.theta - 7.65) < 0.02, exact
