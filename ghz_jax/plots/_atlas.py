@@ -116,11 +116,14 @@ def plot_atlas_lines(ds: xr.Dataset) -> Figure:
 
 
 def write_atlas_figures(ds: xr.Dataset, out_dir: str | os.PathLike, dpi: int = 150) -> list[Path]:
-    """Write the atlas maps (``atlas_<variable>.png/.pdf``; a 1-D atlas: ``atlas_lines``) to
-    ``out_dir``; returns the files written."""
+    """Write the atlas maps (``atlas_<variable>.png/.pdf``; a 1-D atlas, or one whose other
+    axes hold one point each: ``atlas_lines``) to ``out_dir``; returns the files written."""
     if "p_global" not in ds:  # before anything is written
         raise ValueError("not an assembled ghz_jax atlas (no 'p_global' variable): draw the file "
                          "`ghz-jax atlas` or `ghz-jax merge` wrote")
+    single = [d for d in _axes_names(ds) if ds.sizes[d] == 1]
+    if len(single) < len(_axes_names(ds)):  # a one-point axis has no extent to map
+        ds = ds.squeeze(single)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if len(_axes_names(ds)) == 1:

@@ -146,6 +146,9 @@ def test_figures_of_an_atlas(flat, tmp_path):
 
     paths = write_atlas_figures(inf.assemble_atlas(flat), tmp_path)
     assert {p.name for p in paths} >= {"atlas_p_global.png", "atlas_p_hart.pdf", "atlas_v_now_mean.png"}
+    column = inf.assemble_atlas(flat).isel(tau_310=[1])  # one τ_310: nothing to map, lines
+    paths = write_atlas_figures(column, tmp_path / "column")
+    assert sorted(p.name for p in paths) == ["atlas_lines.pdf", "atlas_lines.png"]
 
 
 @pytest.mark.parametrize("key, value, match", [
