@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import ParameterError, Problem, _shown
-from ._time import DT_MYR
+from ._time import DT_MYR, F32_MAX
 
 RADIAL_MODES = ("uniform", "exponential")
 ONSET_MODES = ("pfr", "immediate")
@@ -25,8 +25,6 @@ ONSET_MODES = ("pfr", "immediate")
 INERT = 4
 #: Most cells a side of the box: flat cell indices (and their sentinel ``n·n``) are int32.
 MAX_SIDE = 46_340
-#: The largest float32, the dtype the reset rates' SFR scaling is held in (docs/model.md §5).
-_F32_MAX = float(np.finfo(np.float32).max)
 
 
 # --------------------------------------------------------------------------- input curves
@@ -371,11 +369,11 @@ class Galaxy:
                     f"{self.t_now + 1} steps of [0, t_now]: the SFR values (largest "
                     f"{float(sfr.max()):.3g}) are too large; rescale the table (its unit is "
                     "arbitrary)", total, "a finite sum", self.sfr.source, show_value=False))
-            elif not ratio <= _F32_MAX:
+            elif not ratio <= F32_MAX:
                 # The reset rates scale by SFR(a)/SFR(0), held in float32 (docs/model.md §5).
                 problems.append(Problem(
                     "sfr", f"SFR(a)/SFR(0) reaches {ratio:.3g}, beyond float32 (largest "
-                    f"{_F32_MAX:.3g}): SFR(0) = {sfr_today:.3g} is too small against the table's "
+                    f"{F32_MAX:.3g}): SFR(0) = {sfr_today:.3g} is too small against the table's "
                     "largest value", ratio, "SFR(a)/SFR(0) <= 3.4e38", self.sfr.source,
                     show_value=False))
             elif not total > 0:

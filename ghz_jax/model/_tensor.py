@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import ParameterError, Problem
-from ._time import DT_MYR, UNITS
+from ._time import DT_MYR, F32_MAX, F32_TINY, UNITS
 
 N_STATES = 4
 N_KINDS = 6
@@ -55,8 +55,7 @@ SUB_STEP_HINT = "pass allow_sub_step=True to accept it"
 #: ``τ`` or ``δτ`` above ``F32_MAX_MYR`` would become ``inf`` (switching the element off), a
 #: positive one below ``F32_TINY_MYR`` (the smallest normal float32) would lose its precision
 #: or become 0. The constructors refuse both, checked after the cast.
-F32_MAX_MYR = float(np.finfo(np.float32).max)
-F32_TINY_MYR = float(np.finfo(np.float32).tiny)
+F32_MAX_MYR, F32_TINY_MYR = F32_MAX, F32_TINY
 
 _NAME = re.compile(r"^P_([0-3])([0-3])([0-5])$")
 
@@ -297,7 +296,7 @@ class TransitionTensor(eqx.Module):
         for i, j, k in zip(*np.nonzero(P[:, :, :RESET_KIND])):
             tau = float(tau_from_probability(P[i, j, k], conversion))
             # p = 1 under "exp" needs tau = 0; the smallest positive float32 gives h = inf -> p = 1.
-            scales[element_name(i, j, k)] = max(tau, float(np.finfo(np.float32).tiny))
+            scales[element_name(i, j, k)] = max(tau, F32_TINY)
         resets = {element_name(i, j, 5): float(P[i, j, 5]) for i, j in zip(*np.nonzero(P[..., 5]))}
         # p > 1 - exp(-1) means tau < dt: a per-step probability asks for it, so it is accepted.
         return cls.from_timescales(

@@ -9,6 +9,10 @@ import numpy as np
 
 #: Time step of the automaton, Myr (docs/model.md §1; the paper's §2: "the time step is 1 Myr").
 DT_MYR = 1.0
+#: The float32 range (largest finite, smallest normal) of the model's arrays: timescales in Myr
+#: and the reset rates' SFR scaling are held in float32 (docs/model.md §2, §5).
+F32_MAX = float(np.finfo(np.float32).max)
+F32_TINY = float(np.finfo(np.float32).tiny)
 #: Myr per unit, for timescales given with an explicit unit.
 UNITS = {"yr": 1e-6, "Myr": 1.0, "Gyr": 1e3}
 
