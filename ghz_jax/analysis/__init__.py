@@ -1,19 +1,23 @@
 """Analysis of simulated histories (docs/model.md §6–8).
 
-Clusters of TCs and their statistics (and their catalogue over every snapshot,
-:func:`cluster_catalogue`), the Fermi-paradox constraints evaluated on states, and the analysis
-behind the paper's figures and claims (its numbers, ensemble readers, :func:`analyse`), and
-the observers of docs/model.md §7.1 (:func:`observers`, their silence and Hart's constraint)."""
+Clusters of TCs and their statistics (mass-index fits and tail tests via the ``powerlaw``
+package, :func:`compare_tails`; their catalogue over every snapshot, :func:`cluster_catalogue`),
+the Fermi-paradox constraints evaluated on states, and the analysis behind the paper's figures
+and claims (its numbers, ensemble readers, :func:`analyse`), and the observers of
+docs/model.md §7.1 (:func:`observers`, their silence and Hart's constraint)."""
 
 from . import _constraints as constraints
 from ._catalogue import CATALOGUE_FORMAT, cluster_catalogue, hull_area_kpc2, write_catalogue
 from ._clusters import (
+    TAIL_ALTERNATIVES,
     Cluster,
     PowerLawFit,
+    TailComparison,
     alpha_over_epochs,
     analyse_clusters,
     choose_s_min_ks,
     cluster_table,
+    compare_tails,
     fit_alpha_lsq,
     fit_alpha_mle,
     label_clusters,

@@ -7,11 +7,14 @@ Implements the cluster part of docs/model.md §6 for the σ = 3 cells of a latti
   centres **[assumed]**, with the filling factor (S / active cells inside or on the hull), the
   lengthscale (hull diameter), the radial span and the spanning flag;
 * the cluster mass function ``N(>S) ∝ S^-α``, fitted by least squares on the cumulative in
-  log-log and by the discrete power-law maximum-likelihood estimate of Clauset, Shalizi &
-  Newman (2009, SIAM Review 51, 661), with a KS choice of ``s_min``;
+  log-log (the paper's estimator, :func:`fit_alpha_lsq`) and by the discrete power-law
+  maximum-likelihood estimate of Clauset, Shalizi & Newman (2009, SIAM Review 51, 661), with a
+  KS choice of ``s_min`` and likelihood-ratio tests against other tails
+  (:func:`compare_tails`); these three come from the ``powerlaw`` package (Alstott et al.
+  2014), imported when first used since it loads matplotlib.pyplot;
 * ``α`` over a sequence of epochs.
 
-Everything here is plain numpy/scipy: it runs on host copies of the lattice.
+Everything here is plain numpy/scipy/powerlaw: it runs on host copies of the lattice.
 
 Coordinates: the lattice is a box centred on the Galactic Centre (docs/model.md §1); the cell
 ``(iy, ix)`` of an ``(ny, nx)`` lattice has its centre at
@@ -21,28 +24,35 @@ Coordinates: the lattice is a box centred on the Galactic Centre (docs/model.md 
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import warnings
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import numpy as np
-from scipy import ndimage, optimize, special, stats
+from scipy import ndimage, stats
 from scipy.spatial import ConvexHull
 from scipy.spatial.distance import pdist
 
 __all__ = [
+    "TAIL_ALTERNATIVES",
     "Cluster",
     "PowerLawFit",
+    "TailComparison",
     "alpha_over_epochs",
     "analyse_clusters",
     "choose_s_min_ks",
     "cluster_table",
+    "compare_tails",
     "fit_alpha_lsq",
     "fit_alpha_mle",
     "label_clusters",
     "mass_function",
 ]
 
-# Bounds of the density exponent γ searched by the MLE (docs/model.md §6).
+# Bounds of the density exponent γ searched by the MLE (docs/model.md §6), powerlaw's
+# parameter_ranges["alpha"] (its default, (0, 3), would cap the cumulative α at 2).
 _GAMMA_BOUNDS = (1.0001, 6.0)
 
 # Hull tests run in cell units, where distinct lattice points outside a lattice polygon lie at
@@ -351,23 +361,6 @@ def fit_alpha_lsq(masses, s_min: int = 1, s_max: int | None = None) -> PowerLawF
     )
 
 
-def _zeta_norm(gamma: float, s_min: int, s_max: int | None) -> float:
-    """Σ_{s=s_min}^{s_max} s^-γ (s_max=None: to infinity), via the Hurwitz zeta."""
-    total = special.zeta(gamma, s_min)
-    return total if s_max is None else total - special.zeta(gamma, s_max + 1)
-
-
-def _gamma_mle(mean_log: float, s_min: int, s_max: int | None) -> float:
-    """Discrete power-law MLE of γ; the likelihood depends on the data only via mean ln S."""
-    res = optimize.minimize_scalar(
-        lambda g: g * mean_log + np.log(_zeta_norm(g, s_min, s_max)),
-        bounds=_GAMMA_BOUNDS,
-        method="bounded",
-        options={"xatol": 1e-7},
-    )
-    return float(res.x)
-
-
 def _tail(masses, s_min: int, s_max: int | None, caller: str) -> np.ndarray:
     """Masses in ``[s_min, s_max]``, at least 2 of them."""
     m = _as_masses(masses)
@@ -377,26 +370,77 @@ def _tail(masses, s_min: int, s_max: int | None, caller: str) -> np.ndarray:
     return m
 
 
+@contextmanager
+def _quiet() -> Iterator[None]:
+    """Silence what ``powerlaw`` says while it fits.
+
+    ``verbose=0`` stops its prints and progress bars, but the distributions a ``Fit`` builds
+    lazily still warn (start outside the search range, fit near a bound, divide by zero in the
+    continuous start value when every mass equals ``s_min``, ``sigma`` deprecation): the results
+    carry that information, so the warnings are dropped.
+    """
+    from scipy.optimize import OptimizeWarning
+
+    with warnings.catch_warnings():
+        for category in (UserWarning, RuntimeWarning, DeprecationWarning, OptimizeWarning):
+            warnings.simplefilter("ignore", category)
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+            yield
+
+
+def _fit(m: np.ndarray, s_min: int | None, s_max: int | None = None):
+    """``powerlaw.Fit`` of masses (cells) with the exact discrete power law (docs/model.md §6).
+
+    ``discrete=True, estimate_discrete=False``: the Hurwitz-zeta likelihood maximised
+    numerically, never the continuum formula of Clauset et al. (2009) eq. 3.7; ``γ`` searched in
+    :data:`_GAMMA_BOUNDS`, a range shared by the truncated power law. ``s_min`` None: powerlaw's
+    KS choice over every distinct mass but the largest. Call inside :func:`_quiet`; ``powerlaw``
+    is imported here, not at module import, because it loads matplotlib.pyplot.
+    """
+    import powerlaw
+
+    return powerlaw.Fit(
+        np.asarray(m, dtype=float),
+        discrete=True,
+        xmin=None if s_min is None else float(s_min),
+        xmax=None if s_max is None else float(s_max),
+        estimate_discrete=False,
+        parameter_ranges={"alpha": _GAMMA_BOUNDS},
+        xmin_distance="D",
+        verbose=0,
+    )
+
+
+def _gamma(m: np.ndarray, s_min: int, s_max: int | None) -> float:
+    """powerlaw's discrete MLE of the density exponent γ of masses already in range."""
+    return float(_fit(m, s_min, s_max).power_law.alpha)
+
+
 def fit_alpha_mle(
     masses, s_min: int = 1, s_max: int | None = None, n_boot: int = 200, seed: int = 0
 ) -> PowerLawFit:
     """Discrete power-law maximum-likelihood ``α`` (Clauset et al. 2009; docs/model.md §6).
 
-    Model: ``p(S) = S^-γ / Σ_{s=s_min}^{s_max} s^-γ`` for ``s_min ≤ S ≤ s_max``, the
-    normalisation by the Hurwitz zeta ``ζ(γ, s_min) - ζ(γ, s_max + 1)`` (exact, no continuum
-    approximation). The exact likelihood is maximised over ``γ ∈ (1.0001, 6)``; an estimate at a
-    bound means the data are not power-law-like there.
+    Model: ``p(S) = S^-γ / Σ_{s=s_min}^{s_max} s^-γ`` for ``s_min ≤ S ≤ s_max``, fitted by the
+    ``powerlaw`` package (Alstott, Bullmore & Plenz 2014, PLoS ONE 9, e85777) as
+    ``powerlaw.Fit(masses, discrete=True, xmin=s_min, xmax=s_max, estimate_discrete=False)``:
+    its discrete power law is normalised exactly by the Hurwitz zeta
+    ``ζ(γ, s_min) - ζ(γ, s_max + 1)`` (no continuum approximation; ``estimate_discrete=False``
+    stops the approximate closed form, eq. 3.7 of Clauset et al., that powerlaw would otherwise
+    use for ``s_min ≥ 10``), and the likelihood is maximised by Nelder-Mead (tolerance 1e-4)
+    over ``γ ∈ (1.0001, 6)``. An estimate at a bound means the data are not power-law-like
+    there.
 
-    The reported ``alpha = γ - 1`` is the exponent of the cumulative ``N(≥S) ∝ S^-α`` (exact for
-    the untruncated law at large S), so it is comparable with :func:`fit_alpha_lsq` and with the
-    paper's ``α``.
+    The reported ``alpha = γ - 1`` (powerlaw's ``alpha`` is ``γ``) is the exponent of the
+    cumulative ``N(≥S) ∝ S^-α`` (exact for the untruncated law at large S), so it is comparable
+    with :func:`fit_alpha_lsq` and with the paper's ``α``.
 
     Args:
         masses: ``(n_clusters,)`` positive integers (cells).
         s_min: smallest mass fitted, cells; see :func:`~ghz_jax.analysis.choose_s_min_ks`.
         s_max: largest mass fitted, cells; ``None`` fits the untruncated law.
-        n_boot: bootstrap resamples (with replacement, of the masses in range) for
-            ``alpha_err``; fewer than 2 give ``alpha_err = nan``.
+        n_boot: bootstrap resamples (with replacement, of the masses in range, each refitted
+            by powerlaw) for ``alpha_err``; fewer than 2 give ``alpha_err = nan``.
         seed: seed of ``np.random.default_rng`` for the bootstrap.
 
     Returns:
@@ -407,10 +451,10 @@ def fit_alpha_mle(
         ValueError: fewer than 2 masses lie in range.
     """
     m = _tail(masses, s_min, s_max, "fit_alpha_mle")
-    log_m = np.log(m)
-    gamma = _gamma_mle(log_m.mean(), s_min, s_max)
     rng = np.random.default_rng(seed)
-    boot = [_gamma_mle(rng.choice(log_m, m.size).mean(), s_min, s_max) for _ in range(n_boot)]
+    with _quiet():
+        gamma = _gamma(m, s_min, s_max)
+        boot = [_gamma(rng.choice(m, m.size), s_min, s_max) for _ in range(n_boot)]
     return PowerLawFit(
         alpha=gamma - 1.0,
         alpha_err=float(np.std(boot, ddof=1)) if n_boot > 1 else float("nan"),
@@ -424,13 +468,17 @@ def fit_alpha_mle(
 def choose_s_min_ks(masses, candidates=None) -> int:
     """``s_min`` minimising the KS distance of the MLE fit (Clauset et al. 2009; docs/model.md §6).
 
-    For each candidate, fits the untruncated discrete law to the masses ≥ it and measures the
-    exact supremum distance between the empirical and the model CDFs over the integers.
+    For each candidate, powerlaw fits the untruncated discrete law (as in
+    :func:`~ghz_jax.analysis.fit_alpha_mle`) to the masses ≥ it and measures the KS distance
+    ``D`` between the empirical and the model CDF, both taken as ``P(S < s)`` at the distinct
+    masses of the tail. As in powerlaw's own choice, candidates whose fit is flagged (γ within
+    0.01 of a search bound, or the optimiser failed) are passed over unless every one is.
 
     Args:
         masses: ``(n_clusters,)`` positive integers (cells).
         candidates: candidate ``s_min`` values (cells); default: every distinct mass but the
-            largest. Candidates leaving fewer than 2 masses are skipped.
+            largest, chosen among by ``powerlaw.Fit(masses, discrete=True)`` itself (its
+            ``find_xmin``). Candidates leaving fewer than 2 masses are skipped.
 
     Returns:
         The chosen ``s_min`` (int, cells).
@@ -440,25 +488,100 @@ def choose_s_min_ks(masses, candidates=None) -> int:
     """
     m = np.sort(_as_masses(masses))
     if candidates is None:
-        candidates = np.unique(m)[:-1]
-    best, best_d = None, np.inf
-    for s_min in (int(s) for s in candidates):
-        tail = m[np.searchsorted(m, s_min) :]
-        if tail.size < 2:
-            continue
-        gamma = _gamma_mle(np.log(tail).mean(), s_min, None)
-        u, counts = np.unique(tail, return_counts=True)
-        emp = np.cumsum(counts) / tail.size
-        z0 = special.zeta(gamma, s_min)
-        model_at = 1.0 - special.zeta(gamma, u + 1) / z0
-        # Between data values the empirical CDF is flat while the model's still rises.
-        model_before_next = 1.0 - special.zeta(gamma, u[1:]) / z0
-        d = max(np.abs(emp - model_at).max(), np.abs(emp[:-1] - model_before_next).max(initial=0))
-        if d < best_d:
-            best, best_d = s_min, d
-    if best is None:
+        if np.unique(m).size < 2:
+            raise ValueError("choose_s_min_ks: no candidate s_min leaves at least 2 masses")
+        with _quiet():
+            return int(_fit(m, None).xmin)
+    cands = [int(s) for s in candidates if m.size - np.searchsorted(m, int(s)) >= 2]
+    if not cands:
         raise ValueError("choose_s_min_ks: no candidate s_min leaves at least 2 masses")
-    return best
+    with _quiet():
+        fits = [_fit(m, s).power_law for s in cands]
+    d = np.array([f.D for f in fits])
+    valid = np.array([f.in_range() and not f.noise_flag for f in fits])
+    if valid.any():
+        d = np.where(valid, d, np.inf)
+    return cands[int(np.argmin(d))]
+
+
+#: The alternatives :func:`compare_tails` tests the power law against (powerlaw's names).
+TAIL_ALTERNATIVES = ("lognormal", "exponential", "truncated_power_law")
+
+
+@dataclass(frozen=True)
+class TailComparison:
+    """Is the tail of a mass function a power law? (Clauset et al. 2009 §5; docs/model.md §6).
+
+    Attributes:
+        alpha: the cumulative exponent ``α = γ - 1`` of the discrete power-law MLE on the tail.
+        alpha_err: its asymptotic standard error ``(γ - 1)/√n_tail`` (powerlaw's
+            ``standard_err``).
+        s_min: start of the tail (cells): the one asked for, or powerlaw's KS choice.
+        n_tail: number of clusters with mass ≥ ``s_min``.
+        ks_distance: KS distance ``D`` between the tail and the fitted power law.
+        loglik_ratio: ``{alternative: R}`` over :data:`TAIL_ALTERNATIVES`, the normalised
+            log-likelihood ratio (power law over alternative); ``R > 0`` favours the power law.
+        p_value: ``{alternative: p}``, the significance of the sign of ``R``; below ~0.05 the
+            sign is meaningful, above it the data cannot tell the two apart.
+    """
+
+    alpha: float
+    alpha_err: float
+    s_min: int
+    n_tail: int
+    ks_distance: float
+    loglik_ratio: Mapping[str, float]
+    p_value: Mapping[str, float]
+
+
+def compare_tails(masses, s_min: int | None = None) -> TailComparison:
+    """Power law against lognormal, exponential and truncated power law (docs/model.md §6).
+
+    With α ≈ 4 and clusters of a few cells, is ``N(≥S)`` a power law at all? Following
+    Clauset, Shalizi & Newman (2009 §5), all through the ``powerlaw`` package:
+    ``powerlaw.Fit(masses, discrete=True, xmin=s_min, estimate_discrete=False)`` fits the exact
+    discrete power law (as :func:`~ghz_jax.analysis.fit_alpha_mle`) and the alternatives by
+    maximum likelihood on the same tail ``S ≥ s_min``, and
+    ``Fit.distribution_compare('power_law', alt, normalized_ratio=True)`` gives ``R`` and ``p``.
+    The exponential (geometric) and the truncated power law ``S^-γ e^(-λS)`` (Lerch-phi
+    normalisation, ``γ`` in the power law's range ``(1.0001, 6)``) are exactly discrete; the
+    lognormal is discretised by powerlaw's ``discrete_normalization='round'`` (probability of
+    ``[S - 1/2, S + 1/2]``). Lognormal and exponential are not nested in the power law: ``p`` is
+    Vuong's two-sided normal test. The truncated power law nests it: ``p`` is the χ²₁ test of
+    ``2R`` (Wilks), and ``R ≤ 0`` up to the optimisers' tolerance, so a small ``p`` there means a
+    significant cutoff.
+
+    Args:
+        masses: ``(n_clusters,)`` positive integers (cells).
+        s_min: start of the tail, cells; ``None``: powerlaw's KS choice (as
+            :func:`~ghz_jax.analysis.choose_s_min_ks` with its default candidates).
+
+    Returns:
+        The :class:`~ghz_jax.analysis.TailComparison`.
+
+    Raises:
+        ValueError: fewer than 2 masses ≥ ``s_min``, or (``s_min`` None) fewer than 2 distinct
+            masses.
+    """
+    if s_min is None:
+        s_min = choose_s_min_ks(masses)
+    m = _tail(masses, s_min, None, "compare_tails")
+    with _quiet():
+        fit = _fit(m, s_min)
+        pl = fit.power_law
+        tests = {
+            alt: fit.distribution_compare("power_law", alt, normalized_ratio=True)
+            for alt in TAIL_ALTERNATIVES
+        }
+    return TailComparison(
+        alpha=float(pl.alpha) - 1.0,
+        alpha_err=float(pl.standard_err),
+        s_min=int(s_min),
+        n_tail=int(m.size),
+        ks_distance=float(pl.D),
+        loglik_ratio=MappingProxyType({k: float(r) for k, (r, _) in tests.items()}),
+        p_value=MappingProxyType({k: float(p) for k, (_, p) in tests.items()}),
+    )
 
 
 def alpha_over_epochs(

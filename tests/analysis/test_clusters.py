@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from scipy import special, stats
+from scipy import optimize, special, stats
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull
@@ -13,6 +13,7 @@ from ghz_jax.analysis import (
     analyse_clusters,
     choose_s_min_ks,
     cluster_table,
+    compare_tails,
     fit_alpha_lsq,
     fit_alpha_mle,
     label_clusters,
@@ -129,9 +130,10 @@ def test_cluster_number_exponent_at_pc():
     per sample, both pulling the fit low: 1.035 (LSQ) and 1.012 (MLE) with this seed.
 
     Measured spread: this estimator (10 lattices of 2048², same fits) over seeds 0–39 gives
-    LSQ 1.0356 ± 0.0129 and MLE 1.0147 ± 0.0060 (mean ± sd). LSQ is 1.5 sd below the law:
-    tolerance 5 sd around 96/91. The MLE is biased low by 0.040 (6.7 sd) at this size, by the
-    corrections to scaling on [30, 1000]: it is checked at 5 sd around the law minus that
+    LSQ 1.0356 ± 0.0129 and MLE 1.0148 ± 0.0060 (mean ± sd; the MLE is powerlaw's, its
+    hand-written predecessor gave 1.0147 ± 0.0060, per seed within 2.5e-5). LSQ is 1.5 sd below
+    the law: tolerance 5 sd around 96/91. The MLE is biased low by 0.040 (6.7 sd) at this size,
+    by the corrections to scaling on [30, 1000]: it is checked at 5 sd around the law minus that
     measured bias, and must lie below the law.
     """
     law = 96 / 91
@@ -337,7 +339,40 @@ def test_mle_recovers_exponent():
     assert abs(fit.alpha - 1.72) < 0.05
     assert 0.005 < fit.alpha_err < 0.05
     assert (fit.n_used, fit.method) == (20000, "mle")
-    assert fit_alpha_mle(masses, n_boot=50, seed=0) == fit_alpha_mle(masses, n_boot=50, seed=0)
+    assert fit_alpha_mle(masses, n_boot=20, seed=0) == fit_alpha_mle(masses, n_boot=20, seed=0)
+
+
+def test_mle_recovers_a_steep_exponent_of_small_clusters():
+    """The model's regime (α ≈ 4): γ = 5 draws, 96 % of them single cells.
+
+    Measured: over seeds 100–139 (20000 draws each) α = 3.998 ± 0.050 (mean ± sd), extremes
+    3.891 and 4.134; 0.2 is 4 sd.
+    """
+    masses = _discrete_power_law(5.0, 20000, np.random.default_rng(1))
+    fit = fit_alpha_mle(masses, s_min=1, n_boot=0)
+    assert abs(fit.alpha - 4.0) < 0.2, fit.alpha
+    assert np.isnan(fit.alpha_err)
+
+
+@pytest.mark.parametrize("gamma, s_min, s_max", [(2.72, 1, None), (2.5, 10, None), (5.0, 1, None),
+                                                 (2.0, 5, 200)])
+def test_mle_is_the_exact_discrete_likelihood_maximum(gamma, s_min, s_max):
+    """powerlaw is asked for the exact Hurwitz-zeta likelihood (estimate_discrete=False): its γ
+    equals a direct maximisation of Σ ln p(S), p(S) = S^-γ / (ζ(γ, s_min) − ζ(γ, s_max + 1)),
+    to its Nelder-Mead tolerance. At s_min = 10 powerlaw's default would use the continuum
+    estimate of Clauset et al. eq. 3.7, 0.004 low in γ on these draws."""
+    top = 10**6 if s_max is None else s_max
+    masses = _discrete_power_law(gamma, 20000, np.random.default_rng(5), s_min=s_min, s_top=top)
+    mean_log = np.log(masses).mean()
+
+    def neg_loglik(g):
+        norm = special.zeta(g, s_min) - (0.0 if s_max is None else special.zeta(g, s_max + 1))
+        return g * mean_log + np.log(norm)
+
+    exact = optimize.minimize_scalar(neg_loglik, bounds=(1.0001, 6.0), method="bounded",
+                                     options={"xatol": 1e-9}).x
+    fit = fit_alpha_mle(masses, s_min=s_min, s_max=s_max, n_boot=0)
+    assert abs(fit.alpha + 1.0 - exact) < 2e-4, (fit.alpha + 1.0, exact)
 
 
 def test_truncated_mle_recovers_exponent():
@@ -384,6 +419,48 @@ def test_fits_reject_too_little_data():
         fit_alpha_mle([1, 1, 7], s_min=5)
     with pytest.raises(ValueError, match="no candidate"):
         choose_s_min_ks([4])
+    with pytest.raises(ValueError, match="no candidate"):
+        choose_s_min_ks([4, 4, 4])
+    with pytest.raises(ValueError, match="no candidate"):
+        choose_s_min_ks([1, 2, 9], candidates=[9])
+    with pytest.raises(ValueError, match="at least 2 masses"):
+        compare_tails([1, 1, 7], s_min=5)
+
+
+def test_mle_at_the_search_bound_when_masses_do_not_fall():
+    # Every mass at s_min: the likelihood rises without end in γ, so the fit sits at the bound.
+    fit = fit_alpha_mle([5, 5, 5], s_min=5, n_boot=0)
+    assert 4.99 < fit.alpha <= 5.0
+
+
+def test_compare_tails_prefers_a_power_law_on_power_law_draws():
+    """Measured over seeds 200–219 (3000 draws, γ = 2.5): KS s_min = 1 every time, α = 1.500 ±
+    0.031 (mean ± sd), D ≤ 0.0065; normalised R against the exponential 2.5–7.3 (p ≤ 0.014);
+    against the lognormal p ≥ 0.037 and the truncated power law p ≥ 0.19 (not distinguishable:
+    both can mimic a power law)."""
+    masses = _discrete_power_law(2.5, 3000, np.random.default_rng(200))
+    tails = compare_tails(masses)
+    assert tails.s_min == choose_s_min_ks(masses) == 1
+    assert tails.n_tail == masses.size
+    assert abs(tails.alpha - 1.5) < 0.15  # 5 sd
+    assert 0 < tails.ks_distance < 0.02 and 0 < tails.alpha_err < 0.05
+    assert set(tails.loglik_ratio) == set(tails.p_value) == {
+        "lognormal", "exponential", "truncated_power_law"}
+    assert tails.loglik_ratio["exponential"] > 0 and tails.p_value["exponential"] < 0.05
+    assert tails.p_value["lognormal"] > 0.01 and tails.p_value["truncated_power_law"] > 0.05
+    with pytest.raises(TypeError):
+        tails.p_value["exponential"] = 1.0  # read-only
+
+
+def test_compare_tails_rejects_a_power_law_on_geometric_draws():
+    """Geometric draws, P(S) ∝ 0.8^S (the discrete exponential): measured over seeds 300–309
+    (3000 draws) R against the exponential −26 to −30, against the truncated power law −49 to
+    −54, p < 1e-140 throughout."""
+    masses = np.random.default_rng(300).geometric(0.2, 3000)
+    tails = compare_tails(masses, s_min=1)
+    assert (tails.s_min, tails.n_tail) == (1, 3000)
+    for alt in ("exponential", "truncated_power_law", "lognormal"):
+        assert tails.loglik_ratio[alt] < 0 and tails.p_value[alt] < 0.05, alt
 
 
 def test_alpha_over_epochs():
