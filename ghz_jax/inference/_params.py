@@ -132,7 +132,7 @@ class ParameterSpace(eqx.Module):
                 dtau = dtau.at[..., idx].set(self.base.dtau_myr[idx] / self.base.tau_myr[idx] * new)
         reset = jnp.broadcast_to(self.base.reset, batch + self.base.reset.shape)
         return TransitionTensor(self.base.elements, tau, dtau, reset, self.base.spread,
-                                self.base.conversion)
+                                self.base.conversion, self.base.waiting)
 
     def from_tensor(self, tensor: TransitionTensor | None = None) -> jax.Array:
         """``(d,)`` θ of a tensor (default: the base); a tied group takes its first element."""

@@ -42,8 +42,10 @@ def joint_chain_census(galaxy: Galaxy, space: ParameterSpace, theta, n_steps: in
     included). Valid without resets, with ``spread="none"`` and immediate onset (§9)."""
     geo = galaxy.geometry
     tensor = space.to_tensor(theta)
-    if space.base.spread != "none" or galaxy.habitability.onset != "immediate":
-        raise ValueError("joint_chain_census: needs spread='none' and Habitability(onset='immediate')")
+    if (space.base.spread != "none" or space.base.waiting != "memoryless"
+            or galaxy.habitability.onset != "immediate"):
+        raise ValueError("joint_chain_census: needs spread='none', waiting='memoryless' and "
+                         "Habitability(onset='immediate')")
     V = geo.V0
     if 4**V > max_states:
         raise ValueError(f"4^V0 = {4**V} states exceeds max_states = {max_states}")

@@ -39,6 +39,7 @@ from ..model import (
     SPREAD_MODES,
     T_OFFSET_GYR,
     UNITS,
+    WAITING_MODES,
     Galaxy,
     Geometry,
     Habitability,
@@ -204,6 +205,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "conversion": Key("exp", "str",
             "Timescale to per-step probability: \"exp\" = 1 - exp(-dt/tau), \"linear\" = "
             f"dt/tau (needs tau >= dt). Allowed: {_choices(CONVERSIONS)}. docs/model.md §2."),
+        "waiting": Key("memoryless", "str",
+            "How an intrinsic (k = 0) element's tau +- dtau becomes a waiting time: "
+            "\"memoryless\" = a constant hazard dt/tau' (tau' by tensor.spread); \"uniform\" = "
+            "a timer lasting max(U[tau - dtau, tau + dtau], dt); \"gamma\" = a timer with mean "
+            "tau and standard deviation dtau (needs dtau = 0 or dtau >= tau/30). Under a timer, "
+            "spread and conversion apply to the forced elements only; the relaxed kernel needs "
+            f"\"memoryless\". Allowed: {_choices(WAITING_MODES)}. docs/model.md §2a."),
         "timescales": Key({k: list(v) for k, v in PAPER_TABLE2_YR.items()}, "timescales",
             "P_ijk = [tau, dtau] in tensor.unit (or tau alone: dtau = 0) for k = 0 (intrinsic) "
             "and k = 1..4 (forced by each Moore neighbour in state k - 1). Allowed: tau >= the "
@@ -336,7 +344,7 @@ PARAMETER_KEYS: dict[tuple[str, str], str] = {
     **{("Habitability", k): f"habitability.{k}" for k in ("f_hab", "radial", "scale_length_kpc", "onset")},
     **{("Resets", k): f"resets.{k}" for k in ("sn_rate", "grb_rate", "grb_radius_kpc", "correlated")},
     **{("TransitionTensor", k): f"tensor.{k}"
-       for k in ("unit", "spread", "conversion", "timescales", "resets")},
+       for k in ("unit", "spread", "conversion", "waiting", "timescales", "resets")},
     **{("RunSpec", k): f"run.{k}"
        for k in ("runs", "seed", "first_run", "chunk_steps", "snapshot_epochs", "kernel", "batching")},
 }

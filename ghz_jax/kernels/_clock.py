@@ -18,6 +18,11 @@ hazards in continuous time with hazards constant within each 1-Myr step:
 * **Resets.** A hit applies ``P[i, :, 5]`` and nothing else (§3 step 1). If the state stays,
   the step is excluded from the cell's clock time: ``r`` is not decremented and ``t_int``
   moves one step later (for a habitable cell), which is exact by memorylessness.
+* **Timers.** Under a timer reading (``tensor.waiting``, §2a) each intrinsic channel draws its
+  duration ``T`` on entry; the cell's intrinsic event is the earliest of them, placed within
+  its step as the reference step's constant per-step hazard would place it
+  (:func:`~ghz_jax.model.event_time`). A hit that keeps the state pauses the clock as above,
+  which is the definition of the clock age there.
 
 Per step the dense work is the Moore count, the forced-hazard update and two comparisons;
 event cells (typically < 1 % of the lattice) are compacted into fixed-size buffers, processed
@@ -44,8 +49,10 @@ from ..model import (
     INIT_ENTRY,
     INIT_ONSET,
     INIT_RUN_SPREAD,
+    INIT_SOJOURN,
     N_STATES,
     STEP_HITS,
+    STEP_SOJOURN,
     STEP_UNIFORM,
     Galaxy,
     Resets,
@@ -53,8 +60,11 @@ from ..model import (
     TransitionTensor,
     below,
     categorical_from_rows,
+    draw_duration,
+    event_time,
     init_key,
     initial_lattice,
+    is_timer,
     layout,
     make_hit_fn,
     make_hit_indices,
@@ -285,21 +295,53 @@ def clock_tables(galaxy: Galaxy, resets: Resets, structure: TensorStructure,
 
 
 # ----------------------------------------------------------------------------- clocks
-def enter(tb: ClockTables, tensor: TransitionTensor, state, t_start, t_hab, u, u_run):
+def n_uniforms(tb: ClockTables, tensor: TransitionTensor) -> int:
+    """Uniforms :func:`enter` takes per cell: ``3 + S``, and ``S`` more under a timer reading."""
+    return 3 + tb.S * (2 if is_timer(tensor.waiting) else 1)
+
+
+def earliest_timer(tb: ClockTables, tensor: TransitionTensor, state, u_dur, w, keys):
+    """The first of the intrinsic timers of cells entering ``state`` (docs/model.md §2a).
+
+    ``u_dur``, ``w``: (..., S) uniforms for the ``"uniform"`` durations and the positions in
+    the step; ``keys``: (..., 2) per-cell keys for the ``"gamma"`` durations. Returns the clock
+    age of the event (steps, inf: none) and its target state."""
+    e = jnp.maximum(tb.element[state], 0)
+    tau = jnp.where(tb.intrinsic[state], tensor.tau_myr[e], jnp.inf)
+    dtau = tensor.dtau_myr[e]
+    if tensor.waiting == "gamma":
+        lead, S = tau.shape[:-1], tau.shape[-1]
+        one = jax.vmap(lambda k, a, b: draw_duration("gamma", a, b, None, k))
+        dur = one(keys.reshape(-1, keys.shape[-1]), tau.reshape(-1, S), dtau.reshape(-1, S))
+        dur = dur.reshape(lead + (S,))
+    else:
+        dur = draw_duration(tensor.waiting, tau, dtau, u_dur, None)
+    ev = event_time(tensor.waiting, tau, dtau, dur, w)
+    slot = jnp.argmin(ev, axis=-1)
+    return jnp.min(ev, axis=-1), jnp.take_along_axis(tb.target[state], slot[..., None], -1)[..., 0]
+
+
+def enter(tb: ClockTables, tensor: TransitionTensor, state, t_start, t_hab, u, u_run, keys=None):
     """Clocks of cells entering ``state`` at time ``t_start`` (vectorised over cells).
 
-    ``u``: (..., 3 + S) uniforms: E_int, intrinsic slot, E_f, then one per slot.
+    ``u``: (..., :func:`n_uniforms`) uniforms: E_int, intrinsic slot, E_f, then one per slot
+    (the spread; a timer's ``"uniform"`` duration), then under a timer reading one per slot for
+    the position in the step. ``keys``: (..., 2) per-cell keys, under ``waiting = "gamma"``.
     Returns ``t_int, j_int, r_f, hz_f`` (hz_f: (..., F))."""
     elem = tb.element[state]  # (..., S)
-    h = sojourn_hazards(tensor, elem, u_cell=u[..., 3:], u_run=u_run)
-    h_int = jnp.where(tb.intrinsic[state], h, 0.0)
-    cum = jnp.cumsum(h_int, axis=-1)
-    H = cum[..., -1]
-    e_int = -jnp.log1p(-u[..., 0])
+    h = sojourn_hazards(tensor, elem, u_cell=u[..., 3:3 + tb.S], u_run=u_run)
     start = jnp.maximum(t_start, t_hab).astype(jnp.float32)
-    t_int = jnp.where(H > 0, start + e_int / jnp.where(H > 0, H, 1.0), jnp.inf)
-    slot = pick_slot(cum, below(u[..., 1] * H, H), axis=-1)
-    j_int = jnp.take_along_axis(tb.target[state], slot[..., None], -1)[..., 0]
+    if is_timer(tensor.waiting):
+        age, j_int = earliest_timer(tb, tensor, state, u[..., 3:3 + tb.S], u[..., 3 + tb.S:], keys)
+        t_int = start + age
+    else:
+        h_int = jnp.where(tb.intrinsic[state], h, 0.0)
+        cum = jnp.cumsum(h_int, axis=-1)
+        H = cum[..., -1]
+        e_int = -jnp.log1p(-u[..., 0])
+        t_int = jnp.where(H > 0, start + e_int / jnp.where(H > 0, H, 1.0), jnp.inf)
+        slot = pick_slot(cum, below(u[..., 1] * H, H), axis=-1)
+        j_int = jnp.take_along_axis(tb.target[state], slot[..., None], -1)[..., 0]
     hz_f = jnp.where(tb.f_ok[state], jnp.take_along_axis(h, tb.f_slot[state], -1), 0.0)
     # Strictly positive (also for a certain transition, h = inf), so that "r ≤ 0" alone
     # says a clock crossed.
@@ -328,8 +370,13 @@ def init_clock(tb: ClockTables, galaxy: Galaxy, run_key, tensor: TransitionTenso
     lattice = initial_lattice(galaxy.geometry)
     t_hab = galaxy.onset_sampler()(stream(k, INIT_ONSET))
     u_run = jax.random.uniform(stream(k, INIT_RUN_SPREAD), (len(tensor.elements),))
-    u = jax.random.uniform(stream(k, INIT_ENTRY), shape + (3 + tb.S,))
-    t_int, j_int, r_f, hz_f = enter(tb, tensor, lattice.astype(jnp.int32), 0, t_hab, u, u_run)
+    u = jax.random.uniform(stream(k, INIT_ENTRY), shape + (n_uniforms(tb, tensor),))
+    keys = None
+    if tensor.waiting == "gamma":
+        cells = jnp.arange(tb.N, dtype=jnp.int32).reshape(shape)
+        keys = jax.vmap(jax.random.fold_in, (None, 0))(stream(k, INIT_SOJOURN), cells.ravel())
+        keys = keys.reshape(shape + keys.shape[-1:])
+    t_int, j_int, r_f, hz_f = enter(tb, tensor, lattice.astype(jnp.int32), 0, t_hab, u, u_run, keys)
     hz_f = jnp.zeros((0,) + shape, jnp.float32) if tb.scaled else jnp.moveaxis(hz_f, -1, 0)
     # Known without counting (counting a constant lattice makes XLA constant-fold it slowly).
     counts = jnp.array([galaxy.geometry.V0, 0, 0, 0], jnp.int32)
@@ -490,7 +537,11 @@ def process_round(tb: ClockTables, first, size: int, c: Carry, inp: StepInputs,
     i = jnp.minimum(idx, N - 1)
     s0 = c.lat[i].astype(jnp.int32)
     k_cells = stream(inp.key, STEP_UNIFORM)
-    u = jax.vmap(lambda cell: jax.random.uniform(jax.random.fold_in(k_cells, cell), (4 + tb.S,)))(i)
+    n_u = 1 + n_uniforms(tb, tensor)
+    u = jax.vmap(lambda cell: jax.random.uniform(jax.random.fold_in(k_cells, cell), (n_u,)))(i)
+    keys = None
+    if tensor.waiting == "gamma":
+        keys = jax.vmap(jax.random.fold_in, (None, 0))(stream(inp.key, STEP_SOJOURN), i)
     hit = (inp.aux[i] & HIT_BIT) > 0
     terms = forced_terms(tb, i, s0, inp, c.hzf, t)
     Fc = terms.sum(-1)
@@ -506,7 +557,8 @@ def process_round(tb: ClockTables, first, size: int, c: Carry, inp: StepInputs,
     new = jnp.where(hit, categorical_from_rows(u[:, 0], reset_rows(tensor), s0), regular)
     changed = ok & (new != s0)
     t_hab_c = inp.t_hab[i]
-    t_int_e, j_int_e, r_f_e, hz_f_e = enter(tb, tensor, new, t + 1, t_hab_c, u[:, 1:], inp.u_run)
+    t_int_e, j_int_e, r_f_e, hz_f_e = enter(tb, tensor, new, t + 1, t_hab_c, u[:, 1:], inp.u_run,
+                                            keys)
     # A hit cell that keeps its state has this step excluded from its clocks: the
     # forced threshold is restored and the intrinsic event (if running) moves one later.
     skipped = t_int_c + jnp.where(t >= t_hab_c, 1.0, 0.0)

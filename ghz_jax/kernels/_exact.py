@@ -24,6 +24,7 @@ from ..model import (
     entry_hazards,
     init_key,
     initial_lattice,
+    is_timer,
     layout,
     make_hit_fn,
     perceive,
@@ -33,6 +34,7 @@ from ..model import (
     step_key,
     stream,
     table_hazards,
+    timer_hazards,
 )
 from ._base import Kernel, Model
 
@@ -47,12 +49,16 @@ class CellState(NamedTuple):
         entered: ``(n, n)`` int32 step at which the cell last entered its state (TC age
             = t − entered).
         t_hab: ``(n, n)`` int32 onset step (``t_now + 1``: never habitable).
+        age: under a timer reading (``tensor.waiting`` ``"uniform"`` or ``"gamma"``,
+            docs/model.md §2a) ``(n, n)`` int32 clock age, the steps since entry in which the
+            cell's channels were on (after onset, not hit); ``None`` (no leaves) otherwise.
     """
 
     lattice: jax.Array
     hz: jax.Array
     entered: jax.Array
     t_hab: jax.Array
+    age: jax.Array | None = None
 
 
 def unit_hazards(state: CellState, spread: str) -> jax.Array:
@@ -88,14 +94,17 @@ def init_cells(galaxy: Galaxy, lay: Layout, run_key, tensor: TransitionTensor) -
         u = jax.random.uniform(stream(k, INIT_RUN_SPREAD), (len(tensor.elements),))
         hz = table_hazards(tensor, lay, u)
     t_hab = galaxy.onset_sampler()(stream(k, INIT_ONSET))
-    return CellState(lattice, hz, jnp.zeros(geo.shape, jnp.int32), t_hab)
+    age = jnp.zeros(geo.shape, jnp.int32) if is_timer(tensor.waiting) else None
+    return CellState(lattice, hz, jnp.zeros(geo.shape, jnp.int32), t_hab, age)
 
 
-def settle(state: CellState, new, t, key, tensor: TransitionTensor, lay: Layout) -> CellState:
+def settle(state: CellState, new, t, key, tensor: TransitionTensor, lay: Layout,
+           running=None) -> CellState:
     """The state after step ``t`` given the new lattice (docs/model.md §3 step 5).
 
     Cells that changed state record their entry step ``t + 1`` and (spread ``"entry"``) draw
-    their new sojourn's hazards.
+    their new sojourn's hazards; under a timer reading their clock age restarts at 0 and the
+    others' advances where ``running``.
 
     Args:
         state: the state before the step.
@@ -105,6 +114,8 @@ def settle(state: CellState, new, t, key, tensor: TransitionTensor, lay: Layout)
             ``STEP_ENTRY`` sub-stream.
         tensor: the transition tensor.
         lay: its :class:`~ghz_jax.model.Layout`.
+        running: ``(n, n)`` bool, the cells whose clock ran in this step (habitable and not
+            hit); used under a timer reading only.
 
     Returns:
         The :class:`CellState` after the step.
@@ -115,14 +126,19 @@ def settle(state: CellState, new, t, key, tensor: TransitionTensor, lay: Layout)
     if tensor.spread == "entry":
         u_s = jax.random.uniform(stream(key, STEP_ENTRY), hz.shape)
         hz = jnp.where(changed[None], entry_hazards(tensor, lay, new, u_s), hz)
-    return CellState(new, hz, entered, state.t_hab)
+    age = state.age
+    if age is not None:
+        age = jnp.where(changed, 0, age + running.astype(jnp.int32))
+    return CellState(new, hz, entered, state.t_hab, age)
 
 
 class ExactKernel(Kernel):
     """The reference step (docs/model.md §3, §10.1), ``run.kernel = "exact"``.
 
     One uniform per cell per step picks stay or a channel from the competing hazards. Dense;
-    the definition the other kernels are tested against. No options."""
+    the definition the other kernels are tested against. Under a timer reading
+    (docs/model.md §2a) an intrinsic slot's hazard is its timer's at the cell's clock age. No
+    options."""
 
     name: ClassVar[str] = "exact"
     state_type: ClassVar[type] = CellState
@@ -140,7 +156,11 @@ class ExactKernel(Kernel):
             key = step_key(run_key, t)
             lattice = state.lattice
             counts = perceive(lattice, lay.counted)
-            h = slot_hazards(lattice, unit_hazards(state, spread), counts, lay, t >= state.t_hab)
+            habitable = t >= state.t_hab
+            hz = unit_hazards(state, spread)
+            if state.age is not None:
+                hz = timer_hazards(tensor, lay, lattice, state.age, hz)
+            h = slot_hazards(lattice, hz, counts, lay, habitable)
             u = jax.random.uniform(stream(key, STEP_UNIFORM), geo.shape)
             moved, slot = sample_exact(u, h)
             idx = lattice.astype(jnp.int32)
@@ -149,7 +169,7 @@ class ExactKernel(Kernel):
             # A hit applies P[i, :, 5] and nothing else (§3 step 1); u is free to reuse there.
             hit = hit_fn(stream(key, STEP_HITS), t)
             new = jnp.where(hit, categorical_from_rows(u, reset_rows(tensor), idx), new)
-            return settle(state, new.astype(jnp.uint8), t, key, tensor, lay)
+            return settle(state, new.astype(jnp.uint8), t, key, tensor, lay, habitable & ~hit)
 
         def counts_fn(state: CellState):
             return census(state.lattice)

@@ -69,6 +69,8 @@ from ..model import (
     STEP_UNIFORM,
     Galaxy,
     Layout,
+    ParameterError,
+    Problem,
     Resets,
     TensorStructure,
     TransitionTensor,
@@ -596,6 +598,14 @@ class RelaxedKernel(Kernel):
             raise ValueError(f"fused=True needs mode='st' (got mode={self.mode!r})")
 
     def model(self, galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
+        if structure.waiting != "memoryless":
+            # The relaxation is of the competing-hazards step with per-entry hazards; a timer's
+            # hazard depends on the cell's age, which the relaxed state does not carry.
+            raise ParameterError("TransitionTensor", Problem(
+                "waiting", f"waiting = {structure.waiting!r} is not supported by the relaxed "
+                "kernel, which relaxes memoryless hazards only; use waiting 'memoryless', or "
+                "the 'exact' or 'clock' kernel for a timer reading (docs/model.md §2a, §10.3)",
+                structure.waiting, "'memoryless' with the relaxed kernel"))
         lay = layout(structure)
         shape = galaxy.geometry.shape
         hit_fn = make_hit_fn(resets, galaxy)

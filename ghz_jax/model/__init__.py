@@ -22,10 +22,12 @@ from ._keys import (
     INIT_ENTRY,
     INIT_ONSET,
     INIT_RUN_SPREAD,
+    INIT_SOJOURN,
     STEP_COUNTERFACTUAL,
     STEP_ENTRY,
     STEP_GUMBEL,
     STEP_HITS,
+    STEP_SOJOURN,
     STEP_UNIFORM,
     init_key,
     run_keys,
@@ -52,6 +54,7 @@ from ._rule import (
     sojourn_hazards,
     table_hazards,
     tc_age,
+    timer_hazards,
 )
 from ._tensor import (
     CONVERSIONS,
@@ -77,3 +80,12 @@ from ._tensor import (
     tau_from_probability,
 )
 from ._time import DT_MYR, T_OFFSET_GYR, UNITS, disk_age_gyr
+from ._waiting import (
+    GAMMA_SHAPE_MAX,
+    WAITING_MODES,
+    age_hazard,
+    draw_duration,
+    event_time,
+    is_timer,
+    survival,
+)

@@ -11,12 +11,13 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-#: Sub-streams of :func:`init_key`: per-cell entry draws, per-run spread draws, onset steps.
-INIT_ENTRY, INIT_RUN_SPREAD, INIT_ONSET = 1, 2, 3
+#: Sub-streams of :func:`init_key`: per-cell entry draws, per-run spread draws, onset steps,
+#: the timers' gamma durations (docs/model.md §2a).
+INIT_ENTRY, INIT_RUN_SPREAD, INIT_ONSET, INIT_SOJOURN = 1, 2, 3, 4
 #: Sub-streams of :func:`step_key`: reset hits, the per-cell uniforms (keyed further by cell
 #: index in the clock kernel), entry redraws, and the relaxed kernel's Gumbel and
-#: counterfactual-entry uniforms.
-STEP_HITS, STEP_UNIFORM, STEP_ENTRY, STEP_GUMBEL, STEP_COUNTERFACTUAL = 0, 1, 2, 3, 4
+#: counterfactual-entry uniforms, the timers' gamma durations (keyed further by cell index).
+STEP_HITS, STEP_UNIFORM, STEP_ENTRY, STEP_GUMBEL, STEP_COUNTERFACTUAL, STEP_SOJOURN = 0, 1, 2, 3, 4, 5
 
 
 def run_keys(seed: int, first_run: int, runs: int) -> jax.Array:

@@ -25,6 +25,7 @@ import numpy as np
 
 from ._galaxy import INERT, Geometry
 from ._tensor import N_STATES, TransitionTensor, draw_tau, hazard_from_tau, parse_element
+from ._waiting import age_hazard
 
 #: Rows of the slot tables: states 0..3 and the inert value.
 _ROWS = N_STATES + 1
@@ -246,6 +247,29 @@ def sojourn_hazards(tensor: TransitionTensor, elem, u_cell=None, u_run=None) -> 
 def slot_elements(lay: Layout, lattice) -> jax.Array:
     """``(S, n, n)`` element index of each cell's slots in its current state (−1: none)."""
     return jnp.moveaxis(jnp.asarray(lay.element)[lattice.astype(jnp.int32)], -1, 0)
+
+
+def timer_hazards(tensor: TransitionTensor, lay: Layout, lattice, age, hz) -> jax.Array:
+    """``hz`` with the intrinsic slots' hazards replaced by their timers' (docs/model.md §2a).
+
+    Under a timer reading (``tensor.waiting`` ``"uniform"`` or ``"gamma"``) an intrinsic slot's
+    per-step hazard is ``H(a) = −ln(S(a + 1) / S(a))`` at the cell's clock age ``a``.
+
+    Args:
+        tensor: the transition tensor (its ``waiting``, τ and δτ of each element, Myr).
+        lay: its :class:`Layout`.
+        lattice: ``(n, n)`` uint8 states.
+        age: ``(n, n)`` int32 clock ages, steps (Myr) since entry with the channels on.
+        hz: ``(S, n, n)`` per-unit hazards of the current slots (the forced ones are kept).
+
+    Returns:
+        ``(S, n, n)`` float32 per-unit hazards per step.
+    """
+    elem = slot_elements(lay, lattice)
+    intrinsic = jnp.asarray((lay.source == 0) & (lay.element >= 0))[lattice.astype(jnp.int32)]
+    e = jnp.maximum(elem, 0)
+    h = age_hazard(tensor.waiting, tensor.tau_myr[e], tensor.dtau_myr[e], age[None])
+    return jnp.where(jnp.moveaxis(intrinsic, -1, 0), h, hz)
 
 
 def entry_hazards(tensor: TransitionTensor, lay: Layout, lattice, u) -> jax.Array:

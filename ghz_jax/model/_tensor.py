@@ -25,6 +25,7 @@ import numpy as np
 
 from ._errors import ParameterError, Problem
 from ._time import DT_MYR, F32_MAX, F32_TINY, UNITS
+from ._waiting import GAMMA_SHAPE_MAX, WAITING_MODES
 
 N_STATES = 4
 N_KINDS = 6
@@ -128,11 +129,13 @@ def tau_from_probability(p, conversion: str = "exp"):
 class TensorStructure(NamedTuple):
     """The static part of a tensor, all that a kernel's compiled program depends on.
 
-    The element names in use, the spread and the conversion (docs/model.md §2)."""
+    The element names in use, the spread, the conversion and the waiting-time reading
+    (docs/model.md §2, §2a)."""
 
     elements: tuple[str, ...]
     spread: str = "entry"
     conversion: str = "exp"
+    waiting: str = "memoryless"
 
 
 class TransitionTensor(eqx.Module):
@@ -148,6 +151,10 @@ class TransitionTensor(eqx.Module):
             dt, whenever it enters the source state), ``"run"`` (one draw per Monte Carlo run)
             or ``"none"`` (means only). docs/model.md §2.
         conversion: ``"exp"`` (default, ``p = 1 − exp(−dt/τ)``) or ``"linear"`` (``p = dt/τ``).
+        waiting: how an intrinsic (k = 0) element's ``τ ± δτ`` becomes a waiting time:
+            ``"memoryless"`` (default: a constant hazard, the spread and conversion above),
+            ``"uniform"`` or ``"gamma"`` (a timer whose duration has that law; spread and
+            conversion then apply to the forced elements only). docs/model.md §2a.
 
     Build one with :meth:`from_timescales`, :meth:`from_probabilities` or :func:`fiducial`;
     those validate every value and name each bad element in one error. Built directly, the
@@ -163,13 +170,15 @@ class TransitionTensor(eqx.Module):
     reset: jax.Array
     spread: str = eqx.field(static=True, default="entry")
     conversion: str = eqx.field(static=True, default="exp")
+    waiting: str = eqx.field(static=True, default="memoryless")
 
     def __check_init__(self):
         # Only structural checks here (docs/model.md §2): values may be tracers under jit/vmap.
         problems = [
             Problem(name, f"allowed {modes}", value, str(modes))
             for name, value, modes in (("spread", self.spread, SPREAD_MODES),
-                                       ("conversion", self.conversion, CONVERSIONS))
+                                       ("conversion", self.conversion, CONVERSIONS),
+                                       ("waiting", self.waiting, WAITING_MODES))
             if value not in modes
         ]
         problems += _element_problems(self.elements)
@@ -208,6 +217,7 @@ class TransitionTensor(eqx.Module):
         resets: str | Mapping[str, float] = "sterilize",
         spread: str = "entry",
         conversion: str = "exp",
+        waiting: str = "memoryless",
         allow_sub_step: bool = False,
     ) -> TransitionTensor:
         """Tensor from timescales of the k = 0..4 elements (docs/model.md §2).
@@ -225,6 +235,10 @@ class TransitionTensor(eqx.Module):
             spread: ``"entry"``, ``"run"`` or ``"none"``.
             conversion: ``"exp"`` or ``"linear"`` (the latter needs ``τ ≥ dt = 1 Myr``
                 whatever ``allow_sub_step`` says: ``p = dt/τ`` would exceed 1).
+            waiting: ``"memoryless"``, ``"uniform"`` or ``"gamma"`` (docs/model.md §2a);
+                ``"gamma"`` needs every finite intrinsic element to have ``δτ = 0`` or
+                ``(τ/δτ)² ≤ 900`` (``δτ ≥ τ/30``), where its float32 survival function is
+                accurate.
             allow_sub_step: accept a mean ``τ`` below the step ``dt = 1 Myr`` (``1e6 yr``,
                 ``0.001 Gyr``). Off by default: a timescale the 1-Myr step cannot resolve is
                 almost always a unit mix-up (``600`` meant in Myr, read in yr).
@@ -236,7 +250,7 @@ class TransitionTensor(eqx.Module):
         Raises:
             ParameterError: kind ``"TransitionTensor"``, naming every bad element (param
                 ``"P_ijk"``) and argument (``"timescales"``, ``"unit"``, ``"resets"``,
-                ``"spread"``, ``"conversion"``, ``"allow_sub_step"``) at once; a ``τ`` below the
+                ``"spread"``, ``"conversion"``, ``"waiting"``, ``"allow_sub_step"``) at once; a ``τ`` below the
                 step (unless ``allow_sub_step``) as ``"P_ijk: tau = 600 yr is below the step
                 dt = 1 Myr (1e6 yr); pass allow_sub_step=True to accept it"``, a value out of
                 the float32 range as ``"P_ijk: dtau = 1e+300 yr overflows float32 (largest
@@ -244,7 +258,7 @@ class TransitionTensor(eqx.Module):
         """
         _check_flag(allow_sub_step)
         return _build(cls, timescales, unit, resets, spread, conversion,
-                      sub_step_ok=lambda name: allow_sub_step)
+                      sub_step_ok=lambda name: allow_sub_step, waiting=waiting)
 
     @classmethod
     def from_probabilities(
@@ -307,8 +321,9 @@ class TransitionTensor(eqx.Module):
     # ----------------------------------------------------------------- access
     @property
     def structure(self) -> TensorStructure:
-        """The static structure (elements, spread, conversion) that fixes compiled programs."""
-        return TensorStructure(self.elements, self.spread, self.conversion)
+        """The static structure (elements, spread, conversion, waiting) that fixes compiled
+        programs."""
+        return TensorStructure(self.elements, self.spread, self.conversion, self.waiting)
 
     def index(self, name: str) -> int:
         """Position of a k = 0..4 element in ``elements``; ``KeyError`` if not in use."""
@@ -369,7 +384,7 @@ class TransitionTensor(eqx.Module):
                 switches an element off).
 
         Returns:
-            The new tensor, spread, conversion and reset response unchanged.
+            The new tensor, spread, conversion, waiting reading and reset response unchanged.
 
         Raises:
             TypeError: no ``unit`` given.
@@ -397,13 +412,18 @@ class TransitionTensor(eqx.Module):
             for i in range(N_STATES) for j in range(N_STATES) if i != j and self.reset[i, j] != 0
         }
         return _build(type(self), current, unit, resets, self.spread, self.conversion,
-                      sub_step_ok=lambda name: allow_sub_step or name not in timescales)
+                      sub_step_ok=lambda name: allow_sub_step or name not in timescales,
+                      waiting=self.waiting)
 
     def mean_hazards(self, n_grid: int = 200_001) -> jax.Array:
         """``(n_elements,)`` mean per-step hazard each element actually applies, given the spread.
 
         With δτ = τ the mean rate is several times 1/τ (docs/model.md §2; reported, not
-        hidden). For ``spread="none"`` this is ``h(τ)``."""
+        hidden). For ``spread="none"`` this is ``h(τ)``. The memoryless reading only: a timer
+        (docs/model.md §2a) has no constant hazard, so another ``waiting`` raises ValueError."""
+        if self.waiting != "memoryless":
+            raise ValueError(f"mean_hazards: waiting = {self.waiting!r} makes the intrinsic "
+                             "elements timers without a constant hazard; it needs 'memoryless'")
         h0 = hazard_from_tau(self.tau_myr, self.conversion)
         if self.spread == "none":
             return h0
@@ -417,6 +437,7 @@ class TransitionTensor(eqx.Module):
             "unit": "yr",
             "spread": self.spread,
             "conversion": self.conversion,
+            "waiting": self.waiting,
             "timescales": {
                 n: [float(t) / UNITS["yr"], float(d) / UNITS["yr"]]
                 for n, t, d in zip(self.elements, np.asarray(self.tau_myr), np.asarray(self.dtau_myr))
@@ -430,11 +451,12 @@ class TransitionTensor(eqx.Module):
 
     @classmethod
     def from_dict(cls, d: Mapping, *, allow_sub_step: bool = False) -> TransitionTensor:
-        """Inverse of :meth:`to_dict`; keys ``unit, spread, conversion, timescales, resets``.
+        """Inverse of :meth:`to_dict`; keys ``unit, spread, conversion, waiting, timescales,
+        resets``.
 
         ``unit`` is required; ``allow_sub_step`` accepts a mean ``τ`` below the step
         ``dt = 1 Myr``, as in :meth:`from_timescales` (which raises the errors)."""
-        allowed = {"unit", "spread", "conversion", "timescales", "resets"}
+        allowed = {"unit", "spread", "conversion", "waiting", "timescales", "resets"}
         if not isinstance(d, Mapping):
             raise ParameterError("TransitionTensor", Problem(
                 "d", f"expected a mapping with keys {sorted(allowed)}, got {_what(d)}", d,
@@ -455,11 +477,13 @@ class TransitionTensor(eqx.Module):
             resets=d.get("resets", "sterilize"),
             spread=d.get("spread", "entry"),
             conversion=d.get("conversion", "exp"),
+            waiting=d.get("waiting", "memoryless"),
             allow_sub_step=allow_sub_step,
         )
 
 
-def _build(cls, timescales, unit, resets, spread, conversion, sub_step_ok) -> TransitionTensor:
+def _build(cls, timescales, unit, resets, spread, conversion, sub_step_ok,
+           waiting: str = "memoryless") -> TransitionTensor:
     """The validating constructor behind :meth:`TransitionTensor.from_timescales` and
     :meth:`TransitionTensor.replace` (docs/model.md §2).
 
@@ -472,6 +496,7 @@ def _build(cls, timescales, unit, resets, spread, conversion, sub_step_ok) -> Tr
         conversion: ``"exp"`` or ``"linear"``.
         sub_step_ok: ``name -> bool``, whether element ``name`` may have a mean ``τ`` below
             the step ``dt = 1 Myr`` (never with conversion ``"linear"``: ``p = dt/τ > 1``).
+        waiting: the waiting-time reading (docs/model.md §2a).
 
     Returns:
         The tensor, ``tau_myr`` and ``dtau_myr`` in Myr.
@@ -528,6 +553,8 @@ def _build(cls, timescales, unit, resets, spread, conversion, sub_step_ok) -> Tr
                                     show_value=False))
         if len(problems) == found and unit_ok:  # the values are fine in float64: and in float32?
             problems += _float32_problems(name, tau, dtau, unit, scale)
+        if len(problems) == found and waiting == "gamma" and k == 0:
+            problems += _gamma_problems(name, tau, dtau, unit)
         names.append(name)
         taus.append(tau * scale)
         dtaus.append(dtau * scale)
@@ -536,7 +563,8 @@ def _build(cls, timescales, unit, resets, spread, conversion, sub_step_ok) -> Tr
         problems.append(Problem("timescales", "an element is given twice", names,
                                 "each element once", show_value=False))
     for option, value, modes in (("spread", spread, SPREAD_MODES),
-                                 ("conversion", conversion, CONVERSIONS)):
+                                 ("conversion", conversion, CONVERSIONS),
+                                 ("waiting", waiting, WAITING_MODES)):
         if value not in modes:
             problems.append(Problem(option, f"allowed {modes}", value, str(modes)))
     if problems:
@@ -549,7 +577,20 @@ def _build(cls, timescales, unit, resets, spread, conversion, sub_step_ok) -> Tr
         reset=jnp.asarray(reset, dtype=jnp.float32),
         spread=spread,
         conversion=conversion,
+        waiting=waiting,
     )
+
+
+def _gamma_problems(name: str, tau: float, dtau: float, unit: str) -> list[Problem]:
+    """A gamma timer too narrow for the float32 survival function (docs/model.md §2a)."""
+    if not (np.isfinite(tau) and dtau > 0 and (tau / dtau) ** 2 > GAMMA_SHAPE_MAX * (1 + 1e-9)):
+        return []
+    return [Problem(
+        name, f"tau = {tau:g} {unit} with dtau = {dtau:g} {unit} under waiting 'gamma': the "
+        f"shape (tau/dtau)^2 = {(tau / dtau) ** 2:.4g} exceeds {GAMMA_SHAPE_MAX:g}, beyond the "
+        "float32 survival function's accuracy; give dtau >= tau/30, dtau = 0 (a fixed duration) "
+        "or waiting 'uniform'", dtau, f"dtau = 0 or dtau >= tau/{GAMMA_SHAPE_MAX ** 0.5:g}",
+        show_value=False)]
 
 
 def draw_tau(tau_myr, dtau_myr, u):
@@ -765,7 +806,7 @@ def _reset_matrix(resets, problems: list[Problem]) -> np.ndarray:
 
 def fiducial(
     *, spread: str = "entry", conversion: str = "exp", resets: str = "sterilize",
-    p034: bool = False,
+    p034: bool = False, waiting: str = "memoryless",
 ) -> TransitionTensor:
     """The paper's Table 2 (docs/model.md §2).
 
@@ -775,6 +816,8 @@ def fiducial(
         resets: the reset response preset, ``"sterilize"`` (default) or
             ``"simple_life_survives"`` (docs/model.md §5).
         p034: add ``P_034 = P_134`` (the paper's discussion).
+        waiting: the waiting-time reading, ``"memoryless"`` (default), ``"uniform"`` or
+            ``"gamma"`` (docs/model.md §2a).
 
     Returns:
         The tensor of the six Table 2 elements (seven with ``p034``).
@@ -783,7 +826,7 @@ def fiducial(
     if p034:
         table["P_034"] = table["P_134"]
     return TransitionTensor.from_timescales(
-        table, unit="yr", resets=resets, spread=spread, conversion=conversion
+        table, unit="yr", resets=resets, spread=spread, conversion=conversion, waiting=waiting
     )
 
 
@@ -800,7 +843,7 @@ def stack(tensors: Iterable[TransitionTensor]) -> TransitionTensor:
     """Stack tensors with the same elements and options into one batched tensor.
 
     The batch has a leading "points" axis, for ``vmap`` over transition-tensor space
-    (docs/model.md §2); tensors that differ (elements, spread, conversion or shapes) and items
+    (docs/model.md §2); tensors that differ (elements, spread, conversion, waiting or shapes) and items
     that are no tensors raise a :class:`~ghz_jax.model.ParameterError` naming each
     (``"tensors[1]"``)."""
     tensors = list(tensors)
@@ -820,12 +863,12 @@ def stack(tensors: Iterable[TransitionTensor]) -> TransitionTensor:
         return tuple(tuple(jnp.shape(x)) for x in (t.tau_myr, t.dtau_myr, t.reset))
 
     for a, t in enumerate(tensors[1:], 1):
-        if (t.elements, t.spread, t.conversion) != (first.elements, first.spread, first.conversion):
+        if t.structure != first.structure:
             problems.append(Problem(
-                f"tensors[{a}]", "elements/spread/conversion differ from tensors[0]; a batch must "
-                "share them (switch an element off with tau = inf instead)",
-                (t.elements, t.spread, t.conversion), "the elements, spread and conversion of "
-                "tensors[0]", show_value=False))
+                f"tensors[{a}]", "elements/spread/conversion/waiting differ from tensors[0]; a "
+                "batch must share them (switch an element off with tau = inf instead)",
+                tuple(t.structure), "the elements, spread, conversion and waiting of tensors[0]",
+                show_value=False))
         elif shapes(t) != shapes(first):
             problems.append(Problem(
                 f"tensors[{a}]", f"tau_myr shape {shapes(t)[0]} differs from tensors[0]'s "
@@ -848,7 +891,7 @@ def point_labels(tensor: TransitionTensor) -> list[str]:
 
     The paper's Table 2 is docs/model.md §2. E.g. ``"τ_134 = τ_234 = 50 Myr"``; elements
     with equal changes are grouped, a changed spread δτ is given as ``± δτ``, an element
-    switched off as ``off``; a spread, conversion or reset response other than the default is
+    switched off as ``off``; a spread, conversion, waiting reading or reset response other than the default is
     named too. ``"fiducial (Table 2)"`` only for a tensor that is the paper's in every
     respect."""
     taus = np.atleast_2d(np.asarray(tensor.tau_myr, np.float64))
@@ -868,8 +911,9 @@ def point_labels(tensor: TransitionTensor) -> list[str]:
                 value += f" ± {_duration(have[1])}"
             groups.setdefault(value, []).append("τ_" + name[2:])
         parts = [" = ".join(names) + f" = {v}" for v, names in groups.items()]
-        parts += [f"{k} {v}" for k, v in (("spread", tensor.spread), ("conversion", tensor.conversion))
-                  if v != {"spread": "entry", "conversion": "exp"}[k]]
+        parts += [f"{k} {v}" for k, v in (("spread", tensor.spread), ("conversion", tensor.conversion),
+                                          ("waiting", tensor.waiting))
+                  if v != {"spread": "entry", "conversion": "exp", "waiting": "memoryless"}[k]]
         if not np.allclose(np.asarray(tensor.reset).reshape(-1, 4, 4)[0], _reset_matrix("sterilize", [])):
             parts.append("reset response changed")
         labels.append(", ".join(parts) or "fiducial (Table 2)")

@@ -174,6 +174,7 @@ def test_a_changed_tensor_is_never_labelled_fiducial():
     ("tensor.timescales=3", "tensor.timescales = 3: expected a table"),
     ("tensor.spread=bogus", "tensor.spread = 'bogus': allowed ('entry', 'run', 'none')"),
     ("tensor.conversion=log", "tensor.conversion = 'log': allowed"),
+    ("tensor.waiting=timer", "tensor.waiting = 'timer': allowed ('memoryless', 'uniform', 'gamma')"),
     ("tensor.unit=s", "tensor.unit = 's': allowed yr, Myr, Gyr"),
     ("tensor.resets=all", "tensor.resets = 'all': allowed presets"),
     ("tensor.resets.P_105=2", "tensor.resets.P_105: p = 2.0, must lie in [0, 1]"),
