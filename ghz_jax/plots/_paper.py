@@ -450,12 +450,12 @@ def fig07_mass_function(ens: Ensemble, an: Analysis) -> Figure:
         c = np.mean(np.log(N[sel] / runs) + lsq.alpha * np.log(S[sel]))
         xs = np.array([lsq.s_min, S.max()], float)
         ax.plot(xs, np.exp(c) * xs ** -lsq.alpha, "b-", lw=1.3,
-                label=f"least squares, S ≥ {lsq.s_min}: α = {lsq.alpha:.3f} ± {lsq.alpha_err:.3f}")
+                label=f"least squares (the paper's), S ≥ {lsq.s_min}: α = {lsq.alpha:.3f} ± {lsq.alpha_err:.3f}")
     if mle is not None:
         n0 = np.count_nonzero(pooled >= mle.s_min) / runs
         xs = np.array([mle.s_min, S.max()], float)
         ax.plot(xs, n0 * (xs / mle.s_min) ** -mle.alpha, "r-", lw=1.3,
-                label=f"discrete MLE, S ≥ {mle.s_min} (KS): α = {mle.alpha:.3f} ± {mle.alpha_err:.3f}")
+                label=f"discrete MLE (powerlaw), S ≥ {mle.s_min} (KS): α = {mle.alpha:.3f} ± {mle.alpha_err:.3f}")
     xs = np.array([1.0, S.max()])
     ax.plot(xs, (N[0] / runs) * xs ** -PAPER["alpha"], "k:", lw=1, label=f"slope of the paper's α = {PAPER['alpha']:g}")
     _log_axes(ax)
@@ -564,7 +564,8 @@ def _alpha_panel(ax, ens: Ensemble, an: Analysis, method: str) -> None:
         ax.text(age[0], MLE_ALPHA_MAX, "MLE search bound (not power-law-like there)", fontsize="xx-small",
                 color="0.4", va="bottom")
     _alpha_axes(ax, ens, an)
-    what = f"discrete MLE, S ≥ {an.s_min or 1}" if method == "mle" else "least squares on N(>S), S ≥ 1"
+    what = (f"discrete MLE (powerlaw), S ≥ {an.s_min or 1}" if method == "mle"
+            else "least squares on N(>S) (the paper's estimator), S ≥ 1")
     ax.set_title(what, fontsize="small")
     if age.size > 1:
         ax.set_xlim(age[0] - 0.02, age[-1] + 0.02)
@@ -592,8 +593,8 @@ def fig10_alpha_last_gyr(ens: Ensemble, an: Analysis) -> Figure:
     fig, (ax,) = _figure("Fig. 10: mass index α over the last Gyr (snapshots every 100 Myr)", ens, 1, (7.8, 5.0))
     t_now = int(ens.t[-1])
     any_drawn = False
-    for k, color, what in (("mle", "tab:red", f"discrete MLE, S ≥ {an.s_min or 1}"),
-                           ("lsq", "tab:blue", "least squares, S ≥ 1")):
+    for k, color, what in (("mle", "tab:red", f"discrete MLE (powerlaw), S ≥ {an.s_min or 1}"),
+                           ("lsq", "tab:blue", "least squares (the paper's), S ≥ 1")):
         ep, mean, err = alpha_last_gyr(an, t_now, k)
         if ep.size == 0 or np.all(np.isnan(mean)):
             continue

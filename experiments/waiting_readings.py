@@ -1,0 +1,213 @@
+#!/usr/bin/env python
+"""The paper's claims under each waiting-time reading of τ ± δτ (docs/model.md §2a).
+
+For each reading (``memoryless``, ``uniform``, ``gamma``) this runs the main stage of
+``experiments/reproduce_paper.py`` (the fiducial Table 2 tensor, snapshots over the last 2 Gyr)
+with ``tensor.waiting`` set, at the resolution and run count given, and evaluates every claim
+of the reproduction table. With ``--sweep`` it also runs the colonization-timescale sweep under
+each reading, the search for the τ_col at which every run spans. It writes one table, claim ×
+reading, with our value and the verdict of each (the verdict rules of
+experiments/REPRODUCTION.md), to ``OUT/readings_table.md`` and, with ``--update-md``, into
+experiments/REPRODUCTION.md between its readings markers.
+
+Each reading's files go to ``OUT/<reading>/`` (``main.h5``, ``numbers.json``, figures); a
+reading whose ``numbers.json`` exists is not rerun (``--rerun`` forces it), so an interrupted
+call resumes reading by reading::
+
+    python experiments/waiting_readings.py --out results/waiting_R100 --set run.runs=4 \\
+        --update-md experiments/REPRODUCTION.md
+
+``--atlas READING=FILE.nc`` (repeatable) adds the joint search over (τ_col, τ_310): for each
+reading's Fermi atlas (``ghz-jax atlas ... --set tensor.waiting=READING``), the points of the
+grid where each claim the atlas measures holds, and where they hold together.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+if str(ROOT) not in sys.path:  # run from a checkout without installing the package
+    sys.path.insert(0, str(ROOT))
+
+import reproduce_paper as rp  # noqa: E402
+
+from ghz_jax.model import WAITING_MODES  # noqa: E402
+
+BEGIN, END = "<!-- BEGIN READINGS TABLE", "<!-- END READINGS TABLE -->"
+#: The claim rows of the reproduction table that the readings are compared on (its ids).
+CLAIMS = ("1", "2a", "2b", "3-lsq", "3-mle", "3-mle_s1", "3-trend", "4", "5a", "5b", "5c-default",
+          "6a", "6b")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--readings", default=",".join(WAITING_MODES),
+                   help="comma-separated readings (default: %(default)s)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="a configuration override of every run, e.g. grid.cells_per_kpc=25")
+    p.add_argument("--sweep", action="store_true",
+                   help="also run the colonization-timescale sweep under each reading")
+    p.add_argument("--sweep-set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="an override of the sweep only, e.g. 'sweep.tau=[2e7, 3e7, 5e7, 1.1e8]'")
+    p.add_argument("--out", default=str(ROOT / "results" / "waiting_readings"), metavar="DIR")
+    p.add_argument("--rerun", action="store_true", help="rerun readings whose numbers exist")
+    p.add_argument("--update-md", metavar="PATH", help="splice the table into this markdown file")
+    p.add_argument("--atlas", action="append", default=[], metavar="READING=FILE.nc",
+                   help="a reading's Fermi atlas for the joint search (repeatable)")
+    return p
+
+
+#: The claims an atlas point is judged on (docs/model.md §8; the reproduction table's rules):
+#: name -> (claim, test of the point's run means, as numpy arrays over the grid).
+def _atlas_claims(ds) -> dict:
+    import numpy as np
+
+    t = ds["t"].values
+    t_now = int(t[-1])
+    v = ds["v_curve"].values  # (τ_col, τ_310, t) run-mean V/V0
+    significant = np.where((v >= 1e-3).any(-1), t[np.argmax(v >= 1e-3, axis=-1)], np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = v[..., -1] / v[..., t_now - 2000]
+    return {
+        "2a": ("TCs significant (V/V0 ≥ 0.1 %) at t = 7000 ± 1000", np.abs(significant - 7000) <= 1000),
+        "5c": ("a spanning cluster in every run at t_now", ds["p_spanning"].values >= 1.0),
+        "6a": ("V/V0 ≪ 1 (≤ 0.2) at t_now", ds["v_now_mean"].values <= 0.2),
+        "6b": ("V/V0 rises slowly: ratio to 2 Gyr earlier in (1, 2]", (ratio > 1) & (ratio <= 2)),
+        "3": ("α (MLE, S ≥ 1, run mean) within 0.25 of 1.72",
+              np.abs(ds["alpha_mean"].values - 1.72) <= 0.25),
+    }
+
+
+def joint_search(atlases: dict[str, str]) -> str:
+    """The markdown table of the joint search: per reading, the grid points where each claim
+    holds and where all hold together (docs/model.md §8)."""
+    import numpy as np
+    import xarray as xr
+
+    lines = ["| reading | grid | " + " | ".join(["2a", "3", "5c", "6a", "6b"]) + " | all together |",
+             "|---|---|---|---|---|---|---|---|"]
+    notes = []
+    for reading, path in atlases.items():
+        ds = xr.open_dataset(path, engine="h5netcdf")
+        claims = _atlas_claims(ds)
+        shape = ds["v_now_mean"].shape
+        axes = [ds["log10_" + d].values for d in ds["v_now_mean"].dims]
+        R = json.loads(ds.attrs["config_json"])["grid"]["cells_per_kpc"]
+        grid = f"{shape[0]} × {shape[1]} points, R = {R:g}, {int(ds.attrs['runs'])} runs"
+        held = np.stack([claims[k][1] for k in ("2a", "3", "5c", "6a", "6b")])
+        cells = [f"{int(h.sum())}" for h in held]
+        together = held.all(0)
+        best = np.unravel_index(np.argmax(held.sum(0)), shape)
+        at = ", ".join(f"log10 {d} = {a[i]:.2f}" for d, a, i in zip(ds["v_now_mean"].dims, axes, best))
+        lines.append(f"| {reading} | {grid} | " + " | ".join(cells) + f" | {int(together.sum())} |")
+        names = ("2a", "3", "5c", "6a", "6b")
+        never = [f"{a} & {b}" for x, a in enumerate(names) for y, b in enumerate(names)
+                 if x < y and not (held[x] & held[y]).any()]
+        span = held[2]
+        if span.any():
+            v, a = ds["v_now_mean"].values[span], ds["alpha_mean"].values[span]
+            notes.append(f"- `{reading}`: where every run spans (5c, {int(span.sum())} points), V/V0 "
+                         f"at t_now is {v.min():.3g}–{v.max():.3g} and α (MLE, S ≥ 1) "
+                         f"{np.nanmin(a):.3g}–{np.nanmax(a):.3g}.")
+        notes.append(f"- `{reading}`: pairs of claims that hold at no grid point together: "
+                     + (", ".join(never) if never else "none") + ".")
+        notes.append(f"- `{reading}`: most claims ({int(held.sum(0)[best])} of 5) at {at} "
+                     "(yr); " + ", ".join(
+                         f"{k} {'holds' if claims[k][1][best] else 'fails'}"
+                         for k in ("2a", "3", "5c", "6a", "6b")) + ".")
+    legend = [f"- {k}: {v[0]}" for k, v in _atlas_claims(xr.open_dataset(
+        next(iter(atlases.values())), engine="h5netcdf")).items()]
+    return "\n".join(["Grid points where each claim holds:", "", *lines, "", *notes, "",
+                       "Claims:", *legend])
+
+
+def run_reading(reading: str, args, out: Path) -> dict:
+    """The reproduction numbers of one reading (run, or read back from ``out/numbers.json``)."""
+    numbers = out / "numbers.json"
+    if numbers.exists() and not args.rerun:
+        rp.log(f"{reading}: reusing {numbers}")
+        return json.loads(numbers.read_text())
+    sets = [*args.set, f"tensor.waiting={reading}"]
+    argv = ["--out", str(out), "--numbers", str(numbers), "--figures-dir", "", "--no-progress",
+            "--stages", "main,sweep" if args.sweep else "main"]
+    argv += [x for s in sets for x in ("--set", s)]
+    argv += [x for s in args.sweep_set for x in ("--sweep-set", s)]
+    t0 = time.perf_counter()
+    status = rp.main(argv)
+    if status != 0:
+        raise SystemExit(f"{reading}: reproduce_paper.py exited with {status}")
+    rp.log(f"{reading}: done in {time.perf_counter() - t0:.0f} s")
+    return json.loads(numbers.read_text())
+
+
+def _cell(row: dict | None) -> str:
+    if row is None:
+        return "n/a"
+    return f"{row['ours']} — **{row['verdict']}**"
+
+
+def readings_table(results: dict[str, dict]) -> str:
+    """The markdown table claim × reading, with the settings and wall time of each reading."""
+    readings = list(results)
+    rows = {r: {row["id"]: row for row in nb["table_rows"]} for r, nb in results.items()}
+    first = rows[readings[0]]
+    ids = [i for i in CLAIMS if i in first]
+    ids += sorted({i for r in rows.values() for i in r if i.startswith("alt-τ")},
+                  key=lambda i: float(re.sub(r"[^0-9.]", "", i)))
+    lines = ["| # | claim | paper | " + " | ".join(readings) + " |",
+             "|---|---|---|" + "---|" * len(readings)]
+    for i in ids:
+        ref = next(rows[r][i] for r in readings if i in rows[r])
+        claim = ref["claim"].replace("|", "/")
+        cells = [_cell(rows[r].get(i)).replace("|", "/") for r in readings]
+        lines.append(f"| {i} | {claim} | {ref['paper']} | " + " | ".join(cells) + " |")
+    settings = [f"- `{r}`: " + rp.settings_line(nb).strip("_").split(". † =")[0] + "."
+                for r, nb in results.items()]
+    stamp = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    return "\n".join([f"_Generated {stamp} by experiments/waiting_readings.py._", "", *settings, "",
+                      *lines])
+
+
+def splice(path: Path, table: str) -> None:
+    """Replace the text between the readings markers of ``path`` (appended if absent)."""
+    text = path.read_text()
+    block = f"{BEGIN} (experiments/waiting_readings.py) -->\n{table}\n{END}"
+    if BEGIN in text:
+        start, end = text.index(BEGIN), text.index(END) + len(END)
+        text = text[:start] + block + text[end:]
+    else:
+        text = text.rstrip("\n") + "\n\n" + block + "\n"
+    path.write_text(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run (or reuse) every reading, then write the table; returns the exit status."""
+    args = _parser().parse_args(argv)
+    readings = [r.strip() for r in args.readings.split(",") if r.strip()]
+    bad = [r for r in readings if r not in WAITING_MODES]
+    if bad:
+        raise SystemExit(f"--readings: unknown {bad}; allowed {', '.join(WAITING_MODES)}")
+    out = Path(args.out)
+    results = {r: run_reading(r, args, out / r) for r in readings}
+    table = readings_table(results)
+    if args.atlas:
+        atlases = dict(item.split("=", 1) for item in args.atlas)
+        table += "\n\n" + joint_search(atlases)
+    (out / "readings_table.md").write_text(table + "\n")
+    rp.log(f"wrote {out / 'readings_table.md'}")
+    if args.update_md:
+        splice(Path(args.update_md), table)
+        rp.log(f"updated the readings table in {args.update_md}")
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
