@@ -192,6 +192,8 @@ def _free_port():
         return s.getsockname()[1]
 
 
+@pytest.mark.slow  # 62 s; the block merge is tested alone above, the two-process launch
+# in tests/ensemble/test_sharding.py
 def test_cli_atlas_two_processes_merge_to_the_single_process_atlas(tmp_path):
     """``ghz-jax atlas --distributed`` on two local processes (coordinator on loopback), then
     ``ghz-jax merge``: bitwise the atlas of one process; ``ghz-jax plot`` draws its maps."""

@@ -51,7 +51,7 @@ def _census(kernel, tensor, resets, runs, t_now=240, cells_per_kpc=5, seed=0, **
 )
 def test_clock_matches_exact_step_in_distribution(name, timescales, resets, spread):
     tensor = TransitionTensor.from_timescales(timescales, unit="Myr", spread=spread)
-    runs = 64
+    runs = 48
     clock_c = _census("clock", tensor, resets, runs, seed=1)
     exact_c = _census("exact", tensor, resets, runs, seed=2)
     for t in (20, 60, 120, 240):

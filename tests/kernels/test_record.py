@@ -67,7 +67,9 @@ def _arrays(state):
     return {k: np.asarray(v) for k, v in state._asdict().items() if k != "record"}
 
 
-@pytest.mark.parametrize("extra", [{}, {"P_034": (20, 5), "P_012": (40, 5)}],
+# The general path is slow (16 s): it runs with -m slow; the sparse path is the default's.
+@pytest.mark.parametrize("extra", [{}, pytest.param({"P_034": (20, 5), "P_012": (40, 5)},
+                                                     marks=pytest.mark.slow)],
                          ids=["sparse forced path", "general forced path"])
 def test_record_changes_nothing_else_bitwise(extra):
     galaxy, tensor = _galaxy(onset="pfr"), _tensor(**extra)
