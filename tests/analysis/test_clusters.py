@@ -103,8 +103,8 @@ def test_spanning_probability_crosses_half_at_pc(connectivity, p_c):
     # Binomial error of each P is ≤ 0.035 (200 samples): a crossing error of ≲ 0.01 in p.
     # Measured: this estimator over 30 seeds (2024 + connectivity + 1000 k, k = 0..29) gives
     # crossing − p_c = −0.0010 ± 0.0023 (4-connected) and −0.0005 ± 0.0022 (8-connected),
-    # mean ± sd, extremes ±0.005; 0.012 is 5 sd (with the small finite-size shift).
-    assert abs(crossing - p_c) < 0.012
+    # mean ± sd, extremes ±0.005; the bound 0.01 is 4.3 sd (with the small finite-size shift).
+    assert abs(crossing - p_c) < 0.01
 
 
 def _periodic_masses(mask):
