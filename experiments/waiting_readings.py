@@ -64,9 +64,9 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-#: The claims an atlas point is judged on (docs/model.md §8; the reproduction table's rules):
-#: name -> (claim, test of the point's run means, as numpy arrays over the grid).
 def _atlas_claims(ds) -> dict:
+    """The claims an atlas point is judged on (docs/model.md §8; the reproduction table's
+    rules): name -> (claim, whether it holds, a bool array over the grid of run means)."""
     import numpy as np
 
     t = ds["t"].values
@@ -93,10 +93,11 @@ def joint_search(atlases: dict[str, str]) -> str:
 
     lines = ["| reading | grid | " + " | ".join(["2a", "3", "5c", "6a", "6b"]) + " | all together |",
              "|---|---|---|---|---|---|---|---|"]
-    notes = []
+    notes, legend = [], []
     for reading, path in atlases.items():
         ds = xr.open_dataset(path, engine="h5netcdf")
         claims = _atlas_claims(ds)
+        legend = legend or [f"- {k}: {v[0]}" for k, v in claims.items()]
         shape = ds["v_now_mean"].shape
         axes = [ds["log10_" + d].values for d in ds["v_now_mean"].dims]
         R = json.loads(ds.attrs["config_json"])["grid"]["cells_per_kpc"]
@@ -122,8 +123,6 @@ def joint_search(atlases: dict[str, str]) -> str:
                      "(yr); " + ", ".join(
                          f"{k} {'holds' if claims[k][1][best] else 'fails'}"
                          for k in ("2a", "3", "5c", "6a", "6b")) + ".")
-    legend = [f"- {k}: {v[0]}" for k, v in _atlas_claims(xr.open_dataset(
-        next(iter(atlases.values())), engine="h5netcdf")).items()]
     return "\n".join(["Grid points where each claim holds:", "", *lines, "", *notes, "",
                        "Claims:", *legend])
 

@@ -284,7 +284,7 @@ def clock_tables(galaxy: Galaxy, resets: Resets, structure: TensorStructure,
         n=n, N=n * n, S=lay.n_slots, K=K,
         K_f=2 * K,  # forcing cells per round: TCs number up to a few % of the cells late on
         element=jnp.asarray(lay.element), target=jnp.asarray(lay.target),
-        intrinsic=jnp.asarray((lay.source == 0) & (lay.element >= 0)),
+        intrinsic=jnp.asarray(lay.intrinsic),
         f_slot=jnp.asarray(f_slot), f_ok=jnp.asarray(f_ok),
         f_count=jnp.asarray(np.maximum(f_source - 1, 0)), f_source=f_source,
         counted=lay.counted, scaled=scaled, sparse_forced=scaled and len(lay.counted) == 1,
@@ -373,8 +373,8 @@ def init_clock(tb: ClockTables, galaxy: Galaxy, run_key, tensor: TransitionTenso
     u = jax.random.uniform(stream(k, INIT_ENTRY), shape + (n_uniforms(tb, tensor),))
     keys = None
     if tensor.waiting == "gamma":
-        cells = jnp.arange(tb.N, dtype=jnp.int32).reshape(shape)
-        keys = jax.vmap(jax.random.fold_in, (None, 0))(stream(k, INIT_SOJOURN), cells.ravel())
+        cells = jnp.arange(tb.N, dtype=jnp.int32)
+        keys = jax.vmap(jax.random.fold_in, (None, 0))(stream(k, INIT_SOJOURN), cells)
         keys = keys.reshape(shape + keys.shape[-1:])
     t_int, j_int, r_f, hz_f = enter(tb, tensor, lattice.astype(jnp.int32), 0, t_hab, u, u_run, keys)
     hz_f = jnp.zeros((0,) + shape, jnp.float32) if tb.scaled else jnp.moveaxis(hz_f, -1, 0)

@@ -58,12 +58,14 @@ from ._rule import (
 )
 from ._tensor import (
     CONVERSIONS,
+    GAMMA_SHAPE_MAX,
     N_KINDS,
     N_STATES,
     PAPER_TABLE2_YR,
     RESET_KIND,
     RESET_PRESETS,
     SPREAD_MODES,
+    WAITING_MODES,
     TensorStructure,
     TransitionTensor,
     below_step,
@@ -81,8 +83,6 @@ from ._tensor import (
 )
 from ._time import DT_MYR, T_OFFSET_GYR, UNITS, disk_age_gyr
 from ._waiting import (
-    GAMMA_SHAPE_MAX,
-    WAITING_MODES,
     age_hazard,
     draw_duration,
     event_time,

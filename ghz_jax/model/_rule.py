@@ -57,6 +57,11 @@ class Layout(NamedTuple):
         """``S``, the number of slots per state."""
         return self.element.shape[1]
 
+    @property
+    def intrinsic(self) -> np.ndarray:
+        """``(5, S)`` bool, the slots that hold an intrinsic (k = 0) element."""
+        return (self.source == 0) & (self.element >= 0)
+
 
 def layout(tensor: TransitionTensor) -> Layout:
     """The static :class:`~ghz_jax.model.Layout` of a tensor's element set.
@@ -265,9 +270,8 @@ def timer_hazards(tensor: TransitionTensor, lay: Layout, lattice, age, hz) -> ja
     Returns:
         ``(S, n, n)`` float32 per-unit hazards per step.
     """
-    elem = slot_elements(lay, lattice)
-    intrinsic = jnp.asarray((lay.source == 0) & (lay.element >= 0))[lattice.astype(jnp.int32)]
-    e = jnp.maximum(elem, 0)
+    intrinsic = jnp.asarray(lay.intrinsic)[lattice.astype(jnp.int32)]
+    e = jnp.maximum(slot_elements(lay, lattice), 0)
     h = age_hazard(tensor.waiting, tensor.tau_myr[e], tensor.dtau_myr[e], age[None])
     return jnp.where(jnp.moveaxis(intrinsic, -1, 0), h, hz)
 

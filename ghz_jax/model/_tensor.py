@@ -25,13 +25,17 @@ import numpy as np
 
 from ._errors import ParameterError, Problem
 from ._time import DT_MYR, F32_MAX, F32_TINY, UNITS
-from ._waiting import GAMMA_SHAPE_MAX, WAITING_MODES
 
 N_STATES = 4
 N_KINDS = 6
 RESET_KIND = 5
 SPREAD_MODES = ("entry", "run", "none")
 CONVERSIONS = ("exp", "linear")
+#: The readings of ``tensor.waiting`` (docs/model.md §2a).
+WAITING_MODES = ("memoryless", "uniform", "gamma")
+#: The largest gamma shape ``(τ/δτ)²`` accepted: the float32 survival function is accurate to
+#: 3.5e-4 there and degrades beyond it (4e-3 at shape 10⁴).
+GAMMA_SHAPE_MAX = 900.0
 RESET_PRESETS = {
     # docs/model.md §5: a hit sterilizes every living cell (paper, discussion) ...
     "sterilize": {"P_105": 1.0, "P_205": 1.0, "P_305": 1.0},

@@ -25,13 +25,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ._tensor import draw_tau
 from ._time import DT_MYR
-
-#: The readings of ``tensor.waiting`` (docs/model.md §2a).
-WAITING_MODES = ("memoryless", "uniform", "gamma")
-#: The largest gamma shape ``(τ/δτ)²`` accepted: the float32 survival function is accurate to
-#: 3.5e-4 there and degrades beyond it (4e-3 at shape 10⁴).
-GAMMA_SHAPE_MAX = 900.0
 
 
 def is_timer(waiting: str) -> bool:
@@ -40,8 +35,15 @@ def is_timer(waiting: str) -> bool:
 
 
 def _fixed(tau, dtau):
-    # δτ = 0 (or a gamma shape too large to matter): the duration is exactly τ.
+    # δτ = 0: the duration is exactly τ.
     return dtau <= 0.0
+
+
+def _gamma_law(tau, dtau, fixed):
+    """Shape ``(τ/δτ)²`` and scale ``δτ²/τ`` of the gamma law (placeholders 1 where fixed or
+    τ = inf, whose durations are set apart)."""
+    shape = jnp.where(fixed, 1.0, (tau / jnp.where(fixed, 1.0, dtau)) ** 2)
+    return jnp.where(jnp.isfinite(shape), shape, 1.0), jnp.where(fixed, 1.0, dtau**2 / tau)
 
 
 def survival(waiting: str, tau, dtau, age) -> jax.Array:
@@ -64,8 +66,7 @@ def survival(waiting: str, tau, dtau, age) -> jax.Array:
         s = jnp.clip((hi - age) / jnp.where(fixed, 1.0, hi - lo), 0.0, 1.0)
         s = jnp.where(age <= DT_MYR, 1.0, s)  # T ≥ dt: the clip of the draw at the step
     else:
-        shape = jnp.where(fixed, 1.0, (tau / jnp.where(fixed, 1.0, dtau)) ** 2)
-        scale = jnp.where(fixed, 1.0, dtau**2 / tau)
+        shape, scale = _gamma_law(tau, dtau, fixed)
         s = jax.scipy.special.gammaincc(shape, age / scale)
     return jnp.where(jnp.isfinite(tau), jnp.where(fixed, s_fixed, s), 1.0)
 
@@ -107,11 +108,10 @@ def draw_duration(waiting: str, tau, dtau, u, key) -> jax.Array:
     """
     fixed = _fixed(tau, dtau)
     if waiting == "uniform":
-        t = jnp.maximum(tau + dtau * (2.0 * u - 1.0), DT_MYR)
+        t = draw_tau(tau, dtau, u)  # the same clipped uniform law as the spread's τ'
     else:
-        shape = jnp.where(fixed, 1.0, (tau / jnp.where(fixed, 1.0, dtau)) ** 2)
-        shape = jnp.where(jnp.isfinite(shape), shape, 1.0)
-        t = jax.random.gamma(key, shape, jnp.shape(tau)) * jnp.where(fixed, 1.0, dtau**2 / tau)
+        shape, scale = _gamma_law(tau, dtau, fixed)
+        t = jax.random.gamma(key, shape, jnp.shape(tau)) * scale
     return jnp.where(jnp.isfinite(tau), jnp.where(fixed, tau, t), jnp.inf)
 
 
