@@ -188,6 +188,8 @@ def _add_figure_commands(sub) -> None:
                        description="Redraw the figures of Vukotic & Cirkovic (2012) (PNG and PDF): "
                        "figures 3-10 from a main results file, figure 11 (and the spanning-vs-tau "
                        "figure) from a colonization sweep, the P_230 sensitivity figure from its file. "
+                       "The cluster catalogue that the per-cluster figures were drawn from (the main "
+                       "file at the analysis epoch) is saved as DIR/clusters.nc. "
                        "See ghz_jax.plots and experiments/reproduce_paper.py.")
     p.add_argument("results", metavar="RESULTS", help="main results file (one tensor point, snapshots)")
     p.add_argument("--out", required=True, metavar="DIR", help="directory for the figures")

@@ -47,6 +47,7 @@ from ._fermi import (
     sun_cell,
     tc_within,
 )
+from ._readers import disk_age_of, disk_offset_gyr, geometry_of, last_gyr_mask
 from ._paper import (
     LITERAL_SPAN_TOL_KPC,
     MLE_ALPHA_MAX,
@@ -56,11 +57,7 @@ from ._paper import (
     analyse,
     configured_tau_myr,
     default_pairing,
-    disk_age_of,
-    disk_offset_gyr,
     fiducial_tau_myr,
-    geometry_of,
-    last_gyr_mask,
     lengthscale_edges_kpc,
     lengthscale_mode_kpc,
     log_bin_stat,

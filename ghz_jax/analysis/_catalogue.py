@@ -20,9 +20,10 @@ import xarray as xr
 
 from ..ensemble import Ensemble, write_atomically
 from ._clusters import Cluster, analyse_clusters, cluster_table, label_clusters
-from ._paper import disk_age_of, geometry_of
+from ._readers import disk_age_of, geometry_of
 
-__all__ = ["CATALOGUE_FORMAT", "cluster_catalogue", "hull_area_kpc2", "write_catalogue"]
+__all__ = ["CATALOGUE_FORMAT", "cluster_catalogue", "first_run_of", "hull_area_kpc2", "point_catalogue",
+           "write_catalogue"]
 
 #: The ``format`` attribute of a catalogue file.
 CATALOGUE_FORMAT = "ghz_jax-clusters-1"
@@ -71,12 +72,9 @@ def _centroids(lattice: np.ndarray, active: np.ndarray, cell_kpc: float, state: 
     return x / mass, y / mass
 
 
-def _snapshot_rows(lattice: np.ndarray, geo, state: int, connectivity: int, min_mass: int,
-                   span_tol_kpc: float | None) -> dict[str, np.ndarray]:
-    """The catalogue columns of one ``(ny, nx)`` lattice, plus ``label``."""
-    clusters = analyse_clusters(lattice, geo.active, geo.cell_kpc, geo.r_inner_kpc, geo.r_outer_kpc,
-                                state=state, connectivity=connectivity, min_mass=min_mass,
-                                span_tol_kpc=span_tol_kpc)
+def _snapshot_rows(clusters, lattice: np.ndarray, geo, state: int,
+                   connectivity: int) -> dict[str, np.ndarray]:
+    """The catalogue columns, plus ``label``, of the ``clusters`` of one ``(ny, nx)`` lattice."""
     table = cluster_table(clusters)
     labels = np.array([c.label for c in clusters], dtype=np.int64)
     cx, cy = _centroids(lattice, geo.active, geo.cell_kpc, state, connectivity)
@@ -88,6 +86,74 @@ def _snapshot_rows(lattice: np.ndarray, geo, state: int, connectivity: int, min_
         x_kpc=cx[labels], y_kpc=cy[labels],
     )
     return table
+
+
+def _dataset(ensemble: Ensemble, parts: list[dict], keys: list[np.ndarray], settings: dict) -> xr.Dataset:
+    """The catalogue Dataset of the rows ``parts`` (one per snapshot and run, ≥ 1) keyed by
+    ``keys`` ((3, rows) point, run id, epoch each)."""
+    geo = geometry_of(ensemble)
+    key = np.concatenate(keys, axis=1).astype(np.int64)
+    col = {name: np.concatenate([part[name] for part in parts]) for name in (*_COLUMNS, "label")}
+    col["spanning"] = col["spanning"].astype(np.uint8)
+    coords = {
+        "point": ("cluster", key[0].astype(np.int32), {"long_name": "tensor point index", "units": "1"}),
+        "run": ("cluster", key[1], {"long_name": "Monte Carlo run id", "units": "1"}),
+        "epoch": ("cluster", key[2].astype(np.int32), {"long_name": "snapshot epoch: time since the "
+                                                       "start of the model", "units": "Myr"}),
+        "disk_age_gyr": ("cluster", np.asarray(disk_age_of(ensemble, key[2]), dtype=float),
+                         {"long_name": "thin-disk age of the snapshot epoch", "units": "Gyr"}),
+        "label": ("cluster", col.pop("label"), {"long_name": "cluster label in its snapshot", "units": "1"}),
+    }
+    data = {name: ("cluster", col[name], {"long_name": ln, "units": u}) for name, (ln, u) in _COLUMNS.items()}
+    span_tol = settings["span_tol_kpc"]
+    attrs = {
+        "format": CATALOGUE_FORMAT, "title": "ghz_jax cluster catalogue (docs/model.md §6)",
+        "state": settings["state"], "connectivity": settings["connectivity"],
+        "min_mass": settings["min_mass"],
+        "span_tol_kpc": 2.0 * geo.cell_kpc if span_tol is None else float(span_tol),
+        "cells_per_kpc": geo.cells_per_kpc, "r_inner_kpc": geo.r_inner_kpc, "r_outer_kpc": geo.r_outer_kpc,
+        "snapshot_epochs": np.array(settings["epochs"], dtype=np.int32),
+        "n_points": len(settings["points"]), "n_runs": ensemble.census.shape[1],
+        "first_run": int(first_run_of(ensemble)),
+    }
+    return xr.Dataset(data, coords, attrs)
+
+
+def first_run_of(ensemble: Ensemble) -> int:
+    """The run id of an ensemble's first run (its ``run.first_run``; 0 when not recorded)."""
+    return int(ensemble.config.get("run", {}).get("first_run", ensemble.metadata.get("first_run", 0)))
+
+
+def point_catalogue(ensemble: Ensemble, point: int, epoch: int, clusters: list[list[Cluster]],
+                    connectivity: int = 8, state: int = 3, min_mass: int = 1,
+                    span_tol_kpc: float | None = None) -> xr.Dataset:
+    """The catalogue of one tensor point at one snapshot epoch, from its clusters already found.
+
+    What :func:`~ghz_jax.analysis.analyse` keeps, so that every per-cluster number it and the
+    figures use comes from the catalogue's rows (the rows of :func:`cluster_catalogue` for
+    that point and epoch).
+
+    Args:
+        ensemble: the ensemble, with a snapshot at ``epoch``.
+        point: the tensor point.
+        epoch: the snapshot epoch (step, Myr).
+        clusters: per run, the :class:`~ghz_jax.analysis.Cluster` list of
+            :func:`~ghz_jax.analysis.analyse_clusters` on that run's lattice at ``epoch`` with
+            the settings given here.
+        connectivity, state, min_mass, span_tol_kpc: those settings.
+
+    Returns:
+        The :class:`xarray.Dataset` of :func:`cluster_catalogue`, restricted to ``point`` and
+        ``epoch`` (its ``n_points`` attribute is 1).
+    """
+    geo = geometry_of(ensemble)
+    lattice = ensemble.snapshots[epoch]["lattice"][point]
+    first = first_run_of(ensemble)
+    parts = [_snapshot_rows(cl, lattice[r], geo, state, connectivity) for r, cl in enumerate(clusters)]
+    keys = [np.full((3, part["mass"].size), [[point], [first + r], [epoch]]) for r, part in enumerate(parts)]
+    settings = dict(state=state, connectivity=connectivity, min_mass=min_mass, span_tol_kpc=span_tol_kpc,
+                    epochs=[epoch], points=[point])
+    return _dataset(ensemble, parts, keys, settings)
 
 
 def cluster_catalogue(ensemble: Ensemble, connectivity: int = 8, state: int = 3, min_mass: int = 1,
@@ -123,37 +189,21 @@ def cluster_catalogue(ensemble: Ensemble, connectivity: int = 8, state: int = 3,
         raise ValueError("no snapshots in this ensemble: record some with run.snapshot_epochs")
     geo = geometry_of(ensemble)
     points, runs = ensemble.census.shape[:2]
-    first_run = ensemble.config.get("run", {}).get("first_run", ensemble.metadata.get("first_run", 0))
+    first = first_run_of(ensemble)
     parts, keys = [], []
     for epoch in sorted(ensemble.snapshots):
         lattice = ensemble.snapshots[epoch]["lattice"]
         for p in range(points):
             for r in range(runs):
-                rows = _snapshot_rows(lattice[p, r], geo, state, connectivity, min_mass, span_tol_kpc)
+                clusters = analyse_clusters(lattice[p, r], geo.active, geo.cell_kpc, geo.r_inner_kpc,
+                                            geo.r_outer_kpc, state=state, connectivity=connectivity,
+                                            min_mass=min_mass, span_tol_kpc=span_tol_kpc)
+                rows = _snapshot_rows(clusters, lattice[p, r], geo, state, connectivity)
                 parts.append(rows)
-                keys.append(np.full((3, rows["mass"].size), [[p], [first_run + r], [epoch]]))
-    key = np.concatenate(keys, axis=1).astype(np.int64)
-    col = {name: np.concatenate([part[name] for part in parts]) for name in (*_COLUMNS, "label")}
-    col["spanning"] = col["spanning"].astype(np.uint8)
-    coords = {
-        "point": ("cluster", key[0].astype(np.int32), {"long_name": "tensor point index", "units": "1"}),
-        "run": ("cluster", key[1], {"long_name": "Monte Carlo run id", "units": "1"}),
-        "epoch": ("cluster", key[2].astype(np.int32), {"long_name": "snapshot epoch: time since the "
-                                                       "start of the model", "units": "Myr"}),
-        "disk_age_gyr": ("cluster", np.asarray(disk_age_of(ensemble, key[2]), dtype=float),
-                         {"long_name": "thin-disk age of the snapshot epoch", "units": "Gyr"}),
-        "label": ("cluster", col.pop("label"), {"long_name": "cluster label in its snapshot", "units": "1"}),
-    }
-    data = {name: ("cluster", col[name], {"long_name": ln, "units": u}) for name, (ln, u) in _COLUMNS.items()}
-    attrs = {
-        "format": CATALOGUE_FORMAT, "title": "ghz_jax cluster catalogue (docs/model.md §6)",
-        "state": state, "connectivity": connectivity, "min_mass": min_mass,
-        "span_tol_kpc": 2.0 * geo.cell_kpc if span_tol_kpc is None else float(span_tol_kpc),
-        "cells_per_kpc": geo.cells_per_kpc, "r_inner_kpc": geo.r_inner_kpc, "r_outer_kpc": geo.r_outer_kpc,
-        "snapshot_epochs": np.array(sorted(ensemble.snapshots), dtype=np.int32),
-        "n_points": points, "n_runs": runs, "first_run": int(first_run),
-    }
-    return xr.Dataset(data, coords, attrs)
+                keys.append(np.full((3, rows["mass"].size), [[p], [first + r], [epoch]]))
+    settings = dict(state=state, connectivity=connectivity, min_mass=min_mass, span_tol_kpc=span_tol_kpc,
+                    epochs=sorted(ensemble.snapshots), points=range(points))
+    return _dataset(ensemble, parts, keys, settings)
 
 
 def write_catalogue(catalogue: xr.Dataset, path: str | os.PathLike) -> Path:

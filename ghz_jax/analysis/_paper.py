@@ -1,13 +1,14 @@
 """The analysis behind the figures and the claims of Vukotić & Ćirković (2012) (docs/model.md §6, §8).
 
-:data:`PAPER` holds the numbers the paper states. The ensemble readers take what the figures
-and the reproduction table need from an :class:`~ghz_jax.ensemble.Ensemble` and its recorded
-configuration: the lattice geometry, the thin-disk age offset, the swept timescales, and the
-pairing of a sensitivity run with its fiducial baseline; :func:`merge_sweeps` joins the batches
-of one sweep.
+:data:`PAPER` holds the numbers the paper states. The ensemble readers here take what the
+figures and the reproduction table need from an :class:`~ghz_jax.ensemble.Ensemble` and its
+recorded configuration beyond its geometry and time axis (``_readers``): the swept timescales
+and the pairing of a sensitivity run with its fiducial baseline; :func:`merge_sweeps` joins the
+batches of one sweep.
 
 :func:`analyse` does the cluster work of one tensor point once and returns an
-:class:`Analysis`: polygons and mass-function fits at the analysis epoch, and ``α`` at every
+:class:`Analysis`: the cluster catalogue and the polygons at the analysis epoch (every
+per-cluster number drawn or tabulated is a catalogue row), mass-function fits, and ``α`` at every
 snapshot epoch (through :func:`~ghz_jax.analysis.alpha_over_epochs`). The statistics
 (:func:`trend`, :func:`alpha_last_gyr`, :func:`spanning_by_point`, :func:`log_bin_stat`,
 :func:`lengthscale_mode_kpc`) reduce an analysis to the numbers drawn and tabulated.
@@ -26,9 +27,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import xarray as xr
 
 from ..ensemble import Ensemble
-from ..model import DT_MYR, T_OFFSET_GYR, UNITS, Geometry, disk_age_gyr
+from ..model import UNITS, Geometry
+from ._catalogue import point_catalogue
+from ._readers import geometry_of
 from ._clusters import (
     _GAMMA_BOUNDS,
     Cluster,
@@ -49,11 +53,7 @@ __all__ = [
     "analyse",
     "configured_tau_myr",
     "default_pairing",
-    "disk_age_of",
-    "disk_offset_gyr",
     "fiducial_tau_myr",
-    "geometry_of",
-    "last_gyr_mask",
     "lengthscale_edges_kpc",
     "lengthscale_mode_kpc",
     "log_bin_stat",
@@ -90,34 +90,6 @@ MLE_ALPHA_MAX = _GAMMA_BOUNDS[1] - 1.0
 
 
 # ----------------------------------------------------------------------------- ensemble readers
-def geometry_of(ens: Ensemble) -> Geometry:
-    """The lattice geometry of an ensemble (from its configuration's ``[grid]``)."""
-    grid = ens.config.get("grid")
-    if grid:
-        return Geometry(grid["cells_per_kpc"], grid["r_inner_kpc"], grid["r_outer_kpc"])
-    if ens.snapshots:  # no configuration: the default radii, the box size from a snapshot
-        n = next(iter(ens.snapshots.values()))["lattice"].shape[-1]
-        return Geometry(n / (2 * Geometry().r_outer_kpc))
-    raise ValueError("ensemble has neither a [grid] configuration nor snapshots")
-
-
-def disk_offset_gyr(ens: Ensemble) -> float:
-    """The thin-disk age (Gyr) at step 0 of an ensemble (docs/model.md §1).
-
-    Its ``time.t_offset_gyr``, else :data:`~ghz_jax.model.T_OFFSET_GYR`."""
-    return float(ens.config.get("time", {}).get("t_offset_gyr", T_OFFSET_GYR))
-
-
-def disk_age_of(ens: Ensemble, t) -> np.ndarray:
-    """The thin-disk age (Gyr) of the steps ``t`` (Myr) of an ensemble (docs/model.md §1)."""
-    return disk_age_gyr(t, disk_offset_gyr(ens))
-
-
-def last_gyr_mask(ens: Ensemble, last_gyr: float) -> np.ndarray:
-    """Bool mask over ``ens.t``, shape ``(t_now + 1,)``: the steps of the last ``last_gyr`` Gyr."""
-    return ens.t >= ens.t[-1] - last_gyr * 1000.0 / DT_MYR
-
-
 def sweep_taus_myr(ens: Ensemble) -> list[float] | None:
     """The swept timescale of each tensor point in Myr, or None when the file has no sweep."""
     sweep = ens.config.get("sweep", {})
@@ -233,7 +205,12 @@ class Analysis:
             None without snapshots.
         connectivity: 8 (Moore) or 4 (von Neumann) clusters.
         large_mass: the mass (cells) from which a cluster counts as large.
-        clusters: per run, the :class:`~ghz_jax.analysis.Cluster` list at ``epoch``.
+        clusters: per run, the :class:`~ghz_jax.analysis.Cluster` list at ``epoch`` (their
+            polygons are what the maps draw).
+        catalogue: the cluster catalogue of this point at ``epoch``
+            (:func:`~ghz_jax.analysis.point_catalogue`), one row per cluster of ``clusters``;
+            :meth:`column` reads it, so every per-cluster number of the figures and the
+            reproduction table comes from these rows. None without snapshots.
         s_min: the KS-chosen lower end of the MLE fit (cells), pooled over runs (None: too few
             clusters).
         fits: pooled fits at ``epoch``: ``"lsq"`` from S = 1, ``"lsq_smin"`` and ``"mle"``
@@ -254,6 +231,7 @@ class Analysis:
     connectivity: int
     large_mass: int
     clusters: list[list[Cluster]] = field(default_factory=list)
+    catalogue: xr.Dataset | None = None
     s_min: int | None = None
     fits: dict[str, PowerLawFit | None] = field(default_factory=dict)
     run_fits: dict[str, list[PowerLawFit | None]] = field(default_factory=dict)
@@ -263,14 +241,18 @@ class Analysis:
     alpha_t_pooled: dict[str, np.ndarray] = field(default_factory=dict)
 
     def column(self, name: str, run: int | None = None) -> np.ndarray:
-        """A cluster attribute at ``epoch``, pooled over runs or of one run.
+        """A column of the :attr:`catalogue`, pooled over runs or of one run (index, not id).
 
-        ``name`` is ``mass`` (int64), ``filling``, ``lengthscale_kpc``, ``radial_span_kpc``
-        (float64) or ``spanning`` (bool)."""
-        runs = self.clusters if run is None else [self.clusters[run]]
-        vals = [getattr(c, name) for cl in runs for c in cl]
+        ``name`` is ``mass`` (int64), ``filling``, ``lengthscale_kpc``, ``radial_span_kpc``,
+        ``hull_area_kpc2``, ``x_kpc``, ``y_kpc`` (float64) or ``spanning`` (bool); empty
+        without snapshots."""
         dtype = bool if name == "spanning" else (np.int64 if name == "mass" else float)
-        return np.array(vals, dtype=dtype)
+        if self.catalogue is None:
+            return np.zeros(0, dtype)
+        vals = self.catalogue[name].values
+        if run is not None:
+            vals = vals[self.catalogue["run"].values == self.catalogue.attrs["first_run"] + run]
+        return vals.astype(dtype)
 
     def spanning_literal(self, run: int | None = None) -> np.ndarray:
         """The literal docs/model.md §6 spanning flags (no slack): radial span ≥ R_out − R_inn."""
@@ -329,6 +311,7 @@ def analyse(ens: Ensemble, point: int = 0, epoch: int = PAPER["epoch"], connecti
                          connectivity=connectivity)
         for r in range(runs)
     ]
+    an.catalogue = point_catalogue(ens, point, an.epoch, an.clusters, connectivity)
     pooled = an.column("mass")
     an.s_min = _s_min_ks(pooled)
     an.fits, an.run_fits = _fits(pooled, [an.column("mass", r) for r in range(runs)], an.s_min,

@@ -24,7 +24,9 @@ fig13      spanning clusters and V/V0 against the colonization timescale (docs/m
 
 The figures only draw: the cluster work is :func:`ghz_jax.analysis.analyse`, whose
 :class:`~ghz_jax.analysis.Analysis` the figure functions take, and the statistics they show
-come from :mod:`ghz_jax.analysis` too. :func:`write_figures` (exported as
+come from :mod:`ghz_jax.analysis` too. Every per-cluster value drawn (masses, filling factors,
+lengthscales, spans) is a row of the analysis's cluster catalogue, which :func:`write_figures`
+saves beside the figures (:data:`CATALOGUE_FILE`). :func:`write_figures` (exported as
 :func:`~ghz_jax.plots.write_paper_figures`) draws them all for a main results
 file and, when given, a sweep and a sensitivity results file, as PNG and PDF (and small PNGs
 for a repository). The command line is
@@ -64,12 +66,14 @@ from ..analysis import (
     sweep_taus_myr,
     tau_of,
     trend,
+    write_catalogue,
 )
 from ..ensemble import Ensemble
 from ..model import DT_MYR, Geometry
 from ._census import STATE_COLORS, STATE_LABELS
 
 __all__ = [
+    "CATALOGUE_FILE",
     "FIGURES",
     "NO_CLUSTERS",
     "fig03_census",
@@ -93,6 +97,8 @@ FIGURES = (
     "fig08_lengthscale", "fig09_alpha_late_epochs", "fig10_alpha_last_gyr",
     "fig11_v_over_v0_sweep", "fig12_p230_sensitivity", "fig13_spanning_vs_tau",
 )
+#: The file :func:`write_figures` saves the main analysis's cluster catalogue to, in its folder.
+CATALOGUE_FILE = "clusters.nc"
 NO_CLUSTERS = "no clusters of σ = 3"
 _MAP_COLORS = ("#e6e6e6", "#cce8c0", "#bcd4f0", "#d62728", "white")  # σ = 0..3, inert
 _RAISED = f"P_230 × 10^{PAPER['p230_raise_dex']:g}"  # the sensitivity run of figure 12
@@ -860,7 +866,9 @@ def write_figures(main: Ensemble, out_dir: str | os.PathLike, sweep: Ensemble | 
         small_dpi, small_max_bytes: their resolution, lowered until each is under the size.
 
     Returns:
-        The files written, figure by figure in the order of :data:`FIGURES`.
+        The files written, figure by figure in the order of :data:`FIGURES`, then the cluster
+        catalogue of ``main``'s analysis epoch, :data:`CATALOGUE_FILE` (when it has snapshots):
+        the rows every per-cluster figure and number was drawn from.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -868,7 +876,8 @@ def write_figures(main: Ensemble, out_dir: str | os.PathLike, sweep: Ensemble | 
     if small is not None:
         small.mkdir(parents=True, exist_ok=True)
     kw = dict(epoch=epoch, connectivity=connectivity, large_mass=large_mass, n_boot=n_boot)
-    figs = _main_figures(main, analysis if analysis is not None else analyse(main, **kw))
+    an = analysis if analysis is not None else analyse(main, **kw)
+    figs = _main_figures(main, an)
     if sweep is not None:
         figs["fig11_v_over_v0_sweep"] = fig11_v_over_v0_sweep(sweep, main)
         if sweep_analyses is None:
@@ -882,4 +891,6 @@ def write_figures(main: Ensemble, out_dir: str | os.PathLike, sweep: Ensemble | 
     for name in FIGURES:
         if name in figs:
             paths += _save(figs[name], name, out, small, dpi, small_dpi, small_max_bytes)
+    if an.catalogue is not None:  # the rows figures 4-10 were drawn from
+        paths.append(write_catalogue(an.catalogue, out / CATALOGUE_FILE))
     return paths

@@ -76,6 +76,37 @@ def test_catalogue_equals_analyse_clusters_on_each_snapshot(ensemble, connectivi
     np.testing.assert_array_equal(cat.attrs["snapshot_epochs"], EPOCHS)
 
 
+@pytest.mark.parametrize("point", range(POINTS))
+def test_analysis_reads_its_columns_from_the_catalogue(ensemble, point):
+    # What the figures and the reproduction table draw (Analysis.column) are the catalogue's
+    # rows of that point and epoch, run by run.
+    an = analysis.analyse(ensemble, point, epoch=20, n_boot=5, alpha_epochs=False)
+    cat = analysis.cluster_catalogue(ensemble)
+    rows = cat.where((cat.epoch == 20) & (cat.point == point), drop=True)
+    for name in ("mass", "hull_area_kpc2", "filling", "lengthscale_kpc", "radial_span_kpc", "x_kpc",
+                 "y_kpc", "spanning"):
+        np.testing.assert_array_equal(an.catalogue[name].values, rows[name].values.astype(an.catalogue[name].dtype))
+        np.testing.assert_array_equal(an.column(name), an.catalogue[name].values.astype(an.column(name).dtype))
+    assert an.catalogue.attrs["n_points"] == 1
+    for r in range(RUNS):
+        mine = rows.where(rows.run == FIRST_RUN + r, drop=True)
+        np.testing.assert_array_equal(an.column("mass", r), mine.mass.values.astype(np.int64))
+        assert an.column("spanning", r).dtype == bool
+        assert [c.mass for c in an.clusters[r]] == list(an.column("mass", r))
+
+
+def test_figures_save_the_catalogue_they_drew(ensemble, tmp_path):
+    from ghz_jax import plots
+
+    an = analysis.analyse(ensemble, 1, epoch=20, n_boot=5, alpha_epochs=False)
+    paths = plots.write_paper_figures(ensemble, tmp_path, analysis=an, dpi=30)
+    assert paths[-1] == tmp_path / plots.CATALOGUE_FILE
+    with xr.open_dataset(paths[-1], engine="h5netcdf") as ds:
+        assert ds.attrs["format"] == analysis.CATALOGUE_FORMAT
+        np.testing.assert_array_equal(ds.mass.values, an.column("mass"))
+        np.testing.assert_array_equal(ds.filling.values, an.column("filling"))
+
+
 def test_hull_area_is_the_polygon_area():
     square = analysis.Cluster(1, 4, np.array([[0, 0], [2, 0], [2, 3], [0, 3]], float), 1.0, 0, 0, 0, 0, False)
     assert analysis.hull_area_kpc2(square) == pytest.approx(6.0)

@@ -10,6 +10,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import xarray as xr
 import pytest
 
 from ghz_jax import analysis, cli
@@ -181,7 +182,9 @@ def test_epoch_without_clusters_does_not_crash(tiny, tmp_path):
         d["lattice"][d["lattice"] == 3] = 1
         d["tc_age"][...] = -1
     paths = figures.write_paper_figures(main, tmp_path / "empty", n_boot=10, dpi=40)
-    assert len(paths) == 2 * 8  # figures 3-10 only: no sweep, no sensitivity file
+    # Figures 3-10 only (no sweep, no sensitivity file), and the (empty) catalogue beside them.
+    assert len(paths) == 2 * 8 + 1 and paths[-1].name == figures.CATALOGUE_FILE
+    assert xr.open_dataset(paths[-1], engine="h5netcdf").sizes["cluster"] == 0
     _expect_files(tmp_path / "empty", figures.FIGURES[:8])
     an = figures.analyse(main, n_boot=10)
     assert np.all(np.isnan(an.alpha_t["mle"]))
