@@ -17,7 +17,7 @@ from ..analysis import (
     tau_of,
     trend,
 )
-from ._census import STATE_COLORS, STATE_LABELS, plot_census, plot_v_over_v0
+from ._census import BAND_LABEL, STATE_COLORS, STATE_LABELS, ordered_colors, plot_census, plot_v_over_v0
 from ._census import write_figures as write_census_figures
 from ._movie import MOVIE_SUFFIXES, SNAPSHOT_HINT, movie_epochs, write_movie
 from ._paper import (

@@ -70,7 +70,7 @@ from ..analysis import (
 )
 from ..ensemble import Ensemble
 from ..model import DT_MYR, Geometry
-from ._census import STATE_COLORS, STATE_LABELS
+from ._census import BAND_LABEL, STATE_COLORS, STATE_LABELS, ordered_colors
 
 __all__ = [
     "CATALOGUE_FILE",
@@ -100,7 +100,8 @@ FIGURES = (
 #: The file :func:`write_figures` saves the main analysis's cluster catalogue to, in its folder.
 CATALOGUE_FILE = "clusters.nc"
 NO_CLUSTERS = "no clusters of σ = 3"
-_MAP_COLORS = ("#e6e6e6", "#cce8c0", "#bcd4f0", "#d62728", "white")  # σ = 0..3, inert
+# σ = 0..3 and inert: the hues of STATE_COLORS, σ = 0-2 lightened so that the TCs stand out.
+_MAP_COLORS = ("#e6e6e6", "#cce8c0", "#bcd4f0", "#d62728", "white")
 _RAISED = f"P_230 × 10^{PAPER['p230_raise_dex']:g}"  # the sensitivity run of figure 12
 
 
@@ -204,7 +205,7 @@ def fig03_census(ens: Ensemble, point: int = 0) -> Figure:
     log.set_yscale("log")
     log.set_ylim(0.5, ens.V0 * 1.5)
     log.set_ylabel("M_σ(t)  [cells, log scale]")
-    lin.legend(title="run mean (band: ±1σ over runs)", fontsize="x-small", title_fontsize="x-small")
+    lin.legend(title=f"run mean ({BAND_LABEL})", fontsize="x-small", title_fontsize="x-small")
     return fig
 
 
@@ -380,10 +381,8 @@ def _filling_scatter(ax, an: Analysis) -> None:
     ax.scatter(mass, fill, s=4, alpha=0.35, color="tab:red", lw=0, label="clusters (all runs)")
     xc, med = log_bin_stat(mass, fill)
     ax.plot(xc, med, "k-o", ms=3, lw=1.2, label="median per mass bin")
-    ax.axhline(paper, color="k", ls=":", lw=1)
-    ax.text(1.05 * mass.min(), paper + 0.02, f"paper: ≈ {100 * paper:g} % for large clusters",
-            fontsize="x-small")
-    ax.axvline(an.large_mass, color="0.5", ls="--", lw=0.8)
+    ax.axhline(paper, color="k", ls=":", lw=1, label=f"paper: ≈ {100 * paper:g} % for large clusters")
+    ax.axvline(an.large_mass, color="0.5", ls="--", lw=0.8, label=f"large: S ≥ {an.large_mass}")
     ax.set_xscale("log")
     ax.set_ylim(0, 1.02)
     ax.set_xlabel("cluster mass S [cells]")
@@ -483,9 +482,7 @@ def _lengthscale_hist(ax, an: Analysis) -> None:
         ax.hist(L[multi], bins=lengthscale_edges_kpc(geo), color="tab:red", alpha=0.8,
                 label=f"S ≥ 2 ({multi.sum():,} clusters, all runs)")
         peak = lengthscale_mode_kpc(L[multi], geo)
-        ax.axvline(peak, color="tab:red", ls="-.", lw=0.8)
-        ax.text(peak, 0.02, f" mode {peak:.3g} kpc", transform=ax.get_xaxis_transform(),
-                fontsize="x-small", color="tab:red", rotation=90, va="bottom")
+        ax.axvline(peak, color="tab:red", ls="-.", lw=0.8, label=f"mode = {peak:.3g} kpc")
     ax.axvline(width, color="k", lw=1.2, label=f"GHZ width R_out − R_inn = {width:g} kpc")
     ax.axvline(PAPER["lengthscale_peak_kpc"], color="k", ls=":", lw=1,
                label=f"paper's peak ≈ {PAPER['lengthscale_peak_kpc']:g} kpc")
@@ -566,9 +563,8 @@ def _alpha_panel(ax, ens: Ensemble, an: Analysis, method: str) -> None:
         ax.plot(age, a[r], "-o", ms=2.5, lw=0.8, alpha=0.7, label=f"run {r}" if a.shape[0] <= 10 else None)
     ax.plot(age, an.alpha_t_pooled[method], "k-", lw=2, label="all runs pooled")
     if method == "mle":
-        ax.axhline(MLE_ALPHA_MAX, color="0.5", ls=":", lw=0.8)
-        ax.text(age[0], MLE_ALPHA_MAX, "MLE search bound (not power-law-like there)", fontsize="xx-small",
-                color="0.4", va="bottom")
+        ax.axhline(MLE_ALPHA_MAX, color="0.5", ls=":", lw=0.8,
+                   label="MLE search bound (not power-law-like there)")
     _alpha_axes(ax, ens, an)
     what = (f"discrete MLE (powerlaw), S ≥ {an.s_min or 1}" if method == "mle"
             else "least squares on N(>S) (the paper's estimator), S ≥ 1")
@@ -577,12 +573,13 @@ def _alpha_panel(ax, ens: Ensemble, an: Analysis, method: str) -> None:
         ax.set_xlim(age[0] - 0.02, age[-1] + 0.02)
     if np.all(np.isnan(a)):
         ax.set_ylim(0, 3)
-    _legend(ax, fontsize="xx-small", ncol=2)
+    # Below the panel: a legend of up to 13 entries inside it would cover the runs' points.
+    _legend(ax, fontsize="x-small", ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.16))
 
 
 def fig09_alpha_late_epochs(ens: Ensemble, an: Analysis) -> Figure:
     """Figure 9: α of every run at every snapshot epoch (late epochs), MLE and least squares."""
-    fig, (mle_ax, lsq_ax) = _figure("Fig. 9: mass index α(t) of σ = 3 clusters, every run", ens, 2, (11, 4.6))
+    fig, (mle_ax, lsq_ax) = _figure("Fig. 9: mass index α(t) of σ = 3 clusters, every run", ens, 2, (11, 6.0))
     if not an.alpha_epochs:
         for ax in (mle_ax, lsq_ax):
             _empty(ax, "no snapshots")
@@ -666,8 +663,9 @@ def fig11_v_over_v0_sweep(sweep: Ensemble, main: Ensemble | None = None, last_gy
                          sweep, 1, (10.0, 5.4))
     keep = last_gyr_mask(sweep, last_gyr)
     age = disk_age_of(sweep, sweep.t)[keep]
+    colors = ordered_colors(sweep.census.shape[0])
     for p, label in enumerate(_tau_labels(sweep)):
-        _v_band(ax, sweep, p, last_gyr, label, floor=1e-7)
+        _v_band(ax, sweep, p, last_gyr, label, color=colors[p], floor=1e-7)
     if main is not None:
         km = last_gyr_mask(main, last_gyr)
         gm = geometry_of(main)
@@ -681,7 +679,7 @@ def fig11_v_over_v0_sweep(sweep: Ensemble, main: Ensemble | None = None, last_gy
     ax.set_ylabel("⟨V/V0⟩  (TC cells / GHZ cells)")
     _age_xaxis(ax, sweep)
     ax.set_xlim(age[0], age[-1])
-    ax.legend(fontsize="x-small", title="mean over runs (band: ±1σ)", title_fontsize="x-small",
+    ax.legend(fontsize="x-small", title=f"mean over runs ({BAND_LABEL})", title_fontsize="x-small",
               loc="center left", bbox_to_anchor=(1.01, 0.5))
     return fig
 
@@ -725,7 +723,7 @@ def fig12_p230_sensitivity(sens: Ensemble, base: Ensemble, base_point: int = 0, 
     _v_band(vax, sens, sens_point, 2.0, f"{_RAISED} (τ_230 = {t_s:.3g} Myr)", "tab:orange")
     vax.set_ylabel("⟨V/V0⟩  (TC cells / GHZ cells)")
     _age_xaxis(vax, sens)
-    vax.legend(fontsize="x-small", title="mean over runs (band: ±1σ)", title_fontsize="x-small")
+    vax.legend(fontsize="x-small", title=f"mean over runs ({BAND_LABEL})", title_fontsize="x-small")
     _mass_functions(max_, ((an_base, "fiducial", "k"), (an_sens, _RAISED, "tab:orange")))
     epoch = an_sens.epoch if an_sens is not None else None
     max_.set_title(f"mass functions at t = {epoch}", fontsize="small")
@@ -844,7 +842,7 @@ def write_figures(main: Ensemble, out_dir: str | os.PathLike, sweep: Ensemble | 
                   sensitivity_pairing: tuple[Ensemble, int, int] | None = None,
                   epoch: int = PAPER["epoch"], connectivity: int = 8, large_mass: int = 100,
                   n_boot: int = 200, dpi: int = 150, small_dir: str | os.PathLike | None = None,
-                  small_dpi: int = 72, small_max_bytes: int = 300_000) -> list[Path]:
+                  small_dpi: int = 150, small_max_bytes: int = 400_000) -> list[Path]:
     """Draw every figure as PNG and PDF into ``out_dir`` (and small PNGs into ``small_dir``).
 
     Analyses not given are computed with :func:`~ghz_jax.analysis.analyse`.
@@ -863,7 +861,8 @@ def write_figures(main: Ensemble, out_dir: str | os.PathLike, sweep: Ensemble | 
         epoch, connectivity, large_mass, n_boot: the settings of the analyses computed here.
         dpi: resolution of the full-size PNGs.
         small_dir: where the small PNGs go (created), or None for none.
-        small_dpi, small_max_bytes: their resolution, lowered until each is under the size.
+        small_dpi, small_max_bytes: their resolution (150 dpi, the least a journal takes for
+            line art on screen), lowered by 20 % steps only for a file over the size.
 
     Returns:
         The files written, figure by figure in the order of :data:`FIGURES`, then the cluster

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import xarray as xr
+from PIL import Image
 import pytest
 
 from ghz_jax import analysis, cli
@@ -118,7 +119,8 @@ def test_script_end_to_end_writes_every_figure_and_the_numbers(tiny, script, tmp
     assert code == 0
     _expect_files(out / "figures", figures.FIGURES)
     _expect_files(small, figures.FIGURES, ("png",))
-    assert all((small / f"{n}.png").stat().st_size < 300_000 for n in figures.FIGURES)
+    assert all((small / f"{n}.png").stat().st_size < 400_000 for n in figures.FIGURES)
+    assert all(_dpi(small / f"{n}.png") >= 150 for n in figures.FIGURES)  # the repository's copies
 
     nb = json.loads(numbers.read_text())
     assert {"generated_utc", "full_run_command", "paper", "analysis", "V0_at_R100", "main", "sweep",
@@ -146,6 +148,23 @@ def test_script_end_to_end_writes_every_figure_and_the_numbers(tiny, script, tmp
     assert text.startswith("# title") and text.rstrip().endswith("after") and "STALE-ROWS" not in text
     assert "| 5c-literal |" in text and "R = 4 cells/kpc" in text
     assert "| 3-mle |" in capsys.readouterr().out
+
+
+def _dpi(png: Path) -> float:
+    with Image.open(png) as im:
+        return min(im.info["dpi"])
+
+
+def test_census_plot_has_linear_and_log_panels_at_150_dpi(tiny, tmp_path):
+    main = gio.load_results(tiny["main"])
+    paths = figures.write_census_figures(main, tmp_path)
+    assert {p.name for p in paths} == {"census.png", "census.pdf", "v_over_v0.png", "v_over_v0.pdf"}
+    assert all(_dpi(p) >= 150 for p in paths if p.suffix == ".png")
+    fig = figures.plot_census(main).figure
+    assert fig.axes[0].get_yscale() == "linear"
+    assert figures.plot_census(main, log=True).get_yscale() == "log"
+    # One band convention everywhere: the legend says it.
+    assert figures.BAND_LABEL in fig.axes[0].get_legend().get_title().get_text()
 
 
 def test_cli_figures_subcommand(tiny, tmp_path, capsys):
