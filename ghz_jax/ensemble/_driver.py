@@ -206,7 +206,11 @@ def _start(progs: Programs, keys, batch, spec: RunSpec, galaxy: Galaxy, mesh, ch
         cen = np.zeros((n_points(batch), spec.runs, T + 1, 4), np.int32)
     if mesh is not None:
         # Every leaf is (points, runs, ...): split the run axis (a resumed state arrives whole).
-        states = jax.tree.map(lambda x: jax.device_put(x, _run_axis(mesh, x.ndim, 1)), states)
+        # As advance returns them: P(None, "runs"), and replicated for an empty leaf (JAX's
+        # reading of it). An equal sharding spelled otherwise is another jit signature: a
+        # second trace and compile of advance for chunk 2.
+        whole = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+        states = jax.tree.map(lambda x: jax.device_put(x, _run_axis(mesh, 2, 1) if x.size else whole), states)
     if t_done == 0:
         lattice = progs.model.cells_fn(states).lattice
         cen[:, :, 0] = np.asarray(jax.vmap(jax.vmap(census))(lattice))

@@ -18,16 +18,20 @@ SCRIPT = r"""
 import json, sys
 import jax, numpy as np
 from ghz_jax import Galaxy, Geometry, Resets, RunSpec, TransitionTensor, simulate, stack
-from ghz_jax.ensemble import run_mesh
+from ghz_jax.ensemble import ProgramCache, run_mesh
 fast = dict(P_010=(30, 30), P_120=(60, 10), P_230=(40, 10), P_310=(10, 5), P_134=(5, 1), P_234=(3, 1))
 t = TransitionTensor.from_timescales(fast, unit="Myr")
 tensors = stack([t, t.replace(unit="Myr", P_134=(8.0, 1.0), P_234=(8.0, 1.0))])
 g = Galaxy(Geometry(cells_per_kpc=3), t_now=80)
 kernel = sys.argv[2]
+programs = ProgramCache()
 e = simulate(g, tensors, Resets(3e-3, 3e-3, 0.5),
-             RunSpec(runs=4, chunk_steps=40, snapshot_epochs=(80,), kernel=kernel), progress=False)
+             RunSpec(runs=4, chunk_steps=40, snapshot_epochs=(80,), kernel=kernel), progress=False,
+             programs=programs)
 np.savez(sys.argv[1], census=e.census, lattice=e.snapshots[80]["lattice"], tc_age=e.snapshots[80]["tc_age"])
-print(json.dumps({"devices": jax.device_count(), "sharded": run_mesh(4) is not None}))
+(entry,) = programs._entries.values()
+print(json.dumps({"devices": jax.device_count(), "sharded": run_mesh(4) is not None,
+                  "advance_programs": entry.advance.compiled._cache_size()}))
 """
 
 
@@ -40,7 +44,8 @@ def _run(tmp_path, n_devices, kernel):
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     info = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert info == {"devices": n_devices, "sharded": n_devices > 1}
+    # Two chunks, one compiled program: the state enters chunk 1 sharded as chunk 1 returns it.
+    assert info == {"devices": n_devices, "sharded": n_devices > 1, "advance_programs": 1}
     return np.load(out)
 
 
