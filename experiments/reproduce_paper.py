@@ -680,13 +680,33 @@ def _row(id_, claim, paper, ours, how, verdict, refresh=True) -> dict:
         ours: what this reproduction measures.
         how: how it is measured and judged.
         verdict: ``agrees``, ``in tension``, ``differs``, ``n/a`` or ``—``.
-        refresh: whether a reduced run's value is to be refreshed by the full run.
+        refresh: whether a reduced run's value is to be refreshed by the full run (set
+            by :func:`table_rows` from the stage's setting).
 
     Returns:
         ``{id, claim, paper, ours, how, verdict, refresh}``.
     """
     return {"id": id_, "claim": claim, "paper": paper, "ours": ours, "how": how, "verdict": verdict,
             "refresh": refresh}
+
+
+#: The least runs of a stage at full resolution (R = 100): the paper's 10 for the main ensemble,
+#: 4 for the sweep and the sensitivity run (the fidelity issue's bar for their final rows).
+FULL_RUNS = {"main": PAPER["runs"], "sweep": 4, "sensitivity": 4}
+
+
+def _reduced(nb: dict, *stages: str) -> bool:
+    """Whether any of ``stages`` ran below full resolution (R < 100 or fewer runs than
+    :data:`FULL_RUNS`): its rows are marked † (to refresh with the full run)."""
+    for k in stages:
+        st = nb[k]["setting"]
+        if st["cells_per_kpc"] < PAPER["cells_per_kpc"] or st["runs"] < FULL_RUNS[k]:
+            return True
+    return False
+
+
+def _marked(rows: list[dict], reduced: bool) -> list[dict]:
+    return [{**r, "refresh": reduced} for r in rows]
 
 
 def table_rows(nb: dict) -> list[dict]:
@@ -696,15 +716,15 @@ def table_rows(nb: dict) -> list[dict]:
     if m:
         for group in (_rows_census, _rows_alpha, _rows_filling, _rows_lengthscale, _rows_spanning,
                       _rows_v_over_v0):
-            rows += group(m)
+            rows += _marked(group(m), _reduced(nb, "main"))
     if se:
-        rows += _rows_sensitivity(se)
+        rows += _marked(_rows_sensitivity(se), _reduced(nb, "sensitivity"))
     if m and sw:
-        rows += _rows_targets(nb)
+        rows += _marked(_rows_targets(nb), _reduced(nb, "main", "sweep"))
     if sw:
-        rows += _rows_sweep(nb)
+        rows += _marked(_rows_sweep(nb), _reduced(nb, "sweep"))
     if nb.get("resolution_check"):
-        rows += _rows_resolution(nb["resolution_check"])
+        rows += _marked(_rows_resolution(nb["resolution_check"]), _reduced(nb, "main", "sweep"))
     return rows
 
 
@@ -1051,7 +1071,8 @@ def settings_line(nb: dict) -> str:
                          f"tensor point(s), t_now = {st['t_now']}, V0 = {st['V0']:,}"
                          + (f", {wall / 60:.1f} min" if wall else ""))
     return ("_Generated " + nb["generated_utc"] + " from: " + "; ".join(parts)
-            + ". † = from a reduced run: refresh with the full run._")
+            + ". † = from a reduced run (R < 100, or fewer than 10 main / 4 sweep and "
+            "sensitivity runs): refresh with the full run._")
 
 
 # ----------------------------------------------------------------------------- report
