@@ -4,18 +4,21 @@
 For each reading (``memoryless``, ``uniform``, ``gamma``) this runs the main stage of
 ``experiments/reproduce_paper.py`` (the fiducial Table 2 tensor, snapshots over the last 2 Gyr)
 with ``tensor.waiting`` set, at the resolution and run count given, and evaluates every claim
-of the reproduction table. With ``--sweep`` it also runs the colonization-timescale sweep under
-each reading, the search for the τ_col at which every run spans. It writes one table, claim ×
-reading, with our value and the verdict of each (the verdict rules of
+of the reproduction table. ``--stages main,sweep,sensitivity`` also runs, under each reading,
+the colonization-timescale sweep (the alt-τ rows and the τ_col at which every run spans) and the
+P_230 sensitivity run (row 7, paired with the sweep's fiducial point). It writes one table,
+claim × reading, with our value and the verdict of each (the verdict rules of
 experiments/REPRODUCTION.md), to ``OUT/readings_table.md`` and, with ``--update-md``, into
 experiments/REPRODUCTION.md between its readings markers.
 
-Each reading's files go to ``OUT/<reading>/`` (``main.h5``, ``numbers.json``, figures); a
-reading whose ``numbers.json`` exists is not rerun (``--rerun`` forces it), so an interrupted
-call resumes reading by reading::
+Each reading's files go to ``OUT/<reading>/``: ``main.h5``, ``sweep*.h5`` (several files are
+batches of one sweep, merged), ``sensitivity.h5``, ``numbers.json``. A stage whose file exists
+is not rerun, and a reading whose ``numbers.json`` already holds every stage asked for is not
+analysed again (``--rerun`` forces both); each stage checkpoints to ``OUT/<reading>/checkpoints``
+after every chunk, so an interrupted call resumes where it stopped::
 
     python experiments/waiting_readings.py --out results/waiting_R100 --set run.runs=4 \\
-        --update-md experiments/REPRODUCTION.md
+        --stages main,sweep,sensitivity --update-md experiments/REPRODUCTION.md
 
 ``--atlas READING=FILE.nc`` (repeatable) adds the joint search over (τ_col, τ_310): for each
 reading's Fermi atlas (``ghz-jax atlas ... --set tensor.waiting=READING``), the points of the
@@ -43,7 +46,7 @@ from ghz_jax.model import WAITING_MODES  # noqa: E402
 BEGIN, END = "<!-- BEGIN READINGS TABLE", "<!-- END READINGS TABLE -->"
 #: The claim rows of the reproduction table that the readings are compared on (its ids).
 CLAIMS = ("1", "2a", "2b", "3-lsq", "3-mle", "3-mle_s1", "3-trend", "4", "5a", "5b", "5c-default",
-          "6a", "6b")
+          "6a", "6b", "7", "5c+6a")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -52,8 +55,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="comma-separated readings (default: %(default)s)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="a configuration override of every run, e.g. grid.cells_per_kpc=25")
-    p.add_argument("--sweep", action="store_true",
-                   help="also run the colonization-timescale sweep under each reading")
+    p.add_argument("--stages", default="main",
+                   help="stages of experiments/reproduce_paper.py run under each reading, from "
+                   f"{','.join(rp.STAGES)} (default: %(default)s)")
     p.add_argument("--sweep-set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="an override of the sweep only, e.g. 'sweep.tau=[2e7, 3e7, 5e7, 1.1e8]'")
     p.add_argument("--out", default=str(ROOT / "results" / "waiting_readings"), metavar="DIR")
@@ -127,16 +131,29 @@ def joint_search(atlases: dict[str, str]) -> str:
                        "Claims:", *legend])
 
 
+def _stage_files(out: Path, stages: set[str]) -> dict[str, list[Path]]:
+    """The results files already in ``out`` of each stage asked for (sweep batches: ``sweep*.h5``)."""
+    found = {"main": [out / "main.h5"], "sweep": sorted(out.glob("sweep*.h5")),
+             "sensitivity": [out / "sensitivity.h5"]}
+    return {s: [f for f in found[s] if f.exists()] for s in stages}
+
+
 def run_reading(reading: str, args, out: Path) -> dict:
-    """The reproduction numbers of one reading (run, or read back from ``out/numbers.json``)."""
+    """The reproduction numbers of one reading: the stages missing from ``out`` are run, then
+    every stage asked for is analysed (or the numbers read back from ``out/numbers.json``)."""
+    stages = {s.strip() for s in args.stages.split(",") if s.strip()}
     numbers = out / "numbers.json"
-    if numbers.exists() and not args.rerun:
-        rp.log(f"{reading}: reusing {numbers}")
-        return json.loads(numbers.read_text())
-    sets = [*args.set, f"tensor.waiting={reading}"]
+    files = {} if args.rerun else _stage_files(out, stages)
+    if numbers.exists() and not args.rerun and all(files.values()):
+        held = json.loads(numbers.read_text())
+        if all(held.get(s) for s in stages):
+            rp.log(f"{reading}: reusing {numbers}")
+            return held
     argv = ["--out", str(out), "--numbers", str(numbers), "--figures-dir", "", "--no-progress",
-            "--stages", "main,sweep" if args.sweep else "main"]
-    argv += [x for s in sets for x in ("--set", s)]
+            "--stages", ",".join(sorted(stages)), "--checkpoint-dir", str(out / "checkpoints")]
+    flags = {"main": "--results", "sweep": "--sweep-results", "sensitivity": "--sensitivity-results"}
+    argv += [x for stage, paths in files.items() for p in paths for x in (flags[stage], str(p))]
+    argv += [x for s in [*args.set, f"tensor.waiting={reading}"] for x in ("--set", s)]
     argv += [x for s in args.sweep_set for x in ("--sweep-set", s)]
     t0 = time.perf_counter()
     status = rp.main(argv)
@@ -147,8 +164,8 @@ def run_reading(reading: str, args, out: Path) -> dict:
 
 
 def _cell(row: dict | None) -> str:
-    if row is None:
-        return "n/a"
+    if row is None:  # the stage behind the row was not run under this reading
+        return "not run"
     return f"{row['ours']} — **{row['verdict']}**"
 
 

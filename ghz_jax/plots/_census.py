@@ -41,7 +41,7 @@ def _new_axes(ax: Axes | None) -> Axes:
 def _age_axis(ens: Ensemble, t_offset_gyr: float | None) -> tuple[np.ndarray, str]:
     if t_offset_gyr is None:
         t_offset_gyr = disk_offset_gyr(ens)
-    label = f"thin-disk age [Gyr]  (t·dt + {t_offset_gyr:g} Gyr)"
+    label = f"thin-disk age [Gyr]  (t·dt/1000 + {t_offset_gyr:g} Gyr)"
     return disk_age_gyr(ens.t, t_offset_gyr), label
 
 
