@@ -590,11 +590,11 @@ def _sensitivity_numbers(sens, sweep, analyses: dict, divisor: float) -> dict:
 
 
 def _resolution_check(nb: dict, fid_tau: float | None) -> dict | None:
-    """The main ensemble against the sweep's fiducial point (another resolution), or None when
-    the sweep has no point at the fiducial τ."""
+    """The main ensemble against the sweep's fiducial point at another resolution, or None when
+    the sweep has no point at the fiducial τ or runs at the main ensemble's resolution."""
     fid = [q for q in nb["sweep"]["points"] if q["tau_col_myr"] is not None
            and fid_tau is not None and math.isclose(q["tau_col_myr"], fid_tau)]
-    if not fid:
+    if not fid or nb["sweep"]["setting"]["cells_per_kpc"] == nb["main"]["setting"]["cells_per_kpc"]:
         return None
     m, s = nb["main"], fid[0]
     return {

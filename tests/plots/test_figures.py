@@ -141,8 +141,9 @@ def test_script_end_to_end_writes_every_figure_and_the_numbers(tiny, script, tmp
     assert nb["main"]["setting"]["cells_per_kpc"] == 4 and nb["main"]["setting"]["runs"] == 2
     ids = [r["id"] for r in nb["table_rows"]]
     for want in ("V0", "1", "2a", "3-lsq", "3-mle", "4", "5a", "5b", "5c-default", "5c-literal",
-                 "6a", "6b", "7", "5c+6a", "res"):
+                 "6a", "6b", "7", "5c+6a"):
         assert want in ids
+    assert "res" not in ids  # the sweep ran at the main ensemble's resolution
     assert all(set(r) == {"id", "claim", "paper", "ours", "how", "verdict", "refresh"} for r in nb["table_rows"])
     text = md.read_text()
     assert text.startswith("# title") and text.rstrip().endswith("after") and "STALE-ROWS" not in text
