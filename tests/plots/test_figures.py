@@ -168,6 +168,13 @@ def test_census_plot_has_linear_and_log_panels_at_150_dpi(tiny, tmp_path):
     assert figures.BAND_LABEL in fig.axes[0].get_legend().get_title().get_text()
 
 
+def test_committed_paper_figures_are_at_least_150_dpi():
+    pngs = sorted((ROOT / "experiments" / "figures").glob("fig*.png"))
+    assert len(pngs) >= 11
+    low = [p.name for p in pngs if _dpi(p) < 150]
+    assert not low, f"regenerate at >= 150 dpi: {low}"
+
+
 def test_cli_figures_subcommand(tiny, tmp_path, capsys):
     out = tmp_path / "figs"
     code = cli.main(["figures", str(tiny["main"]), "--out", str(out), "--sweep", str(tiny["sweep"]),
