@@ -7,7 +7,7 @@ and claims (its numbers, ensemble readers, :func:`analyse`), and the observers o
 docs/model.md §7.1 (:func:`observers`, their silence and Hart's constraint)."""
 
 from . import _constraints as constraints
-from ._catalogue import CATALOGUE_FORMAT, cluster_catalogue, hull_area_kpc2, write_catalogue
+from ._catalogue import CATALOGUE_FORMAT, cluster_catalogue, hull_area_kpc2, point_catalogue, write_catalogue
 from ._clusters import (
     TAIL_ALTERNATIVES,
     Cluster,

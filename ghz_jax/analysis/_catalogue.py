@@ -22,8 +22,7 @@ from ..ensemble import Ensemble, write_atomically
 from ._clusters import Cluster, analyse_clusters, cluster_table, label_clusters
 from ._readers import disk_age_of, geometry_of
 
-__all__ = ["CATALOGUE_FORMAT", "cluster_catalogue", "first_run_of", "hull_area_kpc2", "point_catalogue",
-           "write_catalogue"]
+__all__ = ["CATALOGUE_FORMAT", "cluster_catalogue", "hull_area_kpc2", "point_catalogue", "write_catalogue"]
 
 #: The ``format`` attribute of a catalogue file.
 CATALOGUE_FORMAT = "ghz_jax-clusters-1"
@@ -88,10 +87,10 @@ def _snapshot_rows(clusters, lattice: np.ndarray, geo, state: int,
     return table
 
 
-def _dataset(ensemble: Ensemble, parts: list[dict], keys: list[np.ndarray], settings: dict) -> xr.Dataset:
+def _dataset(ensemble: Ensemble, geo, parts: list[dict], keys: list[np.ndarray], *, state: int,
+             connectivity: int, min_mass: int, span_tol_kpc: float | None, epochs, n_points: int) -> xr.Dataset:
     """The catalogue Dataset of the rows ``parts`` (one per snapshot and run, ≥ 1) keyed by
-    ``keys`` ((3, rows) point, run id, epoch each)."""
-    geo = geometry_of(ensemble)
+    ``keys`` ((3, rows) point, run id, epoch each), with the settings they were found with."""
     key = np.concatenate(keys, axis=1).astype(np.int64)
     col = {name: np.concatenate([part[name] for part in parts]) for name in (*_COLUMNS, "label")}
     col["spanning"] = col["spanning"].astype(np.uint8)
@@ -105,21 +104,18 @@ def _dataset(ensemble: Ensemble, parts: list[dict], keys: list[np.ndarray], sett
         "label": ("cluster", col.pop("label"), {"long_name": "cluster label in its snapshot", "units": "1"}),
     }
     data = {name: ("cluster", col[name], {"long_name": ln, "units": u}) for name, (ln, u) in _COLUMNS.items()}
-    span_tol = settings["span_tol_kpc"]
     attrs = {
         "format": CATALOGUE_FORMAT, "title": "ghz_jax cluster catalogue (docs/model.md §6)",
-        "state": settings["state"], "connectivity": settings["connectivity"],
-        "min_mass": settings["min_mass"],
-        "span_tol_kpc": 2.0 * geo.cell_kpc if span_tol is None else float(span_tol),
+        "state": state, "connectivity": connectivity, "min_mass": min_mass,
+        "span_tol_kpc": 2.0 * geo.cell_kpc if span_tol_kpc is None else float(span_tol_kpc),
         "cells_per_kpc": geo.cells_per_kpc, "r_inner_kpc": geo.r_inner_kpc, "r_outer_kpc": geo.r_outer_kpc,
-        "snapshot_epochs": np.array(settings["epochs"], dtype=np.int32),
-        "n_points": len(settings["points"]), "n_runs": ensemble.census.shape[1],
-        "first_run": int(first_run_of(ensemble)),
+        "snapshot_epochs": np.array(epochs, dtype=np.int32),
+        "n_points": n_points, "n_runs": ensemble.census.shape[1], "first_run": _first_run(ensemble),
     }
     return xr.Dataset(data, coords, attrs)
 
 
-def first_run_of(ensemble: Ensemble) -> int:
+def _first_run(ensemble: Ensemble) -> int:
     """The run id of an ensemble's first run (its ``run.first_run``; 0 when not recorded)."""
     return int(ensemble.config.get("run", {}).get("first_run", ensemble.metadata.get("first_run", 0)))
 
@@ -148,12 +144,11 @@ def point_catalogue(ensemble: Ensemble, point: int, epoch: int, clusters: list[l
     """
     geo = geometry_of(ensemble)
     lattice = ensemble.snapshots[epoch]["lattice"][point]
-    first = first_run_of(ensemble)
+    first = _first_run(ensemble)
     parts = [_snapshot_rows(cl, lattice[r], geo, state, connectivity) for r, cl in enumerate(clusters)]
     keys = [np.full((3, part["mass"].size), [[point], [first + r], [epoch]]) for r, part in enumerate(parts)]
-    settings = dict(state=state, connectivity=connectivity, min_mass=min_mass, span_tol_kpc=span_tol_kpc,
-                    epochs=[epoch], points=[point])
-    return _dataset(ensemble, parts, keys, settings)
+    return _dataset(ensemble, geo, parts, keys, state=state, connectivity=connectivity, min_mass=min_mass,
+                    span_tol_kpc=span_tol_kpc, epochs=[epoch], n_points=1)
 
 
 def cluster_catalogue(ensemble: Ensemble, connectivity: int = 8, state: int = 3, min_mass: int = 1,
@@ -189,7 +184,7 @@ def cluster_catalogue(ensemble: Ensemble, connectivity: int = 8, state: int = 3,
         raise ValueError("no snapshots in this ensemble: record some with run.snapshot_epochs")
     geo = geometry_of(ensemble)
     points, runs = ensemble.census.shape[:2]
-    first = first_run_of(ensemble)
+    first = _first_run(ensemble)
     parts, keys = [], []
     for epoch in sorted(ensemble.snapshots):
         lattice = ensemble.snapshots[epoch]["lattice"]
@@ -201,9 +196,8 @@ def cluster_catalogue(ensemble: Ensemble, connectivity: int = 8, state: int = 3,
                 rows = _snapshot_rows(clusters, lattice[p, r], geo, state, connectivity)
                 parts.append(rows)
                 keys.append(np.full((3, rows["mass"].size), [[p], [first + r], [epoch]]))
-    settings = dict(state=state, connectivity=connectivity, min_mass=min_mass, span_tol_kpc=span_tol_kpc,
-                    epochs=sorted(ensemble.snapshots), points=range(points))
-    return _dataset(ensemble, parts, keys, settings)
+    return _dataset(ensemble, geo, parts, keys, state=state, connectivity=connectivity, min_mass=min_mass,
+                    span_tol_kpc=span_tol_kpc, epochs=sorted(ensemble.snapshots), n_points=points)
 
 
 def write_catalogue(catalogue: xr.Dataset, path: str | os.PathLike) -> Path:

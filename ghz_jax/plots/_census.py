@@ -34,6 +34,26 @@ def ordered_colors(n: int) -> list:
     return [cmaps["viridis"](x) for x in np.linspace(0.0, 0.85, max(n, 1))][:n]
 
 
+def draw_state_bands(ax: Axes, age: np.ndarray, counts: np.ndarray, floor: float = 0.0,
+                     lw: float = 1.5, alpha: float = 0.25) -> None:
+    """Each state's run mean (line) and ±1σ band (:data:`BAND_LABEL`) on ``ax``.
+
+    Args:
+        ax: the axes.
+        age: the time axis drawn, ``(t,)`` (Gyr).
+        counts: the census of one point, ``(runs, t, 4)`` cells.
+        floor: the least lower edge of a band (above 0 on a log axis).
+        lw, alpha: the line width and the band opacity.
+    """
+    counts = np.asarray(counts, float)
+    for s in range(4):
+        mean, sd = counts[..., s].mean(0), counts[..., s].std(0)
+        ax.plot(age, mean, color=STATE_COLORS[s], lw=lw, label=STATE_LABELS[s])
+        if counts.shape[0] > 1:
+            ax.fill_between(age, np.maximum(mean - sd, floor), mean + sd, color=STATE_COLORS[s],
+                            alpha=alpha, lw=0)
+
+
 def _new_axes(ax: Axes | None) -> Axes:
     return Figure(figsize=(7.5, 4.5), layout="constrained").subplots() if ax is None else ax
 
@@ -72,14 +92,8 @@ def plot_census(ensemble: Ensemble, ax: Axes | None = None, t_offset_gyr: float 
     """
     ax = _new_axes(ax)
     age, xlabel = _age_axis(ensemble, t_offset_gyr)
-    counts = ensemble.census[point].astype(float)  # (runs, t, 4)
     floor = 0.5 if log else 0.0
-    for s in range(4):
-        mean, sd = counts[..., s].mean(0), counts[..., s].std(0)
-        ax.plot(age, mean, color=STATE_COLORS[s], lw=1.5, label=STATE_LABELS[s])
-        if counts.shape[0] > 1:
-            ax.fill_between(age, np.maximum(mean - sd, floor), mean + sd, color=STATE_COLORS[s],
-                            alpha=0.25, lw=0)
+    draw_state_bands(ax, age, ensemble.census[point], floor)
     ax.set_xlabel(xlabel)
     ax.set_xlim(age[0], age[-1])
     if log:

@@ -70,7 +70,7 @@ from ..analysis import (
 )
 from ..ensemble import Ensemble
 from ..model import DT_MYR, Geometry
-from ._census import BAND_LABEL, STATE_COLORS, STATE_LABELS, ordered_colors
+from ._census import BAND_LABEL, STATE_LABELS, draw_state_bands, ordered_colors
 
 __all__ = [
     "CATALOGUE_FILE",
@@ -184,16 +184,10 @@ def fig03_census(ens: Ensemble, point: int = 0) -> Figure:
     """Figure 3: ``M_σ(t)``, the run mean (line) and ±1σ over runs (band), linear and log."""
     fig, (lin, log) = _figure("Fig. 3: census M_σ(t) of the four states", ens, 2, (11, 4.6))
     age = disk_age_of(ens, ens.t)
-    counts = ens.census[point].astype(float)  # (runs, t, 4)
     onset_step = PAPER["tc_onset_step"]
     onset = disk_age_of(ens, onset_step)
     for ax in (lin, log):
-        for s in range(4):
-            mean, sd = counts[..., s].mean(0), counts[..., s].std(0)
-            ax.plot(age, mean, color=STATE_COLORS[s], lw=1.4, label=STATE_LABELS[s])
-            if counts.shape[0] > 1:
-                ax.fill_between(age, np.maximum(mean - sd, 0.5 if ax is log else 0), mean + sd,
-                                color=STATE_COLORS[s], alpha=0.3, lw=0)
+        draw_state_bands(ax, age, ens.census[point], 0.5 if ax is log else 0.0, lw=1.4, alpha=0.3)
         if ens.t[-1] >= onset_step:
             ax.axvline(onset, color="k", ls=":", lw=1)
             ax.text(onset, 0.98, f" t = {onset_step}\n (paper: TCs appear)", transform=ax.get_xaxis_transform(),
