@@ -517,5 +517,17 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
 
 
+def console() -> int:
+    """The ``ghz-jax`` console script: :func:`main`, then a quick exit. The process ends right
+    after, so the collector's final passes over every object JAX and its libraries made are
+    skipped (``gc.freeze``): they took 0.3-0.5 s of a 5-s second ``quick`` run, and at exit
+    nothing is left to collect (the results file is closed and ``fsync``-ed)."""
+    import gc
+
+    status = main()
+    gc.freeze()
+    return status
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console())

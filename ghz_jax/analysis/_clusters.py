@@ -29,11 +29,15 @@ from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from types import MappingProxyType
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import ndimage, stats
-from scipy.spatial import ConvexHull
-from scipy.spatial.distance import pdist
+
+if TYPE_CHECKING:
+    from scipy.spatial import ConvexHull
+
+# scipy (ndimage, spatial, stats) is imported where it is used: at module level it cost 0.6 s
+# of every start-up, ``ghz-jax run`` included, which never labels a cluster.
 
 __all__ = [
     "TAIL_ALTERNATIVES",
@@ -80,6 +84,8 @@ def label_clusters(mask: np.ndarray, connectivity: int = 8) -> tuple[np.ndarray,
     mask = np.asarray(mask, dtype=bool)
     if mask.ndim != 2:
         raise ValueError(f"mask must be 2-D, got shape {mask.shape}")
+    from scipy import ndimage
+
     structure = ndimage.generate_binary_structure(2, 1 if connectivity == 4 else 2)
     labels, n = ndimage.label(mask, structure=structure, output=np.int32)
     return labels, int(n)
@@ -136,6 +142,8 @@ def _polygon(pts: np.ndarray) -> tuple[np.ndarray, ConvexHull | None]:
     if not np.any(d[:, 0] * far[1] - d[:, 1] * far[0]):
         ends = first[None, :] if not far.any() else np.stack([first, last])
         return ends, None
+    from scipy.spatial import ConvexHull
+
     hull = ConvexHull(pts)
     return pts[hull.vertices], hull
 
@@ -215,6 +223,9 @@ def analyse_clusters(
         raise ValueError(
             f"lattice and active must be 2-D of one shape, got {lattice.shape} and {active.shape}"
         )
+    from scipy import ndimage
+    from scipy.spatial.distance import pdist
+
     ny, nx = lattice.shape
     labels, n = label_clusters((lattice == state) & active, connectivity)
     masses = np.bincount(labels.ravel(), minlength=n + 1)
@@ -350,6 +361,8 @@ def fit_alpha_lsq(masses, s_min: int = 1, s_max: int | None = None) -> PowerLawF
             f"fit_alpha_lsq needs at least 2 distinct masses in [{s_min}, {s_max}], "
             f"got {int(sel.sum())}"
         )
+    from scipy import stats
+
     reg = stats.linregress(np.log(S[sel]), np.log(N[sel]))
     return PowerLawFit(
         alpha=float(-reg.slope),

@@ -152,6 +152,14 @@ def _result_part(config: dict) -> dict:
     return config
 
 
+def _setting(galaxy, resets) -> dict:
+    """The galaxy and reset events in full, as JSON-ready values (tables row by row)."""
+    return {"galaxy": repr(galaxy.geometry), "t_now": galaxy.t_now,
+            "sfr": [galaxy.sfr.age_gyr.tolist(), galaxy.sfr.value.tolist()],
+            "amr": [galaxy.amr.age_gyr.tolist(), galaxy.amr.value.tolist()],
+            "habitability": repr(galaxy.habitability), "resets": repr(resets)}
+
+
 def _fingerprint(galaxy, tensor, resets, spec, config) -> str:
     """A string that changes whenever anything that determines the result changes, and only
     then: not with ``run.chunk_steps`` or ``run.batching`` (the results do not depend on them)."""
@@ -159,9 +167,7 @@ def _fingerprint(galaxy, tensor, resets, spec, config) -> str:
     t = jax.tree.map(lambda x: np.asarray(x).tolist(), tensor)
     return json.dumps(
         {
-            "galaxy": repr(galaxy.geometry), "t_now": galaxy.t_now,
-            "sfr": galaxy.sfr.value.tolist(), "amr": galaxy.amr.value.tolist(),
-            "habitability": repr(galaxy.habitability), "resets": repr(resets),
+            **_setting(galaxy, resets),
             "tensor": [t.elements, t.tau_myr, t.dtau_myr, t.reset, t.spread, t.conversion,
                        t.waiting],
             "runs": spec.runs, "seed": spec.seed, "first_run": spec.first_run, "kernel": spec.kernel.result_key(),

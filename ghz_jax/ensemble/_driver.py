@@ -14,6 +14,7 @@ snapshots only at requested epochs). The result's census has shape
 from __future__ import annotations
 
 import functools
+import json
 import os
 import time
 from pathlib import Path
@@ -25,7 +26,8 @@ from tqdm.auto import tqdm
 
 from ..kernels import ClockKernel, Kernel, Model
 from ..model import Galaxy, Resets, TensorStructure, TransitionTensor, census, tc_age
-from ._checkpoint import _check_state, _fingerprint, _load_checkpoint, _save_checkpoint
+from ._checkpoint import _check_state, _fingerprint, _load_checkpoint, _save_checkpoint, _setting
+from ._compile_cache import StoredProgram
 from ._devices import _run_axis, resolve_batching, run_mesh
 from ._ensemble import Ensemble, versions
 from ._memory import check_memory, memory_estimate
@@ -166,18 +168,32 @@ def make_ensemble_fns(galaxy: Galaxy, resets: Resets, structure: TensorStructure
         init_all, advance_all = _sharded(init_all, advance_all, mesh)
     compiled = jax.jit(advance_all, static_argnums=4, donate_argnums=0)
 
+    def setting() -> str:  # all the two programs close over
+        devices = None if mesh is None else [mesh.axis_names, mesh.devices.shape,
+                                             [d.id for d in mesh.devices.flat]]
+        return json.dumps([_setting(galaxy, resets), repr(getattr(structure, "structure", structure)), repr(kernel),
+                           advance_members.__qualname__, devices])
+
+    stored = StoredProgram(compiled, "advance", setting, static_argnums=(4,))
+
     def advance(states, keys, tensors, t0, length, n=None):
-        return compiled(states, keys, tensors, jnp.int32(t0), length,
-                        jnp.int32(length if n is None else n))
+        return stored(states, keys, tensors, jnp.int32(t0), length,
+                      jnp.int32(length if n is None else n))
 
     advance.compiled = compiled  # the one jitted program behind every call (inspectable)
-    return jax.jit(init_all), advance
+    advance.stored = stored  # and its executables kept between processes
+    return StoredProgram(jax.jit(init_all), "init", setting), advance
+
+
+# Host-side readings of the (P, R) batch, each one program (eager, each operation was one).
+_census_all = jax.jit(jax.vmap(jax.vmap(census)))  # (P, R, n, n) → (P, R, 4)
+_tc_age = jax.jit(tc_age)  # (P, R, n, n)
 
 
 def _snapshot(model: Model, states, t: int, age_dtype) -> dict[str, np.ndarray]:
     cells = model.cells_fn(states)  # attribute access: applies to the (P, R) batch as it is
     return {"lattice": np.asarray(cells.lattice),
-            "tc_age": np.asarray(tc_age(cells, t)).astype(age_dtype)}
+            "tc_age": np.asarray(_tc_age(cells, t)).astype(age_dtype)}
 
 
 def _programs(galaxy, resets, batch, spec: RunSpec, mesh, cache: ProgramCache) -> Programs:
@@ -213,7 +229,7 @@ def _start(progs: Programs, keys, batch, spec: RunSpec, galaxy: Galaxy, mesh, ch
         states = jax.tree.map(lambda x: jax.device_put(x, _run_axis(mesh, 2, 1) if x.size else whole), states)
     if t_done == 0:
         lattice = progs.model.cells_fn(states).lattice
-        cen[:, :, 0] = np.asarray(jax.vmap(jax.vmap(census))(lattice))
+        cen[:, :, 0] = np.asarray(_census_all(lattice))
         if 0 in spec.snapshot_epochs:
             snaps[0] = _snapshot(progs.model, states, 0, _age_dtype(T))
     return states, t_done, cen, snaps

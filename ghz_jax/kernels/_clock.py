@@ -280,13 +280,15 @@ def clock_tables(galaxy: Galaxy, resets: Resets, structure: TensorStructure,
     f_source = np.where(f_ok, np.take_along_axis(lay.source, f_slot, 1), 0)  # as Layout.source
     scaled = Fn == 1  # at most one forced slot per state: thresholds kept in neighbour-steps
     correlated = resets.correlated
+    # device_put, not jnp.asarray: in JAX 0.10 the latter runs a small compiled program per
+    # array, milliseconds of every process start.
     return ClockTables(
         n=n, N=n * n, S=lay.n_slots, K=K,
         K_f=2 * K,  # forcing cells per round: TCs number up to a few % of the cells late on
-        element=jnp.asarray(lay.element), target=jnp.asarray(lay.target),
-        intrinsic=jnp.asarray(lay.intrinsic),
-        f_slot=jnp.asarray(f_slot), f_ok=jnp.asarray(f_ok),
-        f_count=jnp.asarray(np.maximum(f_source - 1, 0)), f_source=f_source,
+        element=jax.device_put(lay.element), target=jax.device_put(lay.target),
+        intrinsic=jax.device_put(lay.intrinsic),
+        f_slot=jax.device_put(f_slot), f_ok=jax.device_put(f_ok),
+        f_count=jax.device_put(np.maximum(f_source - 1, 0)), f_source=f_source,
         counted=lay.counted, scaled=scaled, sparse_forced=scaled and len(lay.counted) == 1,
         gate_onset=bool(f_ok[0].any()),  # only σ = 0 cells can be before their onset
         hit_indices=make_hit_indices(resets, galaxy) if correlated else None,

@@ -9,7 +9,7 @@ chunkable and resumable, and every tensor point of a batch sees the same random 
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
+import numpy as np
 
 #: Sub-streams of :func:`init_key`: per-cell entry draws, per-run spread draws, onset steps,
 #: the timers' gamma durations (docs/model.md §2a).
@@ -32,9 +32,13 @@ def run_keys(seed: int, first_run: int, runs: int) -> jax.Array:
         ``(runs, 2)`` uint32 keys, row ``r`` that of run ``first_run + r`` for
         ``r = 0 … runs − 1``.
     """
-    base = jax.random.PRNGKey(seed)
-    ids = first_run + jnp.arange(runs)
-    return jax.vmap(lambda i: jax.random.fold_in(base, i))(ids)
+    ids = np.arange(first_run, first_run + runs, dtype=np.int32)
+    return _fold_runs(jax.random.PRNGKey(seed), ids)
+
+
+#: ``fold_in`` of one key with each id, as one program (eager, it was one per operation: tens
+#: of milliseconds at every start of a process).
+_fold_runs = jax.jit(jax.vmap(jax.random.fold_in, in_axes=(None, 0)))
 
 
 def init_key(run_key: jax.Array) -> jax.Array:

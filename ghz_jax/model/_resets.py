@@ -139,14 +139,15 @@ def make_hit_indices(resets: Resets, galaxy: Galaxy):
         raise ValueError("make_hit_indices: resets.correlated is False (hits are per-cell coin flips)")
     geo = galaxy.geometry
     n, V0 = geo.n, geo.V0
-    active_flat = jnp.asarray(np.append(geo.active.ravel(), False))
-    ratio = jnp.asarray(galaxy.sfr_ratio(), jnp.float32)
+    # device_put, not jnp.asarray (a compiled program per array in JAX 0.10).
+    active_flat = jax.device_put(np.append(geo.active.ravel(), False))
+    ratio = jax.device_put(np.asarray(galaxy.sfr_ratio(), np.float32))
     disc = disc_offsets(resets.grb_radius_kpc * geo.cells_per_kpc)
-    dy, dx = (jnp.asarray(a - disc.shape[0] // 2) for a in np.nonzero(disc))
+    dy, dx = (jax.device_put(a - disc.shape[0] // 2) for a in np.nonzero(disc))
     lam_sn = resets.sn_rate * V0  # expected SN per step today
     lam_grb = resets.grb_rate * V0 / disc.sum()
     cap_sn, cap_grb, _ = hit_buffer_sizes(resets, galaxy)
-    active_index = jnp.asarray(geo.active_index)
+    active_index = jax.device_put(geo.active_index)
 
     def centres(key, lam, cap):
         k_n, k_c = jax.random.split(key)
@@ -179,8 +180,8 @@ def make_hit_fn(resets: Resets, galaxy: Galaxy):
     ``t`` may be traced. Inactive cells are never hit."""
     geo = galaxy.geometry
     n = geo.n
-    active = jnp.asarray(geo.active)
-    ratio = jnp.asarray(galaxy.sfr_ratio(), jnp.float32)
+    active = jax.device_put(geo.active)
+    ratio = jax.device_put(np.asarray(galaxy.sfr_ratio(), np.float32))
 
     if not resets.correlated:
 
