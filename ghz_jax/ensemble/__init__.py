@@ -4,7 +4,7 @@ The run specification, the step-loop / ``vmap`` / ``shard_map`` driver over runs
 tensor points, the memory estimate and checkpoints."""
 
 from ._checkpoint import hdf5_image, resume_notice, write_atomically
-from ._compile_cache import CACHE_ENV, StoredProgram, default_cache_dir, use_compilation_cache
+from ._compile_cache import CACHE_ENV, STORE_ENV, StoredProgram, default_cache_dir, use_compilation_cache
 from ._devices import resolve_batching, run_mesh
 from ._driver import chunk_bounds, make_ensemble_fns, simulate
 from ._ensemble import Ensemble, versions

@@ -17,6 +17,9 @@ from ._checkpoint import write_atomically
 
 #: Environment variable naming the cache folder, or ``off`` to use none.
 CACHE_ENV = "GHZ_JAX_CACHE_DIR"
+#: Environment variable: ``off`` keeps JAX's cache but stores no whole programs
+#: (:class:`StoredProgram`).
+STORE_ENV = "GHZ_JAX_STORED_PROGRAMS"
 
 
 def default_cache_dir() -> Path:
@@ -33,7 +36,8 @@ def use_compilation_cache(path: str | os.PathLike | None = None) -> Path | None:
     reuse them in later processes; ``GHZ_JAX_CACHE_DIR=off`` turns it off. Results are
     bitwise the same with or without it; only compilation is skipped. Call it before the
     first computation (``ghz-jax run`` does, unless ``--no-compile-cache``); the ensemble's
-    programs are then also stored whole in ``<folder>/ghz_jax_programs`` (:class:`StoredProgram`).
+    programs are then also stored whole in ``<folder>/ghz_jax_programs`` (:class:`StoredProgram`;
+    ``GHZ_JAX_STORED_PROGRAMS=off`` keeps JAX's cache alone).
     Like JAX's cache, the folder holds executables that are loaded as they are: keep it
     private to the user. Returns the
     folder, or ``None`` when off or when JAX already has a cache folder of its own."""
@@ -48,7 +52,7 @@ def use_compilation_cache(path: str | os.PathLike | None = None) -> Path | None:
         return None  # an unwritable cache only costs compile time
     jax.config.update("jax_compilation_cache_dir", str(folder))
     global _store
-    _store = folder / "ghz_jax_programs"
+    _store = None if os.environ.get(STORE_ENV, "").lower() == "off" else folder / "ghz_jax_programs"
     # Cache every program, however small or quick to compile: a run compiles a dozen small
     # ones besides its step loop, and together they cost seconds.
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)

@@ -13,7 +13,7 @@ import pytest
 
 import ghz_jax as gj
 import ghz_jax.ensemble._compile_cache as compile_cache
-from ghz_jax.ensemble import CACHE_ENV, ProgramCache, StoredProgram, use_compilation_cache
+from ghz_jax.ensemble import CACHE_ENV, STORE_ENV, ProgramCache, StoredProgram, use_compilation_cache
 
 
 def test_chunks_of_every_length_share_one_compiled_program():
@@ -29,6 +29,7 @@ def test_chunks_of_every_length_share_one_compiled_program():
 
 def test_compilation_cache_folder_and_switch(tmp_path, monkeypatch):
     monkeypatch.setattr(compile_cache, "_store", None)  # restored after the test
+    monkeypatch.delenv(STORE_ENV, raising=False)
     monkeypatch.setenv(CACHE_ENV, "off")
     assert use_compilation_cache(tmp_path / "c") is None
     monkeypatch.delenv(CACHE_ENV)
@@ -38,6 +39,10 @@ def test_compilation_cache_folder_and_switch(tmp_path, monkeypatch):
         assert use_compilation_cache(tmp_path / "c") == tmp_path / "c"
         assert jax.config.jax_compilation_cache_dir == str(tmp_path / "c")
         assert compile_cache._store == tmp_path / "c" / "ghz_jax_programs"
+        jax.config.update("jax_compilation_cache_dir", None)
+        monkeypatch.setenv(STORE_ENV, "off")  # JAX's cache alone
+        assert use_compilation_cache(tmp_path / "c") == tmp_path / "c"
+        assert compile_cache._store is None
         # Someone else's setting wins.
         assert use_compilation_cache(tmp_path / "d") is None
     finally:
@@ -138,7 +143,7 @@ def test_stored_programs_run_bitwise_in_the_next_process(tmp_path):
     loaded from its own cache serializes without its machine code on XLA:CPU, and the next
     process then fails ("Function … not found"). So: JAX's cache first holds the programs,
     then the store compiles and keeps them, then a third process loads and runs them."""
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", STORE_ENV)}
 
     def run(mode):
         proc = subprocess.run([sys.executable, "-c", STORED_RUN, str(tmp_path / "cache"), mode],
