@@ -37,9 +37,8 @@ def use_compilation_cache(path: str | os.PathLike | None = None) -> Path | None:
     bitwise the same with or without it; only compilation is skipped. Call it before the
     first computation (``ghz-jax run`` does, unless ``--no-compile-cache``); the ensemble's
     programs are then also stored whole in ``<folder>/ghz_jax_programs`` (:class:`StoredProgram`;
-    ``GHZ_JAX_STORED_PROGRAMS=off`` keeps JAX's cache alone).
-    Like JAX's cache, the folder holds executables that are loaded as they are: keep it
-    private to the user. Returns the
+    ``GHZ_JAX_STORED_PROGRAMS=off`` keeps JAX's cache alone). Like JAX's cache, the folder
+    holds executables that are loaded as they are: keep it private to the user. Returns the
     folder, or ``None`` when off or when JAX already has a cache folder of its own."""
     if os.environ.get(CACHE_ENV, "").lower() == "off":
         return None
@@ -88,10 +87,10 @@ def _environment() -> list:
             os.environ.get("XLA_FLAGS", ""), options, devices]
 
 
-def _signature(leaves) -> list:
+def _signature(leaves) -> tuple:
     """Type, shape, weak type and placement of every argument leaf."""
-    return [(str(x.dtype), tuple(x.shape), bool(getattr(x, "weak_type", False)), repr(x.sharding))
-            for x in leaves]
+    return tuple((str(x.dtype), tuple(x.shape), bool(getattr(x, "weak_type", False)),
+                  repr(x.sharding)) for x in leaves)
 
 
 #: Most stored executables kept (least recently used dropped): ≈ 4 MB per setting at ``quick``.
@@ -176,14 +175,14 @@ class StoredProgram:
         leaves, tree = jax.tree.flatten(dynamic)
         if store is None or any(isinstance(x, jax.core.Tracer) for x in leaves):
             return self.jitted(*args)
-        if self._base is None:
-            self._base = json.dumps([self.name, self._setting(), _environment()], default=str)
-        key = hashlib.sha256(json.dumps(
-            [self._base, [repr(args[i]) for i in self.static_argnums], str(tree), _signature(leaves)],
-            default=str).encode()).hexdigest()
-        if key not in self._executables:
-            self._executables[key] = self._load(store / f"{self.name}-{key[:40]}.pkl", args, tree)
-        return self._executables[key](*dynamic)
+        call = (tuple(repr(args[i]) for i in self.static_argnums), tree, _signature(leaves))
+        if call not in self._executables:  # hashed (and the file read) once per argument types
+            if self._base is None:
+                self._base = json.dumps([self.name, self._setting(), _environment()], default=str)
+            key = hashlib.sha256(json.dumps([self._base, call[0], str(tree), call[2]],
+                                            default=str).encode()).hexdigest()
+            self._executables[call] = self._load(store / f"{self.name}-{key[:40]}.pkl", args, tree)
+        return self._executables[call](*dynamic)
 
     def _load(self, path: Path, args, tree):
         """The executable stored at ``path``, else a fresh compile, stored there."""

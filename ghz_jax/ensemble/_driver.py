@@ -171,7 +171,8 @@ def make_ensemble_fns(galaxy: Galaxy, resets: Resets, structure: TensorStructure
     def setting() -> str:  # all the two programs close over
         devices = None if mesh is None else [mesh.axis_names, mesh.devices.shape,
                                              [d.id for d in mesh.devices.flat]]
-        return json.dumps([_setting(galaxy, resets), repr(getattr(structure, "structure", structure)), repr(kernel),
+        static = getattr(structure, "structure", structure)  # a tensor's static part
+        return json.dumps([_setting(galaxy, resets), repr(static), repr(kernel),
                            advance_members.__qualname__, devices])
 
     stored = StoredProgram(compiled, "advance", setting, static_argnums=(4,))
