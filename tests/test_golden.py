@@ -59,8 +59,8 @@ def _small_tensor(**extra):
 _RESETS = gj.Resets(sn_rate=2e-3, grb_rate=2e-3, grb_radius_kpc=0.7)
 
 
-def _small(kernel: str, tensor) -> str:
-    galaxy = gj.Galaxy(gj.Geometry(cells_per_kpc=3), t_now=63)
+def _small(kernel: str, tensor, weights=gj.Weights()) -> str:
+    galaxy = gj.Galaxy(gj.Geometry(cells_per_kpc=3), t_now=63, weights=weights)
     spec = gj.RunSpec(runs=3, seed=11, chunk_steps=21, snapshot_epochs=(0, 21, 63), kernel=kernel)
     return ensemble_digest(gj.simulate(galaxy, tensor, _RESETS, spec, progress=False))
 
@@ -91,7 +91,10 @@ def case(name: str) -> str:
     if name == "clock_small":
         return _small("clock", _small_tensor())
     if name == "clock_general_forcing":  # two forced slots per state: the dense forced path
-        return _small("clock", _small_tensor(P_012=(30.0, 5.0), P_034=(6.0, 1.0)))
+        # P_012 is weighted by the stellar density by default (docs/model.md §15); the hash
+        # was recorded before weights existed, and a weight of 1 must keep it bit for bit.
+        return _small("clock", _small_tensor(P_012=(30.0, 5.0), P_034=(6.0, 1.0)),
+                      gj.Weights({"P_012": 1.0}))
     if name in ("exact_run_spread", "clock_run_spread"):
         t = gj.TransitionTensor.from_dict({**_small_tensor().to_dict(), "spread": "run"})
         return _small(name.split("_")[0], t)

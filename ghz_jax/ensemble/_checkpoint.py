@@ -154,10 +154,14 @@ def _result_part(config: dict) -> dict:
 
 def _setting(galaxy, resets) -> dict:
     """The galaxy and reset events in full, as JSON-ready values (tables row by row)."""
-    return {"galaxy": repr(galaxy.geometry), "t_now": galaxy.t_now,
-            "sfr": [galaxy.sfr.age_gyr.tolist(), galaxy.sfr.value.tolist()],
-            "amr": [galaxy.amr.age_gyr.tolist(), galaxy.amr.value.tolist()],
-            "habitability": repr(galaxy.habitability), "resets": repr(resets)}
+    setting = {"galaxy": repr(galaxy.geometry), "t_now": galaxy.t_now,
+               "sfr": [galaxy.sfr.age_gyr.tolist(), galaxy.sfr.value.tolist()],
+               "amr": [galaxy.amr.age_gyr.tolist(), galaxy.amr.value.tolist()],
+               "habitability": repr(galaxy.habitability), "resets": repr(resets)}
+    if galaxy.weights != type(galaxy.weights)():
+        # Only when set, so that the checkpoints of settings without weights stay valid.
+        setting["weights"] = repr(galaxy.weights)
+    return setting
 
 
 def _fingerprint(galaxy, tensor, resets, spec, config) -> str:

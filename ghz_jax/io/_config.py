@@ -37,6 +37,7 @@ from ..model import (
     RESET_KIND,
     RESET_PRESETS,
     SPREAD_MODES,
+    STELLAR_DENSITY,
     T_OFFSET_GYR,
     UNITS,
     WAITING_MODES,
@@ -46,10 +47,13 @@ from ..model import (
     ParameterError,
     Resets,
     TransitionTensor,
+    Weights,
     below_step,
     default_amr,
     default_sfr,
+    is_timer,
     load_curve,
+    panspermia_timescales,
     parse_element,
     stack,
     step_text,
@@ -105,6 +109,7 @@ def _choices(values: Iterable[str]) -> str:
 
 
 _GEO, _HAB, _RES, _RUN, _FERMI = Geometry(), Habitability(), Resets(), RunSpec(), FermiTests()
+_WEIGHTS = Weights()
 _STATE = ("no life", "simple life", "complex life", "a TC")
 # Short descriptions of the paper's Table 1 elements, for the comments of [tensor.timescales].
 _MEANING = {
@@ -218,11 +223,33 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "step dt = 1 Myr (1e6 yr; inf switches an element off), dtau >= 0. Elements not "
             "listed keep the paper's "
             "Table 2 value (0 when not in Table 2). docs/model.md §2, §3."),
+        "panspermia": Key(False, "bool",
+            "true: add the panspermia elements P_012, P_013 and P_014 (life carried from a "
+            "neighbour in state 1, 2 or 3 to a lifeless system) at the paper's timescale "
+            "of 1e9 yr at the solar radius, dtau = 0, where [tensor.timescales] does not set "
+            "them; they are weighted by the stellar density ([weights]). Allowed: true | false. "
+            "docs/model.md §15."),
         "resets": Key("sterilize", "resets",
             "Response to a reset hit (k = 5): \"sterilize\" (P_105 = P_205 = P_305 = 1) or "
             "\"simple_life_survives\" (P_215 = P_315 = 1), or a table [tensor.resets] of "
             "P_ij5 = probability of i -> j given a hit. Allowed: "
             f"{_choices(RESET_PRESETS)} | table. docs/model.md §5."),
+    },
+    "weights": {
+        "scale_length_kpc": Key(_WEIGHTS.scale_length_kpc, "float",
+            "Scale length L of the stellar-density weight exp(-(r - r_sun_kpc)/L) (exponential "
+            "disk). Unit: kpc. Allowed: finite, > 0. docs/model.md §15."),
+        "r_sun_kpc": Key(_WEIGHTS.r_sun_kpc, "float",
+            "Radius where the stellar-density weight is 1 (the Sun's). Unit: kpc. Allowed: "
+            "finite, > 0. docs/model.md §15."),
+        "elements": Key({}, "weights",
+            "Per-cell weight of an element's hazard, P_ijk = w: a number >= 0 (the same "
+            f"everywhere), \"{STELLAR_DENSITY}\", or a radial table [[r_kpc, w], ...] (>= 2 rows, "
+            "increasing r, linear in between, held beyond the ends). The hazard becomes "
+            "w * h (intrinsic) or w * n * h (forced). P_012, P_013 and P_014 default to "
+            f"\"{STELLAR_DENSITY}\", every other element to 1. Under a timer reading "
+            "(tensor.waiting) an intrinsic element's weight must be 0 or 1. Allowed: elements of "
+            "[tensor.timescales]. docs/model.md §15."),
     },
     "sweep": {
         "elements": Key([], "list[str]",
@@ -345,6 +372,7 @@ PARAMETER_KEYS: dict[tuple[str, str], str] = {
     **{("Resets", k): f"resets.{k}" for k in ("sn_rate", "grb_rate", "grb_radius_kpc", "correlated")},
     **{("TransitionTensor", k): f"tensor.{k}"
        for k in ("unit", "spread", "conversion", "waiting", "timescales", "resets")},
+    **{("Weights", k): f"weights.{k}" for k in ("scale_length_kpc", "r_sun_kpc")},
     **{("RunSpec", k): f"run.{k}"
        for k in ("runs", "seed", "first_run", "chunk_steps", "snapshot_epochs", "kernel", "batching")},
 }
@@ -363,6 +391,8 @@ def toml_key(kind: str, param: str) -> str | None:
         except ValueError:
             return None
         key = f"tensor.{'resets' if k == RESET_KIND else 'timescales'}.{param}"
+    elif key is None and kind == "Weights":
+        key = f"weights.elements.{param}"
     return key
 
 
@@ -490,17 +520,19 @@ def _fill(cfg: Mapping) -> dict:
             )
         out[section] = {}
         for name, key in keys.items():
-            if key.kind in ("timescales", "resets"):
+            if key.kind in ("timescales", "resets", "weights"):
                 continue
             value = given.get(name, copy.deepcopy(key.default))
             out[section][name] = _coerce(f"{section}.{name}", key.kind, value)
     tensor, given = out["tensor"], cfg.get("tensor", {})
     tensor["resets"] = _fill_resets(given.get("resets", SCHEMA["tensor"]["resets"].default))
-    tensor["timescales"] = _fill_timescales(given.get("timescales", {}), tensor["unit"])
+    tensor["timescales"] = _fill_timescales(given.get("timescales", {}), tensor["unit"],
+                                            tensor["panspermia"])
+    out["weights"]["elements"] = _fill_weights(cfg.get("weights", {}).get("elements", {}))
     return out
 
 
-def _fill_timescales(given, unit: str) -> dict:
+def _fill_timescales(given, unit: str, panspermia: bool = False) -> dict:
     if not isinstance(given, Mapping):
         raise ConfigError("tensor.timescales",
                           f"tensor.timescales = {given!r}: expected a table [tensor.timescales]")
@@ -509,6 +541,8 @@ def _fill_timescales(given, unit: str) -> dict:
     scale = UNITS["yr"] / UNITS[unit]
     # 12 significant digits undo the rounding of the unit conversion (1e9 yr -> 1000.0 Myr).
     out = {n: [float(f"{v * scale:.12g}") for v in tv] for n, tv in PAPER_TABLE2_YR.items()}
+    if panspermia:
+        out.update({n: list(tv) for n, tv in panspermia_timescales(unit).items()})
     for name, value in given.items():
         path = f"tensor.timescales.{name}"
         if _k_of(path, name) == RESET_KIND:
@@ -518,6 +552,15 @@ def _fill_timescales(given, unit: str) -> dict:
             raise ConfigError(path, f"{path} = {value!r}: expected [tau, dtau] in tensor.unit, or tau")
         out[name] = [_coerce(path, "float", v) for v in pair]
     return out
+
+
+def _fill_weights(given) -> dict:
+    if not isinstance(given, Mapping):
+        raise ConfigError("weights.elements",
+                          f"weights.elements = {given!r}: expected a table [weights.elements]")
+    for name in given:
+        _k_of(f"weights.elements.{name}", name)
+    return dict(given)  # the values are checked by Weights (docs/model.md §15)
 
 
 def _fill_resets(given):
@@ -637,12 +680,17 @@ def resolve(cfg: Mapping) -> Resolved:
         habitability = Habitability(hb["f_hab"], hb["radial"], hb["scale_length_kpc"], hb["onset"])
         sfr = load_curve(hb["sfr_csv"], "sfr") if hb["sfr_csv"] else default_sfr()
         amr = load_curve(hb["amr_csv"], "feh", nonnegative=False) if hb["amr_csv"] else default_amr()
+    with _building("weights"):
+        w = cfg["weights"]
+        weights = Weights(w["elements"], w["scale_length_kpc"], w["r_sun_kpc"])
     with _building("time"):  # also refuses a planet formation rate that vanishes on [0, t_now]
-        galaxy = Galaxy(geometry, tm["t_now"], sfr, amr, habitability)
+        galaxy = Galaxy(geometry, tm["t_now"], sfr, amr, habitability, weights)
     with _building("resets"):
         resets = Resets(**cfg["resets"])
 
     tensor = _build_tensor(cfg["tensor"], cfg["sweep"])
+    with _building("weights"):  # weighted elements the tensor lacks, or a timer's bad weight
+        weights.check(tensor.elements, is_timer(tensor.waiting))
 
     run = cfg["run"]
     if run["kernel"] not in KERNELS:

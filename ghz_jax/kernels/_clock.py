@@ -56,6 +56,7 @@ from ..model import (
     STEP_UNIFORM,
     Galaxy,
     Resets,
+    SlotWeights,
     TensorStructure,
     TransitionTensor,
     below,
@@ -71,6 +72,7 @@ from ..model import (
     perceive,
     pick_slot,
     reset_rows,
+    setting_weights,
     slot_multipliers,
     sojourn_hazards,
     step_key,
@@ -176,6 +178,8 @@ class ClockTables(NamedTuple):
             or ``None``.
         hit_mask: the independent per-cell coin flips (:func:`~ghz_jax.model.make_hit_fn`),
             or ``None``.
+        weights: the setting's :class:`~ghz_jax.model.SlotWeights` (docs/model.md §15), folded
+            into each sojourn's hazards on entry; ``None`` for none.
     """
 
     n: int
@@ -196,6 +200,7 @@ class ClockTables(NamedTuple):
     gate_onset: bool
     hit_indices: Callable | None
     hit_mask: Callable | None
+    weights: SlotWeights | None
 
 
 # ----------------------------------------------------------------------------- compaction
@@ -293,6 +298,7 @@ def clock_tables(galaxy: Galaxy, resets: Resets, structure: TensorStructure,
         gate_onset=bool(f_ok[0].any()),  # only σ = 0 cells can be before their onset
         hit_indices=make_hit_indices(resets, galaxy) if correlated else None,
         hit_mask=None if correlated else make_hit_fn(resets, galaxy),
+        weights=setting_weights(galaxy, structure),
     )
 
 
@@ -302,14 +308,15 @@ def n_uniforms(tb: ClockTables, tensor: TransitionTensor) -> int:
     return 3 + tb.S * (2 if is_timer(tensor.waiting) else 1)
 
 
-def earliest_timer(tb: ClockTables, tensor: TransitionTensor, state, u_dur, w, keys):
+def earliest_timer(tb: ClockTables, tensor: TransitionTensor, state, u_dur, w, keys, on):
     """The first of the intrinsic timers of cells entering ``state`` (docs/model.md §2a).
 
     ``u_dur``, ``w``: (..., S) uniforms for the ``"uniform"`` durations and the positions in
-    the step; ``keys``: (..., 2) per-cell keys for the ``"gamma"`` durations. Returns the clock
-    age of the event (steps, inf: none) and its target state."""
+    the step; ``keys``: (..., 2) per-cell keys for the ``"gamma"`` durations; ``on``: (..., S)
+    bool, the slots whose weight is not 0 (§15). Returns the clock age of the event (steps,
+    inf: none) and its target state."""
     e = jnp.maximum(tb.element[state], 0)
-    tau = jnp.where(tb.intrinsic[state], tensor.tau_myr[e], jnp.inf)
+    tau = jnp.where(tb.intrinsic[state] & on, tensor.tau_myr[e], jnp.inf)
     dtau = tensor.dtau_myr[e]
     if tensor.waiting == "gamma":
         lead, S = tau.shape[:-1], tau.shape[-1]
@@ -323,18 +330,26 @@ def earliest_timer(tb: ClockTables, tensor: TransitionTensor, state, u_dur, w, k
     return jnp.min(ev, axis=-1), jnp.take_along_axis(tb.target[state], slot[..., None], -1)[..., 0]
 
 
-def enter(tb: ClockTables, tensor: TransitionTensor, state, t_start, t_hab, u, u_run, keys=None):
+def enter(tb: ClockTables, tensor: TransitionTensor, state, cell, t_start, t_hab, u, u_run,
+          keys=None):
     """Clocks of cells entering ``state`` at time ``t_start`` (vectorised over cells).
 
+    ``cell``: the cells' flat indices (for their weights, §15), of the shape of ``state``.
     ``u``: (..., :func:`n_uniforms`) uniforms: E_int, intrinsic slot, E_f, then one per slot
     (the spread; a timer's ``"uniform"`` duration), then under a timer reading one per slot for
     the position in the step. ``keys``: (..., 2) per-cell keys, under ``waiting = "gamma"``.
     Returns ``t_int, j_int, r_f, hz_f`` (hz_f: (..., F))."""
     elem = tb.element[state]  # (..., S)
     h = sojourn_hazards(tensor, elem, u_cell=u[..., 3:3 + tb.S], u_run=u_run)
+    on = True
+    if tb.weights is not None:
+        w = tb.weights.at(state, cell)
+        # where, not a product: a certain transition has h = inf, and inf * 0 would be NaN.
+        h, on = jnp.where(w > 0, h * w, 0.0), w > 0
     start = jnp.maximum(t_start, t_hab).astype(jnp.float32)
     if is_timer(tensor.waiting):
-        age, j_int = earliest_timer(tb, tensor, state, u[..., 3:3 + tb.S], u[..., 3 + tb.S:], keys)
+        age, j_int = earliest_timer(tb, tensor, state, u[..., 3:3 + tb.S], u[..., 3 + tb.S:], keys,
+                                    on)
         t_int = start + age
     else:
         h_int = jnp.where(tb.intrinsic[state], h, 0.0)
@@ -373,12 +388,13 @@ def init_clock(tb: ClockTables, galaxy: Galaxy, run_key, tensor: TransitionTenso
     t_hab = galaxy.onset_sampler()(stream(k, INIT_ONSET))
     u_run = jax.random.uniform(stream(k, INIT_RUN_SPREAD), (len(tensor.elements),))
     u = jax.random.uniform(stream(k, INIT_ENTRY), shape + (n_uniforms(tb, tensor),))
-    keys = None
+    keys, cells = None, jnp.arange(tb.N, dtype=jnp.int32)
     if tensor.waiting == "gamma":
-        cells = jnp.arange(tb.N, dtype=jnp.int32)
         keys = jax.vmap(jax.random.fold_in, (None, 0))(stream(k, INIT_SOJOURN), cells)
         keys = keys.reshape(shape + keys.shape[-1:])
-    t_int, j_int, r_f, hz_f = enter(tb, tensor, lattice.astype(jnp.int32), 0, t_hab, u, u_run, keys)
+    cells = cells.reshape(shape)
+    t_int, j_int, r_f, hz_f = enter(tb, tensor, lattice.astype(jnp.int32), cells, 0, t_hab, u,
+                                    u_run, keys)
     hz_f = jnp.zeros((0,) + shape, jnp.float32) if tb.scaled else jnp.moveaxis(hz_f, -1, 0)
     # Known without counting (counting a constant lattice makes XLA constant-fold it slowly).
     counts = jnp.array([galaxy.geometry.V0, 0, 0, 0], jnp.int32)
@@ -559,8 +575,8 @@ def process_round(tb: ClockTables, first, size: int, c: Carry, inp: StepInputs,
     new = jnp.where(hit, categorical_from_rows(u[:, 0], reset_rows(tensor), s0), regular)
     changed = ok & (new != s0)
     t_hab_c = inp.t_hab[i]
-    t_int_e, j_int_e, r_f_e, hz_f_e = enter(tb, tensor, new, t + 1, t_hab_c, u[:, 1:], inp.u_run,
-                                            keys)
+    t_int_e, j_int_e, r_f_e, hz_f_e = enter(tb, tensor, new, i, t + 1, t_hab_c, u[:, 1:],
+                                            inp.u_run, keys)
     # A hit cell that keeps its state has this step excluded from its clocks: the
     # forced threshold is restored and the intrinsic event (if running) moves one later.
     skipped = t_int_c + jnp.where(t >= t_hab_c, 1.0, 0.0)

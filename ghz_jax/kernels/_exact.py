@@ -30,6 +30,7 @@ from ..model import (
     perceive,
     reset_rows,
     sample_exact,
+    setting_weights,
     slot_hazards,
     step_key,
     stream,
@@ -148,6 +149,7 @@ class ExactKernel(Kernel):
         geo = galaxy.geometry
         hit_fn = make_hit_fn(resets, galaxy)
         spread = structure.spread
+        weights = setting_weights(galaxy, structure)
 
         def init_fn(run_key, tensor: TransitionTensor) -> CellState:
             return init_cells(galaxy, lay, run_key, tensor)
@@ -160,7 +162,7 @@ class ExactKernel(Kernel):
             hz = unit_hazards(state, spread)
             if state.age is not None:
                 hz = timer_hazards(tensor, lay, lattice, state.age, hz)
-            h = slot_hazards(lattice, hz, counts, lay, habitable)
+            h = slot_hazards(lattice, hz, counts, lay, habitable, weights)
             u = jax.random.uniform(stream(key, STEP_UNIFORM), geo.shape)
             moved, slot = sample_exact(u, h)
             idx = lattice.astype(jnp.int32)

@@ -72,6 +72,7 @@ from ..model import (
     ParameterError,
     Problem,
     Resets,
+    SlotWeights,
     TensorStructure,
     TransitionTensor,
     below,
@@ -85,6 +86,7 @@ from ..model import (
     perceive_onehot,
     reset_rows,
     sample_exact,
+    setting_weights,
     slot_hazards,
     sojourn_hazards,
     step_key,
@@ -295,6 +297,7 @@ class _Draws(NamedTuple):
     hit: jax.Array  # bool, a reset hit this step
     habitable: jax.Array  # bool, past the onset
     u_cf: jax.Array | None  # (S, n, n) counterfactual entry draws (spread "entry")
+    weights: SlotWeights | None  # the setting's slot weights (docs/model.md §15)
 
 
 def _branch(i: int, cell: CellState, counts, draws: _Draws, tensor, lay: Layout, mode: str,
@@ -308,7 +311,7 @@ def _branch(i: int, cell: CellState, counts, draws: _Draws, tensor, lay: Layout,
         hz = jnp.where(cell.lattice == i, cell.hz, entry_hazards(tensor, lay, lattice_i, draws.u_cf))
     else:
         hz = unit_hazards(cell._replace(lattice=lattice_i), tensor.spread)
-    h = slot_hazards(lattice_i, hz, counts, lay, draws.habitable)
+    h = slot_hazards(lattice_i, hz, counts, lay, draws.habitable, draws.weights)
     # A hit applies P[i, :, 5] and nothing else (§3 step 1), with the step's u.
     r = categorical_from_rows(draws.u, reset_rows(tensor), i)
     if mode == "st":
@@ -327,7 +330,8 @@ def _straight_through(cell: CellState, counts, draws: _Draws, tensor, lay: Layou
     """``(4, n, n)`` zero in value, carrying the occupied state's relaxed-sample gradient (the
     other branches enter with ``x_i = 0``, so it is added once)."""
     targets = branch_targets(lay)
-    h = slot_hazards(cell.lattice, unit_hazards(cell, tensor.spread), counts, lay, draws.habitable)
+    h = slot_hazards(cell.lattice, unit_hazards(cell, tensor.spread), counts, lay, draws.habitable,
+                     draws.weights)
     _, y = sample_categories(h, draws.u, draws.v, temperature, "st")
     dy = jnp.where(draws.hit, 0.0, y - jax.lax.stop_gradient(y))
     to = jnp.moveaxis(jnp.asarray(targets)[cell.lattice.astype(jnp.int32)], -1, 0)
@@ -450,10 +454,10 @@ def _reset_draws(u, tensor):
 
 
 def _branch_hards(i: int, cell: CellState, counts, u, u_cf, hit, habitable, tensor,
-                  lay: Layout, reset):
+                  lay: Layout, reset, weights: SlotWeights | None):
     """The hard target a cell *in state i* would take this step (the default mode's branch
     ``i``, bit for bit): its counterfactual hazards (spread ``"entry"``: a fresh draw from
-    ``u_cf``), the step's ``u``, and a hit's reset row."""
+    ``u_cf``), the step's ``u``, a hit's reset row, and the slots' weights."""
     elem = lay.element[i]
     if tensor.spread == "entry":
         hz = sojourn_hazards(tensor, jnp.asarray(elem)[:, None, None], u_cell=u_cf)
@@ -464,6 +468,8 @@ def _branch_hards(i: int, cell: CellState, counts, u, u_cf, hit, habitable, tens
     for s in range(lay.n_slots):
         src = int(lay.source[i, s])
         mult = 1.0 if src == 0 else counts[src - 1].astype(jnp.float32)
+        if weights is not None and weights.row[i, s] >= 0:
+            mult = mult * weights.fields[weights.row[i, s]]
         h.append(jnp.where((mult > 0) & habitable, jax.lax.stop_gradient(hz[s]) * mult, 0.0))
     moved, slot = _draw(u, jnp.stack(jnp.broadcast_arrays(*h)))
     return jnp.where(hit, reset, jnp.where(moved, _select(slot, lay.target[i], i), i))
@@ -486,7 +492,7 @@ def _occupied_step(cell: CellState, h, u, hit, tensor, lay: Layout):
         tuple(a.astype(jnp.int8) for a in group) for group in (to, resets))
 
 
-def _fused_step(cell: CellState, x, t, key, tensor, lay: Layout, hit_fn, temperature):
+def _fused_step(cell: CellState, x, t, key, tensor, lay: Layout, hit_fn, temperature, weights):
     """One step of :class:`RelaxedKernel` ``(mode="st", fused=True)``: ``(cell, x)``.
 
     The forward lattice is the exact step's (bit for bit, as in the default ``"st"`` mode);
@@ -501,7 +507,8 @@ def _fused_step(cell: CellState, x, t, key, tensor, lay: Layout, hit_fn, tempera
     shape, S = cell.lattice.shape, lay.n_slots
     counts = perceive_onehot(x, lay.counted)
     hit, habitable = hit_fn(stream(key, STEP_HITS), t), t >= cell.t_hab
-    h = slot_hazards(cell.lattice, unit_hazards(cell, tensor.spread), counts, lay, habitable)
+    h = slot_hazards(cell.lattice, unit_hazards(cell, tensor.spread), counts, lay, habitable,
+                     weights)
     entry = tensor.spread == "entry"
     u, u_cf = _materialized(t, lambda: (
         uniform(stream(key, STEP_UNIFORM), shape),
@@ -511,7 +518,7 @@ def _fused_step(cell: CellState, x, t, key, tensor, lay: Layout, hit_fn, tempera
                                                                   sg(tensor), lay))
     hards = _materialized(t, lambda: tuple(
         _branch_hards(i, sg(cell), sg(counts), u, u_cf, hit, habitable, sg(tensor), lay,
-                      resets[i]).astype(jnp.int8) for i in range(N_STATES)))
+                      resets[i], weights).astype(jnp.int8) for i in range(N_STATES)))
     lat = cell.lattice.astype(jnp.int8)
     hards = [jnp.where(lat == i, new, hards[i]) for i in range(N_STATES)]
     v = _materialized(t, lambda: uniform_planes(stream(key, STEP_GUMBEL), S + 1, shape, 1e-12))
@@ -611,6 +618,7 @@ class RelaxedKernel(Kernel):
         hit_fn = make_hit_fn(resets, galaxy)
         S = lay.n_slots
         mode, temperature, fused = self.mode, self.temperature, self.fused
+        slot_w = setting_weights(galaxy, structure)
 
         def init_fn(run_key, tensor: TransitionTensor) -> RelaxedState:
             cell = init_cells(galaxy, lay, run_key, tensor)
@@ -621,7 +629,8 @@ class RelaxedKernel(Kernel):
             key = step_key(run_key, t)
             cell, x = state
             if fused:
-                return RelaxedState(*_fused_step(cell, x, t, key, tensor, lay, hit_fn, temperature))
+                return RelaxedState(*_fused_step(cell, x, t, key, tensor, lay, hit_fn, temperature,
+                                                 slot_w))
             counts = perceive_onehot(x, lay.counted)
             u_cf = None
             if tensor.spread == "entry":
@@ -629,7 +638,8 @@ class RelaxedKernel(Kernel):
             draws = _Draws(
                 u=uniform(stream(key, STEP_UNIFORM), shape),
                 v=uniform(stream(key, STEP_GUMBEL), (S + 2,) + shape, 1e-12),
-                hit=hit_fn(stream(key, STEP_HITS), t), habitable=t >= cell.t_hab, u_cf=u_cf)
+                hit=hit_fn(stream(key, STEP_HITS), t), habitable=t >= cell.t_hab, u_cf=u_cf,
+                weights=slot_w)
             weights, hard = zip(*(_branch(i, cell, counts, draws, tensor, lay, mode, temperature,
                                           x.dtype) for i in range(N_STATES)))
             x_new = sum(x[i] * weights[i] for i in range(N_STATES))

@@ -48,6 +48,7 @@ from ._rule import (
     pick_slot,
     reset_rows,
     sample_exact,
+    setting_weights,
     slot_elements,
     slot_hazards,
     slot_multipliers,
@@ -61,6 +62,8 @@ from ._tensor import (
     GAMMA_SHAPE_MAX,
     N_KINDS,
     N_STATES,
+    PANSPERMIA,
+    PANSPERMIA_YR,
     PAPER_TABLE2_YR,
     RESET_KIND,
     RESET_PRESETS,
@@ -73,6 +76,7 @@ from ._tensor import (
     element_name,
     fiducial,
     hazard_from_tau,
+    panspermia_timescales,
     parse_element,
     point_labels,
     probability_from_tau,
@@ -89,3 +93,4 @@ from ._waiting import (
     is_timer,
     survival,
 )
+from ._weights import STELLAR_DENSITY, SlotWeights, Weights

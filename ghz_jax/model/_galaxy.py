@@ -18,6 +18,7 @@ import numpy as np
 
 from ._errors import ParameterError, Problem, _shown
 from ._time import DT_MYR, F32_MAX
+from ._weights import Weights
 
 RADIAL_MODES = ("uniform", "exponential")
 ONSET_MODES = ("pfr", "immediate")
@@ -335,6 +336,9 @@ class Galaxy:
             :func:`~ghz_jax.model.default_amr`).
         habitability: which cells ever become habitable, and the onset mode
             (:class:`~ghz_jax.model.Habitability`).
+        weights: per-cell weights of elements' hazards (:class:`~ghz_jax.model.Weights`,
+            docs/model.md §15); by default only panspermia elements, if the tensor has any,
+            are weighted (by the stellar density).
     """
 
     geometry: Geometry = field(default_factory=Geometry)
@@ -342,6 +346,7 @@ class Galaxy:
     sfr: InputCurve = field(default_factory=default_sfr)
     amr: InputCurve = field(default_factory=default_amr)
     habitability: Habitability = field(default_factory=Habitability)
+    weights: Weights = field(default_factory=Weights)
 
     def __post_init__(self):
         problems = []

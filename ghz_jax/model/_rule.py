@@ -25,7 +25,8 @@ import numpy as np
 
 from ._galaxy import INERT, Geometry
 from ._tensor import N_STATES, TransitionTensor, draw_tau, hazard_from_tau, parse_element
-from ._waiting import age_hazard
+from ._waiting import age_hazard, is_timer
+from ._weights import SlotWeights, slot_weights
 
 #: Rows of the slot tables: states 0..3 and the inert value.
 _ROWS = N_STATES + 1
@@ -81,6 +82,14 @@ def layout(tensor: TransitionTensor) -> Layout:
             element[s, slot], target[s, slot] = a, j
             source[s, slot] = 0 if k == 0 else 1 + counted.index(k - 1)
     return Layout(element, target, source, counted)
+
+
+def setting_weights(galaxy, structure) -> SlotWeights | None:
+    """The :class:`~ghz_jax.model.SlotWeights` of ``galaxy.weights`` for a tensor (or its
+    :class:`~ghz_jax.model.TensorStructure`), ``None`` when no element of it is weighted
+    (docs/model.md §15). Every sampler takes its weights from here."""
+    return slot_weights(galaxy.weights, galaxy.geometry, tuple(structure.elements),
+                        layout(structure), is_timer(structure.waiting))
 
 
 # ----------------------------------------------------------------------------- perceive
@@ -140,11 +149,12 @@ def slot_multipliers(lattice, counts, source, base: float = 1.0) -> jax.Array:
     return jnp.stack(out)
 
 
-def slot_hazards(lattice, hz, counts, lay: Layout, habitable) -> jax.Array:
-    """Per-step hazards of each cell's channels (docs/model.md §3 steps 2–4).
+def slot_hazards(lattice, hz, counts, lay: Layout, habitable,
+                 weights: SlotWeights | None = None) -> jax.Array:
+    """Per-step hazards of each cell's channels (docs/model.md §3 steps 2–4, §15).
 
     The single statement of the rule's hazards: ``hz`` for an intrinsic slot, ``n_{k−1} · hz``
-    for a forced one, and 0 before the cell's onset.
+    for a forced one, each times the slot's weight in the cell, and 0 before the cell's onset.
 
     Args:
         lattice: ``(n, n)`` uint8 states (4 = inert).
@@ -153,11 +163,15 @@ def slot_hazards(lattice, hz, counts, lay: Layout, habitable) -> jax.Array:
         counts: ``(len(lay.counted), n, n)`` neighbour counts from :func:`perceive`.
         lay: the tensor's :class:`Layout`.
         habitable: ``(n, n)`` bool, False before a cell's onset (docs/model.md §4).
+        weights: the setting's :class:`~ghz_jax.model.SlotWeights` (:func:`setting_weights`),
+            ``None`` for none.
 
     Returns:
         ``(S, n, n)`` float32 hazards per step, 0 for empty or switched-off slots.
     """
     mult = slot_multipliers(lattice, counts, lay.source)
+    if weights is not None:
+        mult = mult * weights.planes(lattice)
     # where, not a product: a certain transition has hz = inf, and inf * 0 would be NaN.
     return jnp.where((mult > 0) & habitable, hz * mult, 0.0)
 

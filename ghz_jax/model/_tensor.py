@@ -53,6 +53,20 @@ PAPER_TABLE2_YR: dict[str, tuple[float, float]] = {
     "P_310": (2.0e7, 1.0e7),
 }
 
+#: The panspermia elements (σ = 0 → 1 forced by a neighbour in state 1, 2 or 3; docs/model.md
+#: §15), and their ``(τ, δτ)`` in yr when ``panspermia`` switches them on: the paper's "∼ 10^9 yrs
+#: for transfer between neighbouring planetary systems at the Solar galactocentric distance".
+PANSPERMIA = ("P_012", "P_013", "P_014")
+PANSPERMIA_YR = (1.0e9, 0.0)
+
+
+def panspermia_timescales(unit: str) -> dict[str, tuple[float, float]]:
+    """``{name: (τ, δτ)}`` of the panspermia elements at :data:`PANSPERMIA_YR`, in ``unit``
+    (``"yr"``, ``"Myr"`` or ``"Gyr"``; 12 significant digits, so 1e9 yr is 1000.0 Myr)."""
+    scale = UNITS["yr"] / UNITS[unit]
+    return {n: tuple(float(f"{v * scale:.12g}") for v in PANSPERMIA_YR) for n in PANSPERMIA}
+
+
 #: What a sub-step timescale's error suggests (:meth:`TransitionTensor.from_timescales`).
 SUB_STEP_HINT = "pass allow_sub_step=True to accept it"
 
@@ -456,11 +470,13 @@ class TransitionTensor(eqx.Module):
     @classmethod
     def from_dict(cls, d: Mapping, *, allow_sub_step: bool = False) -> TransitionTensor:
         """Inverse of :meth:`to_dict`; keys ``unit, spread, conversion, waiting, timescales,
-        resets``.
+        resets, panspermia``.
 
-        ``unit`` is required; ``allow_sub_step`` accepts a mean ``τ`` below the step
-        ``dt = 1 Myr``, as in :meth:`from_timescales` (which raises the errors)."""
-        allowed = {"unit", "spread", "conversion", "waiting", "timescales", "resets"}
+        ``unit`` is required; ``panspermia = True`` adds the elements of :data:`PANSPERMIA` at
+        :data:`PANSPERMIA_YR` where ``timescales`` does not give them (docs/model.md §15), as
+        the configuration's ``tensor.panspermia`` does; ``allow_sub_step`` accepts a mean ``τ``
+        below the step ``dt = 1 Myr``, as in :meth:`from_timescales` (which raises the errors)."""
+        allowed = {"unit", "spread", "conversion", "waiting", "timescales", "resets", "panspermia"}
         if not isinstance(d, Mapping):
             raise ParameterError("TransitionTensor", Problem(
                 "d", f"expected a mapping with keys {sorted(allowed)}, got {_what(d)}", d,
@@ -473,10 +489,16 @@ class TransitionTensor(eqx.Module):
         if "unit" not in d:
             problems.append(Problem("unit", "required ('yr', 'Myr' or 'Gyr'), never guessed", None,
                                     str(tuple(UNITS)), show_value=False))
+        if not isinstance(d.get("panspermia", False), bool):
+            problems.append(Problem("panspermia", "must be True or False", d["panspermia"],
+                                    "True | False"))
         if problems:
             raise ParameterError("TransitionTensor", problems)
+        timescales = d.get("timescales", {})
+        if d.get("panspermia") and d["unit"] in UNITS and isinstance(timescales, Mapping):
+            timescales = {**panspermia_timescales(d["unit"]), **timescales}
         return cls.from_timescales(
-            d.get("timescales", {}),
+            timescales,
             unit=d["unit"],
             resets=d.get("resets", "sterilize"),
             spread=d.get("spread", "entry"),

@@ -44,6 +44,8 @@ def test_unknown_preset():
     ["tensor.unit=Myr", "tensor.timescales.P_034=[110, 10]", "tensor.timescales.P_310=[inf, 0]",
      "tensor.resets.P_105=1.0", "tensor.resets.P_215=0.5", "sweep.elements=['P_134', 'P_234']",
      "sweep.tau=[80, 110.5]", "output.checkpoint=ck.h5", "tensor.spread=run", "resets.correlated=false"],
+    ["tensor.panspermia=true", "weights.elements.P_012='stellar_density'", "weights.r_sun_kpc=8.2",
+     "weights.elements.P_134=[[6.0, 2.0], [10.0, 1.0]]", "weights.elements.P_010=0.5"],
 ])
 @pytest.mark.parametrize("preset", list(config.PRESETS))
 def test_toml_round_trips_to_the_same_config(preset, extra):
@@ -190,6 +192,15 @@ def test_a_changed_tensor_is_never_labelled_fiducial():
     ("output.path=/no/such/dir/r.h5", "output.path = '/no/such/dir/r.h5': directory '/no/such/dir' does not exist"),
     ("output.checkpoint=ghz_results.h5", "output.checkpoint = 'ghz_results.h5': must differ from output.path"),
     ("output.progress=1", "output.progress = 1: expected true or false"),
+    ("tensor.panspermia=1", "tensor.panspermia = 1: expected true or false"),
+    ("weights.elements.P_134=-1", "weights.elements.P_134 = -1: a weight must be a finite number >= 0"),
+    ("weights.elements.P_134='halo'", "weights.elements.P_134 = 'halo': unknown weight profile"),
+    ("weights.elements.P_134=[[8, 1], [7, 2]]", "weights.elements.P_134: a weight table needs strictly"),
+    ("weights.elements.P_012=1", "weights.elements.P_012: has a weight but no timescale in the tensor"),
+    ("weights.elements.P_105=1", "weights.elements.P_105 = 'P_105': is not the name of a transition"),
+    ("weights.elements.P_9=1", "weights.elements.P_9: element 'P_9': expected 'P_ijk'"),
+    ("weights.elements=3", "weights.elements = 3: expected a table [weights.elements]"),
+    ("weights.scale_length_kpc=0", "weights.scale_length_kpc = 0.0: must be finite and > 0"),
 ])
 def test_bad_values_name_their_key_in_one_line(override, message):
     with pytest.raises(ConfigError) as err:
@@ -201,6 +212,18 @@ def test_bad_values_name_their_key_in_one_line(override, message):
     key = err.value.key
     assert key and str(err.value).startswith(key) and err.value.keys[0] == key
     assert override.split("=")[0].startswith(key) or key.split(".")[0] == override.split(".")[0]
+
+
+def test_panspermia_adds_three_weighted_elements_at_a_gyr():
+    r = resolve("tensor.panspermia=true", "tensor.timescales.P_013=[5e8, 1e8]",
+                "weights.elements.P_014=0.5")
+    for name, tau in (("P_012", 1000.0), ("P_013", 500.0), ("P_014", 1000.0)):
+        assert float(r.tensor.timescale(name)[0]) == tau
+    assert r.galaxy.weights.weight_of("P_012") == "stellar_density"
+    assert r.galaxy.weights.weight_of("P_014") == 0.5
+    assert "P_012" not in resolve().tensor.elements  # off by default
+    with pytest.raises(ConfigError, match="tensor.waiting|weights.elements.P_010"):
+        resolve("tensor.waiting=uniform", "weights.elements.P_010=0.5")
 
 
 @pytest.mark.parametrize("sweep, message", [

@@ -150,7 +150,7 @@ def test_enter_schedules_the_intrinsic_clock_at_start_plus_e_over_h():
     _, tensor, tb = _tables()
     state = jnp.array([0, 1, 2, 3], jnp.int32)
     u = jnp.full((4, 3 + tb.S), 0.5)
-    t_int, j_int, r_f, _ = clock.enter(tb, tensor, state, 10, 0, u, None)
+    t_int, j_int, r_f, _ = clock.enter(tb, tensor, state, state, 10, 0, u, None)
     h = np.asarray(clock.sojourn_hazards(tensor, tb.element[state], u_cell=u[:, 3:]))
     H = np.where(np.asarray(tb.intrinsic[state]), h, 0).sum(-1)
     np.testing.assert_allclose(np.asarray(t_int), 10 + np.log(2) / H, rtol=1e-6)

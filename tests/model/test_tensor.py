@@ -321,3 +321,14 @@ def test_pytree_vmap_over_stacked_tensor():
     np.testing.assert_allclose(float(f(fiducial())), 2 * (1 - math.exp(-1 / 110)), rtol=RTOL32)
     assert len(jax.tree.leaves(fiducial())) == 3
     assert isinstance(jax.vmap(lambda t: t["P_134"])(batch), jnp.ndarray)
+
+
+def test_from_dict_panspermia_adds_the_three_elements_at_a_gyr_unless_given():
+    t = TransitionTensor.from_dict({"unit": "Myr", "panspermia": True,
+                                    "timescales": {"P_013": [500.0, 100.0]}})
+    assert {"P_012", "P_013", "P_014"} <= set(t.elements)
+    assert [float(x) for x in t.timescale("P_012")] == [1000.0, 0.0]
+    assert [float(x) for x in t.timescale("P_013")] == [500.0, 100.0]
+    assert "P_012" not in TransitionTensor.from_dict({"unit": "yr", "panspermia": False}).elements
+    with pytest.raises(ParameterError, match="panspermia"):
+        TransitionTensor.from_dict({"unit": "yr", "panspermia": "yes"})
