@@ -139,27 +139,33 @@ def _stage_files(out: Path, stages: set[str]) -> dict[str, list[Path]]:
 
 
 def run_reading(reading: str, args, out: Path) -> dict:
-    """The reproduction numbers of one reading: the stages missing from ``out`` are run, then
-    every stage asked for is analysed (or the numbers read back from ``out/numbers.json``)."""
+    """The reproduction numbers of one reading (:func:`run_variant` with ``tensor.waiting``)."""
+    return run_variant(reading, [f"tensor.waiting={reading}"], args, out)
+
+
+def run_variant(name: str, overrides: list[str], args, out: Path) -> dict:
+    """The reproduction numbers of one variant of the configuration (``overrides`` after
+    ``args.set``): the stages missing from ``out`` are run, then every stage asked for is
+    analysed (or the numbers read back from ``out/numbers.json``)."""
     stages = {s.strip() for s in args.stages.split(",") if s.strip()}
     numbers = out / "numbers.json"
     files = {} if args.rerun else _stage_files(out, stages)
     if numbers.exists() and not args.rerun and all(files.values()):
         held = json.loads(numbers.read_text())
         if all(held.get(s) for s in stages):
-            rp.log(f"{reading}: reusing {numbers}")
+            rp.log(f"{name}: reusing {numbers}")
             return held
     argv = ["--out", str(out), "--numbers", str(numbers), "--figures-dir", "", "--no-progress",
             "--stages", ",".join(sorted(stages)), "--checkpoint-dir", str(out / "checkpoints")]
     flags = {"main": "--results", "sweep": "--sweep-results", "sensitivity": "--sensitivity-results"}
     argv += [x for stage, paths in files.items() for p in paths for x in (flags[stage], str(p))]
-    argv += [x for s in [*args.set, f"tensor.waiting={reading}"] for x in ("--set", s)]
+    argv += [x for s in [*args.set, *overrides] for x in ("--set", s)]
     argv += [x for s in args.sweep_set for x in ("--sweep-set", s)]
     t0 = time.perf_counter()
     status = rp.main(argv)
     if status != 0:
-        raise SystemExit(f"{reading}: reproduce_paper.py exited with {status}")
-    rp.log(f"{reading}: done in {time.perf_counter() - t0:.0f} s")
+        raise SystemExit(f"{name}: reproduce_paper.py exited with {status}")
+    rp.log(f"{name}: done in {time.perf_counter() - t0:.0f} s")
     return json.loads(numbers.read_text())
 
 
@@ -169,8 +175,9 @@ def _cell(row: dict | None) -> str:
     return f"{row['ours']} — **{row['verdict']}**"
 
 
-def readings_table(results: dict[str, dict]) -> str:
-    """The markdown table claim × reading, with the settings and wall time of each reading."""
+def readings_table(results: dict[str, dict], script: str = "experiments/waiting_readings.py") -> str:
+    """The markdown table claim × reading (or variant), with the settings and wall time of
+    each; ``script`` is named in its first line."""
     readings = list(results)
     rows = {r: {row["id"]: row for row in nb["table_rows"]} for r, nb in results.items()}
     first = rows[readings[0]]
@@ -187,16 +194,18 @@ def readings_table(results: dict[str, dict]) -> str:
     settings = [f"- `{r}`: " + rp.settings_line(nb).strip("_").split(". † =")[0] + "."
                 for r, nb in results.items()]
     stamp = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-    return "\n".join([f"_Generated {stamp} by experiments/waiting_readings.py._", "", *settings, "",
+    return "\n".join([f"_Generated {stamp} by {script}._", "", *settings, "",
                       *lines])
 
 
-def splice(path: Path, table: str) -> None:
-    """Replace the text between the readings markers of ``path`` (appended if absent)."""
+def splice(path: Path, table: str, begin: str = BEGIN, end_mark: str = END,
+           script: str = "experiments/waiting_readings.py") -> None:
+    """Replace the text between the markers ``begin`` … ``end_mark`` of ``path`` (appended if
+    absent)."""
     text = path.read_text()
-    block = f"{BEGIN} (experiments/waiting_readings.py) -->\n{table}\n{END}"
-    if BEGIN in text:
-        start, end = text.index(BEGIN), text.index(END) + len(END)
+    block = f"{begin} ({script}) -->\n{table}\n{end_mark}"
+    if begin in text:
+        start, end = text.index(begin), text.index(end_mark) + len(end_mark)
         text = text[:start] + block + text[end:]
     else:
         text = text.rstrip("\n") + "\n\n" + block + "\n"

@@ -217,3 +217,32 @@ def test_the_samplers_agree_with_panspermia_on():
     off = Weights({name: 0.0 for name in PANSPERMIA})
     o = _ensemble("clock", tensor, off, t_now, runs=runs, seed=1, resets=resets, R=5.0)[1]
     assert c.census[0, :, t_now, 0].mean() < 0.25 * o.census[0, :, t_now, 0].mean()
+
+
+def test_the_relaxed_gradient_in_the_panspermia_timescale_matches_the_exact_simulator():
+    """The atlas can take the panspermia timescale as a parameter: on a 20 × 20 box with the
+    stellar-density weights (2.16 to 0.46 across the annulus), the relaxed mean derivative of
+    the lifeless share at t = 40 in log10 τ(P_012 = P_013 = P_014) matches central differences
+    (±0.05 dex) of the exact simulator with the same run keys, within 25 % + 4 SE (as
+    tests/kernels/test_gradients.py does for the colonization and lifetime timescales)."""
+    from ghz_jax.inference import ParameterSpace, history_fn, keys_for
+
+    galaxy = Galaxy(Geometry(cells_per_kpc=1.0), t_now=40, habitability=Habitability(onset="immediate"))
+    base = TransitionTensor.from_timescales(
+        {"P_010": 60.0, "P_120": 30.0, "P_012": 30.0, "P_013": 30.0, "P_014": 30.0},
+        unit="Myr", spread="none")
+    space = ParameterSpace(base, ["P_012=P_013=P_014"], lower=6.0, upper=9.0)
+    theta0, runs, d = jnp.asarray([np.log10(30e6)]), 64, 0.05
+    keys = keys_for(0, runs)
+    V0 = galaxy.geometry.V0
+    exact = history_fn(galaxy, NO_RESETS, space, kernel="exact")
+    per_run = jax.jit(jax.vmap(lambda th: exact(th, keys)[1][:, -1, 0] / V0))
+    vals = np.asarray(per_run(jnp.stack([theta0 + d, theta0 - d])))
+    fd_runs = (vals[0] - vals[1]) / (2 * d)
+    fd, fd_se = fd_runs.mean(), fd_runs.std(ddof=1) / np.sqrt(runs)
+    relaxed = history_fn(galaxy, NO_RESETS, space)
+    J = np.asarray(jax.jit(jax.vmap(jax.jacfwd(
+        lambda th, k: relaxed(th, k[None])[1][0, -1, 0] / V0), (None, 0)))(theta0, keys))[:, 0]
+    m, se = J.mean(), J.std(ddof=1) / np.sqrt(runs)
+    assert fd > 4 * fd_se  # a slower panspermia leaves more systems lifeless
+    assert abs(m - fd) <= 0.25 * abs(fd) + 4 * np.hypot(se, fd_se), (m, se, fd, fd_se)

@@ -1,0 +1,105 @@
+#!/usr/bin/env python
+"""The paper's claims with each extension of docs/model.md §15 on and off.
+
+Each variant runs the main stage of ``experiments/reproduce_paper.py`` (the fiducial Table 2
+tensor on the paper's Galaxy: 10 Gyr, resets, planet-formation onsets; snapshots over the last
+2 Gyr) with its overrides, at the resolution and run count given by ``--set``, and evaluates
+every claim of the reproduction table: the census and the epoch at which TCs become significant,
+V/V0 and its rise, the cluster statistics (α, filling, lengthscales, spanning). The variants:
+
+- ``off``: no extension (the reproduction's main ensemble at this resolution);
+- ``panspermia``: ``tensor.panspermia = true``, P_012/P_013/P_014 at 1 Gyr, weighted by the
+  stellar density (1 at the Sun, 2.16 at 6 kpc, 0.46 at 10 kpc);
+- ``panspermia-flat``: the same elements with weight 1 everywhere, to separate the weighting
+  from the channel.
+
+It writes one table, claim × variant, to ``OUT/extensions_table.md`` and, with ``--update-md``,
+into experiments/extensions.md between its markers. Each variant's files go to
+``OUT/<variant>/`` and are reused by later calls (``--rerun`` forces a rerun); every stage
+checkpoints after each chunk, so an interrupted call resumes::
+
+    python experiments/extensions.py --out results/extensions_R25 \\
+        --set grid.cells_per_kpc=25 --set run.runs=4 --update-md experiments/extensions.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+if str(ROOT) not in sys.path:  # run from a checkout without installing the package
+    sys.path.insert(0, str(ROOT))
+
+import reproduce_paper as rp  # noqa: E402
+import waiting_readings as wr  # noqa: E402
+
+from ghz_jax.model import PANSPERMIA  # noqa: E402
+
+BEGIN, END = "<!-- BEGIN EXTENSIONS TABLE", "<!-- END EXTENSIONS TABLE -->"
+SCRIPT = "experiments/extensions.py"
+VARIANTS = {
+    "off": [],
+    "panspermia": ["tensor.panspermia=true"],
+    "panspermia-flat": ["tensor.panspermia=true", *(f"weights.elements.{e}=1.0" for e in PANSPERMIA)],
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--variants", default=",".join(VARIANTS),
+                   help="comma-separated variants (default: %(default)s)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="a configuration override of every run, e.g. grid.cells_per_kpc=25")
+    p.add_argument("--out", default=str(ROOT / "results" / "extensions"), metavar="DIR")
+    p.add_argument("--rerun", action="store_true", help="rerun variants whose numbers exist")
+    p.add_argument("--update-md", metavar="PATH", help="splice the table into this markdown file")
+    return p
+
+
+def radial_table(out: Path, names: list[str], rings=((6, 7), (7, 8), (8, 9), (9, 10))) -> str:
+    """Markdown: the lifeless (σ = 0) and TC (σ = 3) shares at t_now in rings of 1 kpc, per
+    variant (all runs pooled): where the stellar-density weight acts."""
+    import numpy as np
+
+    from ghz_jax import load_results
+    from ghz_jax.analysis import geometry_of
+
+    head = " | ".join(f"{lo}–{hi} kpc" for lo, hi in rings)
+    lines = [f"| variant | share | {head} |", "|---|---|" + "---|" * len(rings)]
+    for name in names:
+        ens = load_results(out / name / "main.h5")
+        geo = geometry_of(ens)
+        t_now = max(ens.snapshots)
+        lattice = ens.snapshots[t_now]["lattice"][0]  # (runs, n, n)
+        masks = [geo.active & (geo.radius_kpc >= lo) & (geo.radius_kpc < hi) for lo, hi in rings]
+        for state, label in ((0, "σ = 0 (lifeless)"), (3, "σ = 3 (TC)")):
+            cells = " | ".join(f"{(lattice[:, m] == state).mean():.4f}" for m in masks)
+            lines.append(f"| {name} | {label} at t = {t_now} | {cells} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run (or reuse) every variant, then write the table; returns the exit status."""
+    args = _parser().parse_args(argv)
+    names = [v.strip() for v in args.variants.split(",") if v.strip()]
+    bad = [v for v in names if v not in VARIANTS]
+    if bad:
+        raise SystemExit(f"--variants: unknown {bad}; allowed {', '.join(VARIANTS)}")
+    args.stages, args.sweep_set = "main", []  # what waiting_readings.run_variant reads
+    out = Path(args.out)
+    results = {v: wr.run_variant(v, VARIANTS[v], args, out / v) for v in names}
+    table = wr.readings_table(results, SCRIPT) + "\n\n" + radial_table(out, names)
+    (out / "extensions_table.md").write_text(table + "\n")
+    rp.log(f"wrote {out / 'extensions_table.md'}")
+    if args.update_md:
+        wr.splice(Path(args.update_md), table, BEGIN, END, SCRIPT)
+        rp.log(f"updated the extensions table in {args.update_md}")
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
