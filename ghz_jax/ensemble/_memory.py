@@ -100,9 +100,11 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec,
     kernel's ``(state, step)`` bytes per cell (:meth:`~ghz_jax.kernels.Kernel.bytes_per_cell`):
 
     * ``"runtime"``: the interpreter, the modules and the XLA client (:data:`RUNTIME_BYTES`).
-    * ``"tables"``: the model's host tables and device constants, ``(15 + 4·V0/B)·B``: the
-      cell radii (float64), the annulus mask, its flat index (int32 per active cell), the
-      onset probabilities (float32 on the device), the initial lattice and the hit mask.
+    * ``"tables"``: the model's host tables and device constants, ``(15 + 4·V0/B + 12·W)·B``:
+      the cell radii (float64), the annulus mask, its flat index (int32 per active cell), the
+      onset probabilities (float32 on the device), the initial lattice, the hit mask, and the
+      ``W`` weight planes of weighted elements (docs/model.md §15; float64 on the host while
+      built, float32 on the device).
     * ``"grb_footprints"``: the GRB disc, ``(2m + 1)²`` bools with ``m`` its radius in cells,
       and its offsets, 64 B per footprint cell (:data:`GRB_OFFSET`).
     * ``"compiler"``: XLA's working sets: the init program's (:data:`COMPILE_INIT_BYTES` +
@@ -143,6 +145,7 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec,
     geo = galaxy.geometry
     box, V0, T = geo.n ** 2, geo.V0, galaxy.t_now
     S = layout(tensor).n_slots
+    weighted = sum(galaxy.weights.weight_of(e) is not None for e in tensor.elements)
     P, R = n_points(tensor) or 1, spec.runs
     mesh = run_mesh(R)
     devices = 1 if mesh is None else mesh.devices.size
@@ -183,7 +186,7 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec,
     phase_write = raw + (snap_bytes + rows * 24) // FILE_IMAGE_RATIO
     parts = {
         "runtime": RUNTIME_BYTES,
-        "tables": 15 * box + 4 * V0,
+        "tables": (15 + 12 * weighted) * box + 4 * V0,
         "grb_footprints": discs,
         "compiler": COMPILE_INIT_BYTES + COMPILE_INIT_CELL * box + COMPILE_CHUNK_BYTES,
         "state": state,
