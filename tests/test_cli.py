@@ -212,6 +212,24 @@ def test_run_writes_a_complete_results_file(tiny_run, capsys):
     assert ens.config == config.resolve(tomllib.loads(ens.metadata["config_toml"])).config
 
 
+def test_a_panspermia_run_records_its_weights_and_reruns_from_its_own_config(capsys, tmp_path):
+    """``--set tensor.panspermia=true`` with a weight table: the results file's configuration
+    carries both, and rerunning from it gives the same census bit for bit."""
+    sets = [*TINY, "--set", "tensor.panspermia=true", "--set",
+            "weights.elements.P_013=[[6.0, 2.0], [10.0, 0.5]]", "--no-progress", "--no-compile-cache"]
+    first, again = tmp_path / "a.h5", tmp_path / "b.h5"
+    assert run_cli(capsys, "run", *sets, "--out", str(first))[0] == 0
+    ens = gio.load_results(first)
+    cfg = tomllib.loads(ens.metadata["config_toml"])
+    assert cfg["tensor"]["panspermia"] is True and cfg["tensor"]["timescales"]["P_012"] == [1e9, 0.0]
+    assert cfg["weights"]["elements"]["P_013"] == [[6.0, 2.0], [10.0, 0.5]]
+    (tmp_path / "again.toml").write_text(ens.metadata["config_toml"])
+    code = run_cli(capsys, "run", "--config", str(tmp_path / "again.toml"), "--out", str(again),
+                   "--no-progress", "--no-compile-cache")[0]
+    assert code == 0
+    np.testing.assert_array_equal(gio.load_results(again).census, ens.census)
+
+
 def test_run_prints_where_it_wrote_and_a_summary(tiny_run):
     code, _, stdout, stderr = tiny_run
     assert code == 0

@@ -243,3 +243,21 @@ def test_a_boundary_root_that_did_not_converge_is_not_drawn():
     np.testing.assert_array_equal(trace.newton, [np.nan, np.nan, 8.69])
     np.testing.assert_array_equal(trace.bisection, [np.nan, 7.65, 8.68])
     assert trace.newton_roots[1].theta == 8.42  # the last iterate stays on record
+
+
+def test_the_panspermia_timescale_is_an_atlas_axis():
+    """``P_012=P_013=P_014`` (weighted by the stellar density, docs/model.md §15) as a free
+    axis: each point equals an independent run of its tensor with the same keys, and a faster
+    panspermia leaves more TCs at t_now (the axis does something)."""
+    galaxy = Galaxy(Geometry(cells_per_kpc=2.0), t_now=T_NOW, habitability=Habitability(onset="immediate"))
+    taus = {**TAUS_MYR, "P_010": 60.0, "P_012": 20.0, "P_013": 20.0, "P_014": 20.0}
+    space = ParameterSpace(TransitionTensor.from_timescales(taus, unit="Myr"),
+                           ["P_012=P_013=P_014"], lower=[6.5], upper=[8.5])
+    atlas = inf.atlas_points(galaxy, NO_RESETS, space, (2,), runs=3, seed=5, tests=TESTS,
+                             chunk_steps=30, progress=False)
+    thetas = inf.grid_points(space, (2,))
+    spec = RunSpec(runs=3, seed=5, kernel=ClockKernel(), snapshot_epochs=(T_NOW,))
+    for p in range(2):
+        ens = simulate(galaxy, space.to_tensor(thetas[p]), NO_RESETS, spec, progress=False)
+        np.testing.assert_array_equal(atlas["n_tc"].isel(point=p).to_numpy(), ens.census[0, :, -1, 3])
+    assert atlas["n_tc"].isel(point=0).sum() > atlas["n_tc"].isel(point=1).sum()
