@@ -169,13 +169,6 @@ class SlotWeights(NamedTuple):
             out.append(m)
         return jnp.stack(out)
 
-    def of_state(self, state: int) -> jax.Array:
-        """``(S, n, n)`` float32 weights of the slots of ``state`` in every cell (a static
-        state, as the relaxed sampler's branches take it)."""
-        n = self.fields.shape[1:]
-        return jnp.stack([self.fields[r] if r >= 0 else jnp.ones(n, jnp.float32)
-                          for r in self.row[state]])
-
     def at(self, state, cell) -> jax.Array:
         """``(..., S)`` float32 weights of the slots of ``state`` in cells ``cell`` (flat
         indices into ``n·n``; both int arrays of one shape), by gathers (few cells)."""
