@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""The paper's claims with each extension of docs/model.md §15 on and off.
+"""The paper's claims with each extension of docs/model.md §15–§16 on and off.
 
 Each variant runs the main stage of ``experiments/reproduce_paper.py`` (the fiducial Table 2
 tensor on the paper's Galaxy: 10 Gyr, resets, planet-formation onsets; snapshots over the last
@@ -11,7 +11,16 @@ V/V0 and its rise, the cluster statistics (α, filling, lengthscales, spanning).
 - ``panspermia``: ``tensor.panspermia = true``, P_012/P_013/P_014 at 1 Gyr, weighted by the
   stellar density (1 at the Sun, 2.16 at 6 kpc, 0.46 at 10 kpc);
 - ``panspermia-flat``: the same elements with weight 1 everywhere, to separate the weighting
-  from the channel.
+  from the channel;
+- ``p034``: colonization of lifeless systems, P_034 = P_134 = P_234 (110 ± 10 Myr), on the
+  GHZ alone: the baseline of the disk, where only P_034 can reach a lifeless outer system;
+- ``disk``: the same on the colonizable disk of 2–15 kpc (``grid.beyond_ghz``), no life
+  arising by itself outside the GHZ (``weights.outside_ghz = 0``);
+- ``disk-fertile``: the same disk with biogenesis outside the GHZ as inside
+  (``weights.outside_ghz = 1``).
+
+Besides the claims it writes the disk table: V/V0 over the GHZ, the TCs outside it per outer
+cell and V over the whole disk, per variant.
 
 It writes one table, claim × variant, to ``OUT/extensions_table.md`` and, with ``--update-md``,
 into experiments/extensions.md between its markers. Each variant's files go to
@@ -40,10 +49,14 @@ from ghz_jax.model import PANSPERMIA  # noqa: E402
 
 BEGIN, END = "<!-- BEGIN EXTENSIONS TABLE", "<!-- END EXTENSIONS TABLE -->"
 SCRIPT = "experiments/extensions.py"
+P034 = "tensor.timescales.P_034=[1.1e8, 1.0e7]"  # the paper's suggestion P_034 = P_134 = P_234
 VARIANTS = {
     "off": [],
     "panspermia": ["tensor.panspermia=true"],
     "panspermia-flat": ["tensor.panspermia=true", *(f"weights.elements.{e}=1.0" for e in PANSPERMIA)],
+    "p034": [P034],
+    "disk": [P034, "grid.beyond_ghz=true"],
+    "disk-fertile": [P034, "grid.beyond_ghz=true", "weights.outside_ghz=1.0"],
 }
 
 
@@ -81,6 +94,34 @@ def radial_table(out: Path, names: list[str], rings=((6, 7), (7, 8), (8, 9), (9,
     return "\n".join(lines)
 
 
+def _mean_se(x) -> str:
+    import numpy as np
+
+    x = np.asarray(x, float)
+    return f"{x.mean():.4f} ± {x.std(ddof=1) / np.sqrt(x.size):.4f}" if x.size > 1 else f"{x.mean():.4f}"
+
+
+def disk_table(out: Path, names: list[str]) -> str:
+    """Markdown: per variant, at t_now (mean ± s.e. over runs), V/V0 over the GHZ, the TCs
+    outside the GHZ per outer cell, V/V_disk over the whole colonizable disk, and all TCs over
+    the GHZ's V0 (what V/V0 would read if it counted the colonies outside); docs/model.md §16."""
+    from ghz_jax import load_results
+
+    lines = ["| variant | V/V0 (GHZ) | TCs outside / V_outer | V/V_disk | all TCs / V0 | cells V0, V_outer |",
+             "|---|---|---|---|---|---|"]
+    for name in names:
+        ens = load_results(out / name / "main.h5")
+        ghz = ens.census[0, :, -1, 3]
+        if ens.census_outer is None:
+            lines.append(f"| {name} | {_mean_se(ghz / ens.V0)} | — | — | — | {ens.V0:,}, — |")
+            continue
+        outer = ens.census_outer[0, :, -1, 3]
+        lines.append(f"| {name} | {_mean_se(ghz / ens.V0)} | {_mean_se(outer / ens.V_outer)} | "
+                     f"{_mean_se(ens.v_over_v_disk[0, :, -1])} | {_mean_se((ghz + outer) / ens.V0)} | "
+                     f"{ens.V0:,}, {ens.V_outer:,} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run (or reuse) every variant, then write the table; returns the exit status."""
     args = _parser().parse_args(argv)
@@ -91,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     args.stages, args.sweep_set = "main", []  # what waiting_readings.run_variant reads
     out = Path(args.out)
     results = {v: wr.run_variant(v, VARIANTS[v], args, out / v) for v in names}
-    table = wr.readings_table(results, SCRIPT) + "\n\n" + radial_table(out, names)
+    table = (wr.readings_table(results, SCRIPT) + "\n\n" + radial_table(out, names) + "\n\n"
+             + disk_table(out, names))
     (out / "extensions_table.md").write_text(table + "\n")
     rp.log(f"wrote {out / 'extensions_table.md'}")
     if args.update_md:

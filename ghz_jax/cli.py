@@ -301,7 +301,8 @@ def _run(args) -> int:
     out, geo = resolved.output, resolved.galaxy.geometry  # geo.V0 is counted row by row
     points = n_points(resolved.tensor) or 1
     print(f"ghz-jax: {points} tensor point(s) x {resolved.spec.runs} runs, {resolved.galaxy.t_now} "
-          f"steps, {geo.n} x {geo.n} lattice (V0 = {geo.V0} cells) -> {out['path']}", file=sys.stderr)
+          f"steps, {geo.n} x {geo.n} lattice (V0 = {geo.V0} cells{_outer(geo)}) -> {out['path']}",
+          file=sys.stderr)
     checkpoint = Path(out["checkpoint"]) if out["checkpoint"] else None
 
     def resuming(path, t_done):  # only once the checkpoint has passed every check
@@ -335,10 +336,19 @@ def _run(args) -> int:
     if checkpoint is not None:  # only once the results are durably in place
         checkpoint.unlink(missing_ok=True)
     print(f"wrote {out['path']}")
-    for label, v in zip(io.point_labels(resolved.config, points), ensemble.v_over_v0[:, :, -1]):
-        print(f"final V/V0 (t = {resolved.galaxy.t_now}, {label}): {v.mean():.4g} ± {v.std():.2g} "
-              f"(mean ± std over {v.size} runs)")
+    labels = io.point_labels(resolved.config, points)
+    finals = [("V/V0", ensemble.v_over_v0)] + (
+        [("V/V_disk", ensemble.v_over_v_disk)] if ensemble.census_outer is not None else [])
+    for name, values in finals:
+        for label, v in zip(labels, values[:, :, -1]):
+            print(f"final {name} (t = {resolved.galaxy.t_now}, {label}): {v.mean():.4g} ± "
+                  f"{v.std():.2g} (mean ± std over {v.size} runs)")
     return 0
+
+
+def _outer(geo) -> str:
+    """``", V_outer = …"`` on a colonizable disk (docs/model.md §16), else nothing."""
+    return f", V_outer = {geo.V_outer} beyond the GHZ" if geo.beyond_ghz else ""
 
 
 def _process_share(resolved):
@@ -382,7 +392,7 @@ def _atlas(args) -> int:
     setup = atlas_setup(io.resolve(cfg))
     r, geo = setup.resolved, setup.resolved.galaxy.geometry
     print(f"ghz-jax atlas: {setup.n_points} points ({' x '.join(map(str, setup.shape))}) x "
-          f"{r.spec.runs} runs, {r.galaxy.t_now} steps, {geo.n} x {geo.n} lattice (V0 = {geo.V0}); "
+          f"{r.spec.runs} runs, {r.galaxy.t_now} steps, {geo.n} x {geo.n} lattice (V0 = {geo.V0}{_outer(geo)}); "
           f"finished points kept in {setup.work_dir}", file=sys.stderr)
     try:
         path = run_atlas(setup, process_index=index, process_count=count,

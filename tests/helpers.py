@@ -94,10 +94,13 @@ def assert_chi_square_fits(observed, expected, alpha: float, what: str = "", min
 
 
 def assert_same_ensemble(a, b):
-    """Two ``Ensemble`` results are bitwise equal: census (values and dtype) and every
-    snapshot array at every epoch."""
+    """Two ``Ensemble`` results are bitwise equal: census (values and dtype; the outer
+    region's too) and every snapshot array at every epoch."""
     assert a.census.dtype == b.census.dtype
     np.testing.assert_array_equal(a.census, b.census)
+    assert (a.census_outer is None) == (b.census_outer is None)
+    if a.census_outer is not None:  # a colonizable disk's outer region (docs/model.md §16)
+        np.testing.assert_array_equal(a.census_outer, b.census_outer)
     assert sorted(a.snapshots) == sorted(b.snapshots)
     for e in a.snapshots:
         assert sorted(a.snapshots[e]) == sorted(b.snapshots[e]), e

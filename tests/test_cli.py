@@ -230,6 +230,23 @@ def test_a_panspermia_run_records_its_weights_and_reruns_from_its_own_config(cap
     np.testing.assert_array_equal(gio.load_results(again).census, ens.census)
 
 
+def test_a_disk_run_reports_both_volumes_and_reruns_from_its_own_config(capsys, tmp_path):
+    """``--set grid.beyond_ghz=true`` (docs/model.md §16): the command names the outer cells
+    and prints V/V_disk beside V/V0; its file's configuration reruns to the same censuses."""
+    sets = [*TINY, "--set", "grid.beyond_ghz=true", "--no-progress", "--no-compile-cache"]
+    first, again = tmp_path / "a.h5", tmp_path / "b.h5"
+    code, stdout, stderr = run_cli(capsys, "run", *sets, "--out", str(first))
+    assert code == 0 and "60 x 60 lattice (V0 = 816 cells, V_outer = 1960 beyond the GHZ)" in stderr
+    assert [ln.split(" (")[0] for ln in stdout.splitlines()[1:]] == ["final V/V0", "final V/V_disk"]
+    ens = gio.load_results(first)
+    (tmp_path / "again.toml").write_text(ens.metadata["config_toml"])
+    assert run_cli(capsys, "run", "--config", str(tmp_path / "again.toml"), "--out", str(again),
+                   "--no-progress", "--no-compile-cache")[0] == 0
+    rerun = gio.load_results(again)
+    np.testing.assert_array_equal(rerun.census, ens.census)
+    np.testing.assert_array_equal(rerun.census_outer, ens.census_outer)
+
+
 def test_run_prints_where_it_wrote_and_a_summary(tiny_run):
     code, _, stdout, stderr = tiny_run
     assert code == 0

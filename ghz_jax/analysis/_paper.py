@@ -181,13 +181,14 @@ def merge_sweeps(sweeps: Sequence[Ensemble]) -> Ensemble:
     taus = [t for e in sweeps for t in e.config["sweep"]["tau"]]
     order = np.argsort(taus, kind="stable")
     census = np.concatenate([e.census for e in sweeps])[order]
+    outer = None if first.census_outer is None else np.concatenate([e.census_outer for e in sweeps])[order]
     snaps = {ep: {k: np.concatenate([e.snapshots[ep][k] for e in sweeps])[order] for k in first.snapshots[ep]}
              for ep in first.snapshots}
     config = {**first.config, "sweep": {**first.config["sweep"], "tau": [taus[i] for i in order]}}
     walls = [e.metadata.get("stage_wall_s", e.metadata.get("wall_s")) for e in sweeps]
     metadata = {**first.metadata, "merged_from": len(sweeps),
                 "stage_wall_s": sum(w for w in walls if w is not None), "points": len(taus)}
-    return Ensemble(census, snaps, first.V0, config, metadata)
+    return Ensemble(census, snaps, first.V0, config, metadata, outer)
 
 
 # ----------------------------------------------------------------------------- analysis

@@ -16,7 +16,7 @@ def geometry_of(ens: Ensemble) -> Geometry:
     """The lattice geometry of an ensemble (from its configuration's ``[grid]``)."""
     grid = ens.config.get("grid")
     if grid:
-        return Geometry(grid["cells_per_kpc"], grid["r_inner_kpc"], grid["r_outer_kpc"])
+        return Geometry(**grid)
     if ens.snapshots:  # no configuration: the default radii, the box size from a snapshot
         n = next(iter(ens.snapshots.values()))["lattice"].shape[-1]
         return Geometry(n / (2 * Geometry().r_outer_kpc))

@@ -6,7 +6,7 @@ tensor points, the memory estimate and checkpoints."""
 from ._checkpoint import hdf5_image, resume_notice, write_atomically
 from ._compile_cache import CACHE_ENV, STORE_ENV, StoredProgram, default_cache_dir, use_compilation_cache
 from ._devices import resolve_batching, run_mesh
-from ._driver import chunk_bounds, make_ensemble_fns, simulate
+from ._driver import census_width, chunk_bounds, lattice_counts, make_ensemble_fns, recorded_counts, simulate
 from ._ensemble import Ensemble, versions
 from ._memory import available_memory, check_memory, memory_estimate
 from ._programs import DEFAULT_PROGRAMS, ProgramCache, Programs

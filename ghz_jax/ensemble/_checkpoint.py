@@ -284,9 +284,10 @@ def _read_checkpoint(path, fingerprint):
     return t_done, arrays
 
 
-def _load_checkpoint(path, fingerprint, template):
+def _load_checkpoint(path, fingerprint, template, width: int = 4):
     """``(states, t_done, census, snapshots)`` from a checkpoint; ``template``: a pytree of the
-    kernel's state (e.g. from ``jax.eval_shape``) whose structure the stored leaves fill.
+    kernel's state (e.g. from ``jax.eval_shape``) whose structure the stored leaves fill;
+    ``width``: the census row's (4, or 8 on a colonizable disk: the GHZ's, the outer region's).
 
     Refuses (:class:`~ghz_jax.model.ParameterError`, kind ``"Checkpoint"``) a file that is not
     a readable checkpoint, was written by another configuration, fails its checksum, or whose
@@ -298,7 +299,7 @@ def _load_checkpoint(path, fingerprint, template):
     names, shapes = _leaf_names(template), jax.tree.leaves(template)
     lead = shapes[0].shape[:2]
     want = {n: (tuple(s.shape), np.dtype(s.dtype)) for n, s in zip(names, shapes)}
-    want["census"] = (lead + (t_done + 1, 4), np.dtype(np.int32))
+    want["census"] = (lead + (t_done + 1, width), np.dtype(np.int32))
     for name, (shape, dtype) in want.items():
         got = arrays.get(name)
         if got is None or got.shape != shape or got.dtype != dtype:
@@ -311,18 +312,22 @@ def _load_checkpoint(path, fingerprint, template):
         if name.startswith("snapshots/"):
             _, epoch, field = name.split("/")
             snaps.setdefault(int(epoch), {})[field] = arr
-    cen = np.zeros(lead + (T + 1, 4), np.int32)
+    cen = np.zeros(lead + (T + 1, width), np.int32)
     cen[:, :, : t_done + 1] = arrays["census"]
     return states, t_done, cen, dict(sorted(snaps.items()))
 
 
-def _check_state(path, lattice, t_done: int, cen, snaps, active, V0: int, epochs) -> None:
+def _check_state(path, lattice, t_done: int, cen, snaps, geometry, epochs) -> None:
     """Refuse a loaded checkpoint whose state breaks the model's invariants: lattice values
     0..3 on active cells and INERT elsewhere (state and snapshots), census rows ``t ≤ t_done``
-    summing to ``V0`` and the last equal to the lattice's counts, one snapshot per epoch
-    ``≤ t_done``. The last check of a resume: a checkpoint that passes it is accepted, and the
-    :func:`resume_notice` callback, if any, is told so."""
-    active = np.asarray(active, bool)
+    summing to ``V0`` (and on a colonizable disk the outer region's to ``V_outer``) and the
+    last equal to the lattice's counts, one snapshot per epoch ``≤ t_done``. The last check of
+    a resume: a checkpoint that passes it is accepted, and the :func:`resume_notice` callback,
+    if any, is told so."""
+    active = geometry.active
+    regions = [("V0", geometry.V0, geometry.ghz)]
+    if geometry.beyond_ghz:
+        regions.append(("V_outer", geometry.V_outer, geometry.outer))
 
     def bad_lattice(lat) -> bool:
         lat = np.asarray(lat)
@@ -331,13 +336,14 @@ def _check_state(path, lattice, t_done: int, cen, snaps, active, V0: int, epochs
     if bad_lattice(lattice):
         raise _refuse(path, f"is inconsistent: its lattice has values outside 0..3 on active cells "
                       f"or not INERT ({INERT}) outside the annulus; {_AFRESH}")
-    rows = cen[:, :, : t_done + 1]
-    if np.any(rows < 0) or np.any(rows.sum(-1) != V0):
-        raise _refuse(path, f"is inconsistent: its census rows do not each sum to V0 = {V0}; {_AFRESH}")
     lat = np.asarray(lattice)
-    counts = np.stack([(lat == s).sum((-2, -1)) for s in range(4)], -1)
-    if not np.array_equal(counts, rows[:, :, t_done]):
-        raise _refuse(path, f"is inconsistent: its census at t = {t_done} is not the lattice's counts; {_AFRESH}")
+    for r, (name, V, mask) in enumerate(regions):
+        rows = cen[:, :, : t_done + 1, 4 * r: 4 * r + 4]
+        if np.any(rows < 0) or np.any(rows.sum(-1) != V):
+            raise _refuse(path, f"is inconsistent: its census rows do not each sum to {name} = {V}; {_AFRESH}")
+        counts = np.stack([((lat == s) & mask).sum((-2, -1)) for s in range(4)], -1)
+        if not np.array_equal(counts, rows[:, :, t_done]):
+            raise _refuse(path, f"is inconsistent: its census at t = {t_done} is not the lattice's counts; {_AFRESH}")
     due = {e for e in epochs if e <= t_done}
     if set(snaps) != due or any(bad_lattice(d.get("lattice", -1)) or "tc_age" not in d for d in snaps.values()):
         raise _refuse(path, f"is inconsistent: its snapshots are not those of the epochs up to "

@@ -25,7 +25,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from ..kernels import ClockKernel, Kernel, Model
-from ..model import Galaxy, Resets, TensorStructure, TransitionTensor, census, tc_age
+from ..model import Galaxy, Resets, TensorStructure, TransitionTensor, census, region_census, tc_age
 from ._checkpoint import _check_state, _fingerprint, _load_checkpoint, _save_checkpoint, _setting
 from ._compile_cache import StoredProgram
 from ._devices import _run_axis, resolve_batching, run_mesh
@@ -67,12 +67,25 @@ def _steps(step, counts, state, t0, n, length: int):
     return jax.lax.fori_loop(0, n, body, (state, cen))
 
 
+def recorded_counts(model: Model):
+    """``state → (W,)`` int32: what a chunk records of a member at every step, the GHZ's census
+    (W = 4), and on a colonizable disk the outer region's after it (W = 8, docs/model.md §16)."""
+    if model.outer_counts_fn is None:
+        return model.counts_fn
+    return lambda s: jnp.concatenate([model.counts_fn(s), model.outer_counts_fn(s)])
+
+
+def census_width(model: Model) -> int:
+    """``W`` of :func:`recorded_counts`."""
+    return 4 if model.outer_counts_fn is None else 8
+
+
 def _vectorised(model: Model):
     """The members of a batch advanced as one vectorised program."""
 
     def advance(flat, keys, tensors, t0, n, length):
         flat, cen = _steps(lambda s, t: model.batch_step_fn(s, t, keys, tensors),
-                           jax.vmap(model.counts_fn), flat, t0, n, length)
+                           jax.vmap(recorded_counts(model)), flat, t0, n, length)
         return flat, jnp.moveaxis(cen, 0, 1)
 
     return advance
@@ -87,12 +100,12 @@ def _one_by_one(model: Model):
             flat, cen = carry
             pick = lambda x: jax.lax.dynamic_index_in_dim(x, m, keepdims=False)  # noqa: E731
             key, tens = pick(keys), jax.tree.map(pick, tensors)
-            s, c = _steps(lambda s, t: model.step_fn(s, t, key, tens), model.counts_fn,
+            s, c = _steps(lambda s, t: model.step_fn(s, t, key, tens), recorded_counts(model),
                           jax.tree.map(pick, flat), t0, n, length)
             put = lambda x, y: jax.lax.dynamic_update_index_in_dim(x, y, m, 0)  # noqa: E731
             return jax.tree.map(put, flat, s), put(cen, c)
 
-        cen = jnp.zeros((keys.shape[0], length, 4), jnp.int32)
+        cen = jnp.zeros((keys.shape[0], length, census_width(model)), jnp.int32)
         return jax.lax.fori_loop(0, keys.shape[0], member, (flat, cen))
 
     return advance
@@ -141,8 +154,8 @@ def make_ensemble_fns(galaxy: Galaxy, resets: Resets, structure: TensorStructure
         ``(init, advance)``: ``init(keys, tensors) → states``, with ``keys`` ``(R, 2)`` run
         keys and ``tensors`` a batch of ``P`` points, every state leaf ``(P, R, ...)``;
         ``advance(states, keys, tensors, t0, length, n=length) → (states, census)``: ``n``
-        steps from ``t0``, census ``(P, R, length, 4)`` int32 after steps ``t0 … t0 + n − 1``
-        (rows from ``n`` on are zero). ``length`` is static (the buffer), ``t0`` and ``n``
+        steps from ``t0``, census ``(P, R, length, W)`` int32 after steps ``t0 … t0 + n − 1``
+        (rows from ``n`` on are zero; ``W`` of :func:`census_width`). ``length`` is static (the buffer), ``t0`` and ``n``
         are not, so every chunk of at most ``length`` steps runs one compiled program;
         ``states`` is donated.
     """
@@ -158,7 +171,7 @@ def make_ensemble_fns(galaxy: Galaxy, resets: Resets, structure: TensorStructure
         member_tensors = jax.tree.map(lambda x: jnp.repeat(x, R, axis=0), tensors)
         flat, cen = advance_members(flat, member_keys, member_tensors, t0, n, length)
         unflat = jax.tree.map(lambda x: x.reshape((P, R) + x.shape[1:]), flat)
-        return unflat, cen.reshape(P, R, length, 4)
+        return unflat, cen.reshape(P, R, length, census_width(model))
 
     def init_all(keys, tensors):
         # One run at a time: the initial draws are the largest temporaries of a run.
@@ -188,6 +201,16 @@ def make_ensemble_fns(galaxy: Galaxy, resets: Resets, structure: TensorStructure
 
 # Host-side readings of the (P, R) batch, each one program (eager, each operation was one).
 _census_all = jax.jit(jax.vmap(jax.vmap(census)))  # (P, R, n, n) → (P, R, 4)
+
+
+def lattice_counts(geometry, lattice) -> np.ndarray:
+    """``(P, R, W)`` the census of a ``(P, R, n, n)`` lattice as :func:`recorded_counts`
+    records it (the GHZ's, then the outer region's on a colonizable disk)."""
+    if not geometry.beyond_ghz:
+        return np.asarray(_census_all(lattice))
+    ghz, outer = region_census(geometry)
+    both = jax.jit(jax.vmap(jax.vmap(lambda lat: jnp.concatenate([ghz(lat), outer(lat)]))))
+    return np.asarray(both(lattice))
 _tc_age = jax.jit(tc_age)  # (P, R, n, n)
 
 
@@ -214,13 +237,13 @@ def _start(progs: Programs, keys, batch, spec: RunSpec, galaxy: Galaxy, mesh, ch
     T = galaxy.t_now
     if checkpoint is not None and Path(checkpoint).exists():
         template = jax.eval_shape(progs.init, keys, batch)
-        states, t_done, cen, snaps = _load_checkpoint(checkpoint, fingerprint, template)
-        geo = galaxy.geometry
+        states, t_done, cen, snaps = _load_checkpoint(checkpoint, fingerprint, template,
+                                                      census_width(progs.model))
         _check_state(checkpoint, progs.model.cells_fn(states).lattice, t_done, cen, snaps,
-                     geo.active, geo.V0, spec.snapshot_epochs)
+                     galaxy.geometry, spec.snapshot_epochs)
     else:
         states, t_done, snaps = progs.init(keys, batch), 0, {}
-        cen = np.zeros((n_points(batch), spec.runs, T + 1, 4), np.int32)
+        cen = np.zeros((n_points(batch), spec.runs, T + 1, census_width(progs.model)), np.int32)
     if mesh is not None:
         # Every leaf is (points, runs, ...): split the run axis (a resumed state arrives whole).
         # As advance returns them: P(None, "runs"), and replicated for an empty leaf (JAX's
@@ -230,7 +253,7 @@ def _start(progs: Programs, keys, batch, spec: RunSpec, galaxy: Galaxy, mesh, ch
         states = jax.tree.map(lambda x: jax.device_put(x, _run_axis(mesh, 2, 1) if x.size else whole), states)
     if t_done == 0:
         lattice = progs.model.cells_fn(states).lattice
-        cen[:, :, 0] = np.asarray(_census_all(lattice))
+        cen[:, :, 0] = lattice_counts(galaxy.geometry, lattice)
         if 0 in spec.snapshot_epochs:
             snaps[0] = _snapshot(progs.model, states, 0, _age_dtype(T))
     return states, t_done, cen, snaps
@@ -336,4 +359,8 @@ def simulate(
     metadata = {"seed": spec.seed, "versions": versions(), "wall_s": time.perf_counter() - t_start,
                 "memory_estimate_bytes": est, "points": n_points(batch), "runs": spec.runs,
                 "first_run": spec.first_run}
-    return Ensemble(cen, snaps, galaxy.geometry.V0, config, metadata)
+    if cen.shape[-1] == 8:  # a colonizable disk: the GHZ's census, and the outer region's
+        cen, outer = np.ascontiguousarray(cen[..., :4]), np.ascontiguousarray(cen[..., 4:])
+    else:
+        outer = None
+    return Ensemble(cen, snaps, galaxy.geometry.V0, config, metadata, outer)

@@ -26,14 +26,17 @@ class Ensemble:
 
     ``census``: ``(points, runs, t_now + 1, 4)`` int32 ``M_σ(t)``. ``snapshots``:
     ``{epoch: {"lattice": (points, runs, n, n) uint8, "tc_age": (points, runs, n, n) int}}``
-    (σ = 4 marks inert cells; TC age −1 where σ ≠ 3). ``V0``: active cells. ``config``:
-    the full resolved configuration (a dict), ``metadata``: seed, versions, timings."""
+    (σ = 4 marks inert cells; TC age −1 where σ ≠ 3). ``V0``: the GHZ's cells. ``config``:
+    the full resolved configuration (a dict), ``metadata``: seed, versions, timings.
+    ``census_outer``: on a colonizable disk (``grid.beyond_ghz``, docs/model.md §16) the census
+    of the active cells outside the GHZ, shaped as ``census``; ``None`` without one."""
 
     census: np.ndarray
     snapshots: dict[int, dict[str, np.ndarray]]
     V0: int
     config: dict = field(default_factory=dict)
     metadata: dict = field(default_factory=dict)
+    census_outer: np.ndarray | None = None
 
     #: The ``format`` attribute of the Dataset of :meth:`to_xarray`, so of the results file.
     FORMAT: ClassVar[str] = "ghz_jax-results-2"
@@ -42,6 +45,23 @@ class Ensemble:
     def v_over_v0(self) -> np.ndarray:
         """``(points, runs, t_now + 1)`` ``V/V0(t) = M_3(t) / V0`` (docs/model.md §6)."""
         return self.census[..., 3] / self.V0
+
+    @property
+    def V_outer(self) -> int:
+        """Active cells outside the GHZ (0 without a colonizable disk): a census row's sum."""
+        return 0 if self.census_outer is None else int(self.census_outer[0, 0, 0].sum())
+
+    @property
+    def census_disk(self) -> np.ndarray:
+        """``(points, runs, t_now + 1, 4)`` ``M_σ(t)`` of every active cell: the GHZ's and the
+        outer region's together (the GHZ's without a colonizable disk)."""
+        return self.census if self.census_outer is None else self.census + self.census_outer
+
+    @property
+    def v_over_v_disk(self) -> np.ndarray:
+        """``(points, runs, t_now + 1)`` TCs of the whole colonizable disk over its cells,
+        ``(M_3 + M_3,outer)/(V0 + V_outer)`` (docs/model.md §16); ``V/V0`` without a disk."""
+        return self.census_disk[..., 3] / (self.V0 + self.V_outer)
 
     @property
     def t(self) -> np.ndarray:
@@ -92,6 +112,15 @@ class Ensemble:
             "v_over_v0": (("point", "run", "t"), self.v_over_v0.astype(np.float64, copy=False), _cf(
                 "fraction of GHZ cells holding a TC, V/V0 = M_3(t)/V0", "1", "docs/model.md §6.")),
         }
+        if self.census_outer is not None:
+            data["census_outer"] = (("point", "run", "t", "state"), self.census_outer.astype(
+                np.int32, copy=False), _cf(
+                "active cells outside the GHZ in each state", "1",
+                "Cells of the colonizable disk outside the GHZ annulus in state sigma after t "
+                "steps; each row sums to V_outer. docs/model.md §16."))
+            data["v_over_v_disk"] = (("point", "run", "t"), self.v_over_v_disk, _cf(
+                "fraction of the colonizable disk's cells holding a TC", "1",
+                "(M_3 + M_3 outside the GHZ)/(V0 + V_outer). docs/model.md §16."))
         spatial_coords, spatial_data = _spatial(self)
         return xr.Dataset({**data, **spatial_data}, {**coords, **spatial_coords}, _file_attrs(self))
 
@@ -140,7 +169,8 @@ def _spatial(ens: Ensemble) -> tuple[dict, dict]:
     coords = {}
     if "grid" in ens.config:
         geometry = Geometry(**ens.config["grid"])
-        n, active = geometry.n, geometry.active
+        n, active = geometry.n, geometry.ghz
+        disk = geometry.active if geometry.beyond_ghz else None
         # Cell centres, as Geometry.radius_kpc places them: the box is centred on the GC.
         centres = (np.arange(n) + 0.5 - n / 2) * geometry.cell_kpc
         for axis in "yx":
@@ -148,7 +178,7 @@ def _spatial(ens: Ensemble) -> tuple[dict, dict]:
                 **_cf(f"Galactocentric {axis} of the cell centre", "kpc"), "axis": axis.upper()})
     elif epochs:
         first = ens.snapshots[epochs[0]]["lattice"]
-        n, active = first.shape[-1], first[0, 0] != INERT
+        n, active, disk = first.shape[-1], first[0, 0] != INERT, None
     else:
         return {}, {}
     if epochs:
@@ -163,6 +193,10 @@ def _spatial(ens: Ensemble) -> tuple[dict, dict]:
             **_cf("cell of the GHZ annulus r_inner <= r < r_outer", "1",
                   "r of the cell centre; V0 is the sum. docs/model.md §1."),
             "flag_values": np.array([0, 1], np.uint8), "flag_meanings": "outside_ghz inside_ghz"}),
+        **({} if disk is None else {"disk": (("y", "x"), np.asarray(disk, dtype=np.uint8), {
+            **_cf("cell of the colonizable disk disk_inner <= r < disk_outer", "1",
+                  "r of the cell centre; V0 + V_outer is the sum. docs/model.md §16."),
+            "flag_values": np.array([0, 1], np.uint8), "flag_meanings": "inert on_disk"})}),
         "lattice": (dims, lattice.astype(np.uint8, copy=False), {
             **_cf("cell state sigma at the snapshot epoch", "1",
                   "Row y, column x; 4 marks an inert cell outside the annulus. docs/model.md §1, §6."),
@@ -199,6 +233,7 @@ def _file_attrs(ens: Ensemble) -> dict:
         "metadata_json": json.dumps(
             {k: v for k, v in meta.items() if k not in ("created_utc", "config_toml")}, default=str),
         "V0": int(ens.V0),
+        **({"V_outer": ens.V_outer} if ens.census_outer is not None else {}),
         "created_utc": meta.get("created_utc") or _utc_now(),
     }
 

@@ -100,7 +100,8 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec,
     kernel's ``(state, step)`` bytes per cell (:meth:`~ghz_jax.kernels.Kernel.bytes_per_cell`):
 
     * ``"runtime"``: the interpreter, the modules and the XLA client (:data:`RUNTIME_BYTES`).
-    * ``"tables"``: the model's host tables and device constants, ``(15 + 4·V0/B + 12·W)·B``:
+    * ``"tables"``: the model's host tables and device constants, ``(15 + 4·V/B + 12·W)·B``
+      (``V`` the active cells, ``V0`` or the colonizable disk's, docs/model.md §16):
       the cell radii (float64), the annulus mask, its flat index (int32 per active cell), the
       onset probabilities (float32 on the device), the initial lattice, the hit mask, and the
       ``W`` weight planes of weighted elements (docs/model.md §15; float64 on the host while
@@ -118,8 +119,8 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec,
       supernova slot and :data:`GRB_SLOT` per GRB footprint cell of the buffer
       (:func:`~ghz_jax.model._resets.hit_buffer_sizes`); 8 bytes per cell (uniforms and flags) for
       independent hits.
-    * ``"census"``: the census, ``P·R·(t_now + 1)`` rows of 4 int32, and one chunk's census on
-      the device and its host copy.
+    * ``"census"``: the census, ``P·R·(t_now + 1)`` rows of 4 int32 (twice, GHZ and outer
+      region, on a colonizable disk), and one chunk's census on the device and its host copy.
     * ``"snapshots"``: ``len(epochs)·P·R·B`` lattices (uint8) and TC ages (int16, int32 from
       t_now = 32 768), and while one is taken its int32 ages on the device and the host.
     * ``"initialisation"``: the initial draws, ``D·B·(3 + S)`` × :data:`INIT_SLOT_ONE` (one
@@ -132,7 +133,7 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec,
       then. 0 unless the snapshots outweigh the state and the initial draws.
 
     Args:
-        galaxy: the setting; its lattice side ``n``, ``V0`` and ``t_now`` set the sizes.
+        galaxy: the setting; its lattice side ``n``, active cells and ``t_now`` set the sizes.
         tensor: one tensor or a batch of points (its slot count ``S`` and spread enter).
         spec: runs, batching, kernel, chunk length and snapshot epochs.
         resets: the reset events (default :class:`~ghz_jax.model.Resets`); their rates and the
@@ -143,9 +144,10 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec,
     """
     resets = Resets() if resets is None else resets
     geo = galaxy.geometry
-    box, V0, T = geo.n ** 2, geo.V0, galaxy.t_now
+    box, V0, T = geo.n ** 2, geo.n_active, galaxy.t_now
     S = layout(tensor).n_slots
-    weighted = sum(galaxy.weights.weight_of(e) is not None for e in tensor.elements)
+    weighted = len(galaxy.weights.weighted(tensor.elements, geo))
+    regions = 2 if geo.beyond_ghz else 1  # census rows of the GHZ, and of the outer region
     P, R = n_points(tensor) or 1, spec.runs
     mesh = run_mesh(R)
     devices = 1 if mesh is None else mesh.devices.size
@@ -167,12 +169,12 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec,
     epochs = len(spec.snapshot_epochs)
     chunk = min(spec.chunk_steps, T)
     snap_bytes = epochs * P * R * box * (1 + age_bytes)  # kept: the lattices and TC ages
-    rows = P * R * (T + 1)  # census rows
+    rows = P * R * (T + 1) * regions  # census rows
     # Phase 2, stepping: on top of the state.
     stepping = {
         "step_temporaries": at_once * box * (temp_cell + member_copy),
         "reset_buffers": at_once * events,
-        "census": (rows + 2 * P * R * chunk) * 4 * 4,
+        "census": (rows + 2 * P * R * chunk * regions) * 4 * 4,
         "snapshots": snap_bytes + (P * R * box * 8 if epochs else 0),
     }
     state = P * R * box * per_cell  # chunks donate their input state

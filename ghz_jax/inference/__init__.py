@@ -62,6 +62,7 @@ from ._sampling import (
 )
 from ._validation import gradient_cost, joint_chain_census
 from ._atlas import (
+    DISK_VARIABLES,
     RUN_VARIABLES,
     PointSimulator,
     atlas_points,
@@ -71,9 +72,11 @@ from ._atlas import (
     grid_points,
     process_points,
     run_quantities,
+    run_variables,
 )
 from ._atlas_data import (
     ALL_TESTS,
+    DISK_TESTS,
     TESTS,
     assemble_atlas,
     atlas_counts,

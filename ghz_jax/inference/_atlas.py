@@ -43,8 +43,10 @@ from ..analysis import (
 )
 from ..ensemble import (
     RunSpec,
+    census_width,
     check_memory,
     chunk_bounds,
+    lattice_counts,
     make_ensemble_fns,
     memory_estimate,
     run_keys,
@@ -53,7 +55,7 @@ from ..ensemble import (
 )
 from ..io import ATLAS_FORMAT
 from ..kernels import ClockKernel
-from ..model import Galaxy, Resets, census, tc_age
+from ..model import Galaxy, Resets, tc_age
 from ._params import ParameterSpace
 
 #: Per-run variables of a point, in the order they are stored.
@@ -62,6 +64,15 @@ RUN_VARIABLES = ("v_now", "v_max_window", "v_mean_window", "sun_silent", "n_obse
                  "n_candidates_silent", "n_candidates_never_held", "n_candidates_both", "joint",
                  "n_tc", "n_clusters",
                  "spanning", "alpha")
+#: The global tests' variables over the whole colonizable disk, ``V/V_disk`` (docs/model.md
+#: §16), stored beside :data:`RUN_VARIABLES` on a geometry with ``beyond_ghz``.
+DISK_VARIABLES = ("v_now_disk", "v_max_window_disk", "v_mean_window_disk")
+
+
+def run_variables(galaxy: Galaxy) -> tuple[str, ...]:
+    """The per-run variables of an atlas of ``galaxy``: :data:`RUN_VARIABLES`, and
+    :data:`DISK_VARIABLES` on a colonizable disk."""
+    return RUN_VARIABLES + (DISK_VARIABLES if galaxy.geometry.beyond_ghz else ())
 
 
 # ----------------------------------------------------------------------------- the grid
@@ -119,19 +130,33 @@ def _alpha(masses) -> float:
     return fit_alpha_mle(masses, s_min=1, n_boot=0).alpha if len(masses) >= 2 else float("nan")
 
 
+def _global(v, T: int, tests: FermiTests, suffix: str = "") -> dict[str, float]:
+    """The global tests' variables of one run's ``V/V0`` curve ``v`` ``(t_now + 1,)``."""
+    window = v[max(0, T - int(tests.window_myr)):]
+    return {"v_now" + suffix: v[-1], "v_max_window" + suffix: window.max(),
+            "v_mean_window" + suffix: window.mean()}
+
+
 def run_quantities(galaxy: Galaxy, tests: FermiTests, cells, census_t) -> dict[str, float]:
-    """The per-run atlas variables (:data:`RUN_VARIABLES`) of one run at ``t_now``.
+    """The per-run atlas variables (:func:`run_variables`) of one run at ``t_now``.
+
+    On a colonizable disk the local tests and the clusters see the TCs of the whole disk, and
+    the global tests are given twice: over the GHZ (``V/V0``) and over the disk (``*_disk``).
 
     Args:
         galaxy: the setting.
         tests: the Fermi tests.
         cells: one run's clock state at ``t_now`` with its record (``lattice``, ``entered``
             ``(n, n)``, ``record``).
-        census_t: ``(t_now + 1, 4)`` the run's census.
+        census_t: ``(t_now + 1, W)`` the run's census (the GHZ's, then the outer region's on
+            a disk: W = 8).
     """
     geo, T = galaxy.geometry, galaxy.t_now
     v = np.asarray(census_t[:, 3], np.float64) / geo.V0
-    window = v[max(0, T - int(tests.window_myr)):]
+    disk = {}
+    if geo.beyond_ghz:
+        tcs = np.asarray(census_t[:, 3], np.float64) + census_t[:, 7]
+        disk = _global(tcs / geo.n_active, T, tests, "_disk")
     lattice = np.asarray(cells.lattice)
     age = np.asarray(tc_age(cells, T))
     sun = local_silence_at_sun(lattice, age, geo, radius_kpc=tests.radius_kpc,
@@ -154,7 +179,7 @@ def run_quantities(galaxy: Galaxy, tests: FermiTests, cells, census_t) -> dict[s
     joint = float(v[-1] < tests.threshold) * (int(c_both) / int(n_cand) if int(n_cand) else 0.0)
     clusters = analyse_clusters(lattice, geo.active, geo.cell_kpc, geo.r_inner_kpc, geo.r_outer_kpc)
     masses = np.array([c.mass for c in clusters], np.int64)
-    return {"v_now": v[-1], "v_max_window": window.max(), "v_mean_window": window.mean(),
+    return {**_global(v, T, tests), **disk,
             "sun_silent": float(bool(sun)), "n_observers": int(n_obs),
             "n_observers_silent": int(n_silent), "n_observers_never_held": int(n_never),
             "n_candidates": int(n_cand), "n_candidates_silent": int(c_silent),
@@ -167,7 +192,7 @@ def run_quantities(galaxy: Galaxy, tests: FermiTests, cells, census_t) -> dict[s
 class PointSimulator:
     """The compiled programs of one atlas setting: ``sim(θ)`` simulates the point θ ``(d,)``
     (log10 yr) with the setting's run keys and returns its per-run variables
-    (:data:`RUN_VARIABLES`, each ``(R,)``) and ``v_curve`` ``(t_now + 1,)``, the mean ``V/V0``.
+    (:func:`run_variables`, each ``(R,)``) and ``v_curve`` ``(t_now + 1,)``, the mean ``V/V0``.
 
     Compiles once; every later point, including the re-simulations of a posterior predictive
     check, reuses the programs."""
@@ -186,12 +211,13 @@ class PointSimulator:
         self.model = kernel.model(galaxy, resets, space.base)
 
     def history(self, theta) -> tuple[object, np.ndarray]:
-        """``(final states (1, R, …), census (R, t_now + 1, 4))`` of the point θ ``(d,)``."""
+        """``(final states (1, R, …), census (R, t_now + 1, W))`` of the point θ ``(d,)``
+        (:func:`~ghz_jax.ensemble.census_width`: 8 on a colonizable disk)."""
         T = self.galaxy.t_now
         tensors = jax.tree.map(lambda x: x[None], self.space.to_tensor(np.asarray(theta)))
         states = self.init(self.keys, tensors)
-        cen = np.zeros((self.keys.shape[0], T + 1, 4), np.int32)
-        cen[:, 0] = np.asarray(jax.vmap(census)(self.model.cells_fn(states).lattice[0]))
+        cen = np.zeros((self.keys.shape[0], T + 1, census_width(self.model)), np.int32)
+        cen[:, 0] = lattice_counts(self.galaxy.geometry, self.model.cells_fn(states).lattice)[0]
         for a, b in chunk_bounds(T, self.chunk, ()):
             states, c = self.advance(states, self.keys, tensors, a, min(self.chunk, T), b - a)
             cen[:, a + 1:b + 1] = np.asarray(c)[0, :, : b - a]
@@ -202,7 +228,7 @@ class PointSimulator:
         cells = self.model.cells_fn(states)
         per_run = [run_quantities(self.galaxy, self.tests, jax.tree.map(lambda x: x[0, r], cells), cen[r])
                    for r in range(cen.shape[0])]
-        out = {k: np.array([q[k] for q in per_run]) for k in RUN_VARIABLES}
+        out = {k: np.array([q[k] for q in per_run]) for k in run_variables(self.galaxy)}
         out["v_curve"] = (cen[:, :, 3].mean(0) / self.galaxy.geometry.V0).astype(np.float32)
         return out
 
@@ -300,12 +326,13 @@ def atlas_points(galaxy: Galaxy, resets: Resets, space: ParameterSpace, shape, *
                 _save_point(store, index, key, result)
         results.append(result)
     return _flat_dataset(block, thetas, results, space, shape, runs, seed, tests, key, config,
-                         time.perf_counter() - t0)
+                         time.perf_counter() - t0, run_variables(galaxy))
 
 
-def _flat_dataset(block, thetas, results, space, shape, runs, seed, tests, key, config, wall_s):
+def _flat_dataset(block, thetas, results, space, shape, runs, seed, tests, key, config, wall_s,
+                  variables):
     data = {k: (("point", "run"), np.stack([r[k] for r in results]).reshape(len(block), runs))
-            for k in RUN_VARIABLES}
+            for k in variables}
     data["v_curve"] = (("point", "t"), np.stack([r["v_curve"] for r in results]).reshape(len(block), -1))
     ds = xr.Dataset(data, coords={"point": block, "run": np.arange(runs)})
     for a, group in enumerate(space.free):

@@ -27,8 +27,15 @@ TESTS = {
     "p_joint": "V/V0(t_now) < threshold, and a TC arising now like us sees the silence and an "
                "uncolonized past (the per-run product)",
 }
+#: The global tests over the whole colonizable disk (docs/model.md §16), on an atlas of a
+#: geometry with ``beyond_ghz``.
+DISK_TESTS = {
+    "p_global_disk": "V/V_disk(t_now) < threshold, V_disk the colonizable disk's cells",
+    "p_global_window_disk": "V/V_disk < threshold over the whole window before t_now",
+}
 #: The tests every point can answer (the observers' tests are NaN without observers); a point
-#: is consistent with the silence when it is consistent with all of them.
+#: is consistent with the silence when it is consistent with all of them. On a disk,
+#: ``consistent_all_disk`` asks the same with the global tests over the disk.
 ALL_TESTS = ("p_global", "p_global_window", "p_sun_silence", "p_candidate_silence", "p_candidate_hart")
 
 
@@ -94,10 +101,22 @@ def summaries(flat: xr.Dataset) -> dict[str, np.ndarray]:
     out["p_joint"], out["p_joint_se"] = _mean_se(v["joint"])
     for name in ("v_now", "v_mean_window", "alpha", "n_observers", "n_candidates"):
         out[f"{name}_mean"], out[f"{name}_mean_se"] = _mean_se(v[name])
-    for t in TESTS:
+    disk = "v_now_disk" in v
+    if disk:
+        out["p_global_disk"], out["p_global_disk_se"] = _binomial(v["v_now_disk"] < tests.threshold)
+        out["p_global_window_disk"], out["p_global_window_disk_se"] = _binomial(
+            v["v_max_window_disk"] < tests.threshold)
+        out["v_now_disk_mean"], out["v_now_disk_mean_se"] = _mean_se(v["v_now_disk"])
+    for t in {**TESTS, **(DISK_TESTS if disk else {})}:
         out["consistent_" + t.removeprefix("p_")] = np.nan_to_num(out[t], nan=-1.0) >= tests.level
-    out["consistent_all"] = np.logical_and.reduce([out["consistent_" + t.removeprefix("p_")]
-                                                   for t in ALL_TESTS])
+
+    def all_of(names):
+        return np.logical_and.reduce([out["consistent_" + t.removeprefix("p_")] for t in names])
+
+    out["consistent_all"] = all_of(ALL_TESTS)
+    if disk:
+        out["consistent_all_disk"] = all_of(tuple(t + "_disk" if t.startswith("p_global") else t
+                                                  for t in ALL_TESTS))
     return out
 
 
@@ -127,8 +146,9 @@ def assemble_atlas(flat: xr.Dataset) -> xr.Dataset:
     for name, value in summaries(flat).items():
         data[name] = (dims, np.asarray(value).reshape(shape))
     ds = xr.Dataset(data, coords=coords, attrs=dict(flat.attrs))
-    for t, what in TESTS.items():
-        ds[t].attrs["long_name"] = f"P({what})"
+    for t, what in {**TESTS, **DISK_TESTS}.items():
+        if t in ds:
+            ds[t].attrs["long_name"] = f"P({what})"
     ds["v_now"].attrs.update(long_name="V/V0 at t_now", units="1")
     ds.attrs["zero_se_note"] = ("a binomial SE is 0 where p = 0 or 1; the 95 % bound there is "
                                 f"1 - 0.05**(1/R) = {1 - 0.05 ** (1 / flat.sizes['run']):.3g}")
@@ -174,15 +194,18 @@ def atlas_counts(ds: xr.Dataset, test: str = "p_joint") -> tuple[np.ndarray, np.
     tests = FermiTests(**json.loads(ds.attrs["tests"]))
     dims = list(ds["p_global"].dims)
     flat = ds.stack(point=dims)
-    if test in ("p_global", "p_global_window"):
-        v = flat["v_now" if test == "p_global" else "v_max_window"]
+    globals_ = {"p_global": "v_now", "p_global_window": "v_max_window",
+                "p_global_disk": "v_now_disk", "p_global_window_disk": "v_max_window_disk"}
+    if test in globals_ and globals_[test] in flat:
+        v = flat[globals_[test]]
         k, n = (v < tests.threshold).sum("run"), xr.full_like(v.isel(run=0), ds.sizes["run"])
     elif test in _COUNTS:
         num, den = _COUNTS[test]
         k = flat[num].astype(float).sum("run")
         n = flat[den].sum("run") if den else xr.full_like(k, ds.sizes["run"])
     else:
-        raise ValueError(f"test = {test!r}: allowed {sorted(set(_COUNTS) | {'p_global', 'p_global_window'})}")
+        allowed = set(_COUNTS) | {t for t, name in globals_.items() if name in flat}
+        raise ValueError(f"test = {test!r}: allowed {sorted(allowed)}")
     theta = np.stack([flat["log10_" + d].to_numpy() for d in dims], -1)
     k, n = k.transpose("point").to_numpy().astype(float), n.transpose("point").to_numpy().astype(float)
     keep = n > 0

@@ -43,9 +43,9 @@ def joint_chain_census(galaxy: Galaxy, space: ParameterSpace, theta, n_steps: in
     geo = galaxy.geometry
     tensor = space.to_tensor(theta)
     if (space.base.spread != "none" or space.base.waiting != "memoryless"
-            or galaxy.habitability.onset != "immediate"):
-        raise ValueError("joint_chain_census: needs spread='none', waiting='memoryless' and "
-                         "Habitability(onset='immediate')")
+            or galaxy.habitability.onset != "immediate" or geo.beyond_ghz):
+        raise ValueError("joint_chain_census: needs spread='none', waiting='memoryless', "
+                         "Habitability(onset='immediate') and a geometry without beyond_ghz")
     V = geo.V0
     if 4**V > max_states:
         raise ValueError(f"4^V0 = {4**V} states exceeds max_states = {max_states}")

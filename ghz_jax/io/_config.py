@@ -141,8 +141,20 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "Inner radius of the GHZ annulus r_inner <= r < r_outer (r of the cell centre). "
             "Unit: kpc. Allowed: 0 <= r_inner_kpc < r_outer_kpc. docs/model.md §1."),
         "r_outer_kpc": Key(_GEO.r_outer_kpc, "float",
-            "Outer radius of the GHZ annulus, also half the side of the box. Unit: kpc. "
-            "Allowed: r_inner_kpc < r_outer_kpc < inf. docs/model.md §1."),
+            "Outer radius of the GHZ annulus, also half the side of the box (without "
+            "beyond_ghz). Unit: kpc. Allowed: r_inner_kpc < r_outer_kpc < inf. docs/model.md §1."),
+        "beyond_ghz": Key(_GEO.beyond_ghz, "bool",
+            "Extend the lattice to the colonizable disk disk_inner_kpc <= r < disk_outer_kpc: "
+            "TCs colonize it beyond the GHZ, life arises there by itself only with the weight "
+            "weights.outside_ghz, and the results carry the outer region's census and V over "
+            "the whole disk beside the GHZ's V/V0. Allowed: true | false. docs/model.md §16."),
+        "disk_inner_kpc": Key(_GEO.disk_inner_kpc, "float",
+            "Inner radius of the colonizable disk (with beyond_ghz). Unit: kpc. Allowed: "
+            "0 <= disk_inner_kpc <= r_inner_kpc. docs/model.md §16."),
+        "disk_outer_kpc": Key(_GEO.disk_outer_kpc, "float",
+            "Outer radius of the colonizable disk, then half the side of the box (with "
+            "beyond_ghz). Unit: kpc. Allowed: r_outer_kpc <= disk_outer_kpc < inf. "
+            "docs/model.md §16."),
     },
     "time": {
         "t_now": Key(Galaxy.__dataclass_fields__["t_now"].default, "int",
@@ -242,6 +254,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "r_sun_kpc": Key(_WEIGHTS.r_sun_kpc, "float",
             "Radius where the stellar-density weight is 1 (the Sun's). Unit: kpc. Allowed: "
             "finite, > 0. docs/model.md §15."),
+        "outside_ghz": Key(_WEIGHTS.outside_ghz, "float",
+            "Factor on the hazard of every biogenesis element (intrinsic from sigma = 0: "
+            "P_010, P_020, P_030) in the cells of the colonizable disk outside the GHZ "
+            "(grid.beyond_ghz); 0: no life arises there by itself. Under a timer reading "
+            "(tensor.waiting) it must be 0 or 1. Allowed: finite, >= 0. docs/model.md §16."),
         "elements": Key({}, "weights",
             "Per-cell weight of an element's hazard, P_ijk = w: a number >= 0 (the same "
             f"everywhere), \"{STELLAR_DENSITY}\", or a radial table [[r_kpc, w], ...] (>= 2 rows, "
@@ -362,7 +379,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
 #: :class:`~ghz_jax.model.ParameterError`'s problem → key. Tensor elements ``P_ijk`` follow a
 #: rule instead (:func:`toml_key`). The curves are named by the quantity they hold.
 PARAMETER_KEYS: dict[tuple[str, str], str] = {
-    **{("Geometry", k): f"grid.{k}" for k in ("cells_per_kpc", "r_inner_kpc", "r_outer_kpc")},
+    **{("Geometry", k): f"grid.{k}" for k in ("cells_per_kpc", "r_inner_kpc", "r_outer_kpc",
+                                                "beyond_ghz", "disk_inner_kpc", "disk_outer_kpc")},
     ("Galaxy", "t_now"): "time.t_now",
     ("Galaxy", "sfr"): "habitability.sfr_csv",
     ("Galaxy", "amr"): "habitability.amr_csv",
@@ -372,7 +390,7 @@ PARAMETER_KEYS: dict[tuple[str, str], str] = {
     **{("Resets", k): f"resets.{k}" for k in ("sn_rate", "grb_rate", "grb_radius_kpc", "correlated")},
     **{("TransitionTensor", k): f"tensor.{k}"
        for k in ("unit", "spread", "conversion", "waiting", "timescales", "resets")},
-    **{("Weights", k): f"weights.{k}" for k in ("scale_length_kpc", "r_sun_kpc")},
+    **{("Weights", k): f"weights.{k}" for k in ("scale_length_kpc", "r_sun_kpc", "outside_ghz")},
     **{("RunSpec", k): f"run.{k}"
        for k in ("runs", "seed", "first_run", "chunk_steps", "snapshot_epochs", "kernel", "batching")},
 }
@@ -673,7 +691,7 @@ def resolve(cfg: Mapping) -> Resolved:
     g, tm, hb = cfg["grid"], cfg["time"], cfg["habitability"]
 
     with _building("grid"):
-        geometry = Geometry(g["cells_per_kpc"], g["r_inner_kpc"], g["r_outer_kpc"])
+        geometry = Geometry(**g)
     if not math.isfinite(tm["t_offset_gyr"]):
         raise ConfigError("time.t_offset_gyr", f"time.t_offset_gyr = {tm['t_offset_gyr']}: must be finite")
     with _building("habitability"):
@@ -682,7 +700,7 @@ def resolve(cfg: Mapping) -> Resolved:
         amr = load_curve(hb["amr_csv"], "feh", nonnegative=False) if hb["amr_csv"] else default_amr()
     with _building("weights"):
         w = cfg["weights"]
-        weights = Weights(w["elements"], w["scale_length_kpc"], w["r_sun_kpc"])
+        weights = Weights(w["elements"], w["scale_length_kpc"], w["r_sun_kpc"], w["outside_ghz"])
     with _building("time"):  # also refuses a planet formation rate that vanishes on [0, t_now]
         galaxy = Galaxy(geometry, tm["t_now"], sfr, amr, habitability, weights)
     with _building("resets"):
@@ -690,7 +708,7 @@ def resolve(cfg: Mapping) -> Resolved:
 
     tensor = _build_tensor(cfg["tensor"], cfg["sweep"])
     with _building("weights"):  # weighted elements the tensor lacks, or a timer's bad weight
-        weights.check(tensor.elements, is_timer(tensor.waiting))
+        weights.check(tensor.elements, is_timer(tensor.waiting), geometry.beyond_ghz)
 
     run = cfg["run"]
     if run["kernel"] not in KERNELS:

@@ -228,14 +228,16 @@ def _from_dataset(ds: xr.Dataset) -> Ensemble:
         for i, epoch in enumerate(ds["epoch"].values):
             snapshots[int(epoch)] = {"lattice": ds["lattice"][:, :, i].values,
                                      "tc_age": ds["tc_age"][:, :, i].values}
-    return _ensemble(ds["census"].values, snapshots, ds.attrs)
+    outer = ds["census_outer"].values if "census_outer" in ds else None
+    return _ensemble(ds["census"].values, snapshots, ds.attrs, outer)
 
 
-def _ensemble(census, snapshots, attrs) -> Ensemble:
+def _ensemble(census, snapshots, attrs, census_outer=None) -> Ensemble:
     metadata = json.loads(attrs["metadata_json"])
     metadata.update(created_utc=str(attrs["created_utc"]), config_toml=str(attrs["config_toml"]))
     return Ensemble(census=census, snapshots=dict(sorted(snapshots.items())), V0=int(attrs["V0"]),
-                    config=json.loads(attrs["config_json"]), metadata=metadata)
+                    config=json.loads(attrs["config_json"]), metadata=metadata,
+                    census_outer=census_outer)
 
 
 def _load_format_1(f: h5py.File) -> Ensemble:
@@ -290,8 +292,10 @@ def merge(paths) -> Ensemble:
         for epoch, d in parts[0].snapshots.items()
     }
     metadata = dict(parts[0].metadata, runs=config["run"]["runs"], merged_from=[str(p) for p in paths])
+    outer = (None if parts[0].census_outer is None
+             else np.concatenate([e.census_outer for e in parts], axis=1))
     return Ensemble(np.concatenate([e.census for e in parts], axis=1), snapshots, parts[0].V0,
-                    config, metadata)
+                    config, metadata, outer)
 
 
 def _differences(a, b, prefix: str = "") -> list[str]:

@@ -26,11 +26,14 @@ class Model(NamedTuple):
     * ``step_fn(state, t, run_key, tensor) → state`` from step ``t`` to ``t + 1``;
     * ``batch_step_fn(states, t, run_keys, tensors)``: ``step_fn`` over a leading batch axis
       of every argument but ``t`` (``vmap``, or a kernel's own batched loops);
-    * ``census_fn(state) → (4,)`` ``M_σ``: float and differentiable for the relaxed kernel;
-    * ``counts_fn(state) → (4,)`` int32 ``M_σ`` of the hard lattice;
+    * ``census_fn(state) → (4,)`` ``M_σ`` of the GHZ: float and differentiable for the
+      relaxed kernel;
+    * ``counts_fn(state) → (4,)`` int32 ``M_σ`` of the GHZ in the hard lattice;
     * ``cells_fn(state)``: the fields ``lattice`` ``(n, n)`` uint8 and ``entered`` ``(n, n)``
       int32 of the hard state, for snapshots and :func:`ghz_jax.model.tc_age`;
-    * ``layout``: the static channel layout of the tensor's structure."""
+    * ``layout``: the static channel layout of the tensor's structure;
+    * ``outer_counts_fn(state) → (4,)`` int32 ``M_σ`` of the active cells outside the GHZ on
+      a colonizable disk (docs/model.md §16), ``None`` without one."""
 
     init_fn: Callable
     step_fn: Callable
@@ -39,6 +42,7 @@ class Model(NamedTuple):
     counts_fn: Callable
     cells_fn: Callable
     layout: Layout
+    outer_counts_fn: Callable | None = None
 
 
 class Kernel(eqx.Module):

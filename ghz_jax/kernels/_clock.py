@@ -132,7 +132,8 @@ class ClockState(NamedTuple):
             ``r_f`` and not needed per step).
         entered: ``(n, n)`` int32 step of the last entry.
         t_hab: ``(n, n)`` int32 onset step.
-        census: ``(4,)`` int32 ``M_σ``, kept up to date by the event rounds.
+        census: ``(4,)`` int32 ``M_σ`` of the GHZ, kept up to date by the event rounds; on a
+            colonizable disk ``(8,)``, the GHZ's then the outer region's (docs/model.md §16).
         u_run: ``(n_elements,)`` float32 the per-run spread uniforms (spread ``"run"``).
         record: the :class:`CellRecord` (``ClockKernel(record=True)``), or ``None`` (an
             empty pytree node: no leaves).
@@ -180,6 +181,9 @@ class ClockTables(NamedTuple):
             or ``None``.
         weights: the setting's :class:`~ghz_jax.model.SlotWeights` (docs/model.md §15), folded
             into each sojourn's hazards on entry; ``None`` for none.
+        outer: ``(N,)`` bool, the active cells outside the GHZ on a colonizable disk
+            (docs/model.md §16), whose transitions count in the second half of the census;
+            ``None`` without one.
     """
 
     n: int
@@ -201,6 +205,7 @@ class ClockTables(NamedTuple):
     hit_indices: Callable | None
     hit_mask: Callable | None
     weights: SlotWeights | None
+    outer: jax.Array | None
 
 
 # ----------------------------------------------------------------------------- compaction
@@ -275,7 +280,7 @@ def clock_tables(galaxy: Galaxy, resets: Resets, structure: TensorStructure,
     """
     lay = layout(structure)
     n = galaxy.geometry.n
-    K = event_capacity(galaxy.geometry.V0) if capacity is None else capacity
+    K = event_capacity(galaxy.geometry.n_active) if capacity is None else capacity
     forced = [np.flatnonzero((lay.source[i] > 0) & (lay.element[i] >= 0)) for i in range(5)]
     Fn = max([len(f) for f in forced] + [1])
     f_slot = np.zeros((5, Fn), np.int32)  # main-layout slot of each forced slot
@@ -299,6 +304,7 @@ def clock_tables(galaxy: Galaxy, resets: Resets, structure: TensorStructure,
         hit_indices=make_hit_indices(resets, galaxy) if correlated else None,
         hit_mask=None if correlated else make_hit_fn(resets, galaxy),
         weights=setting_weights(galaxy, structure),
+        outer=jax.device_put(galaxy.geometry.outer.ravel()) if galaxy.geometry.beyond_ghz else None,
     )
 
 
@@ -397,7 +403,9 @@ def init_clock(tb: ClockTables, galaxy: Galaxy, run_key, tensor: TransitionTenso
                                     u_run, keys)
     hz_f = jnp.zeros((0,) + shape, jnp.float32) if tb.scaled else jnp.moveaxis(hz_f, -1, 0)
     # Known without counting (counting a constant lattice makes XLA constant-fold it slowly).
-    counts = jnp.array([galaxy.geometry.V0, 0, 0, 0], jnp.int32)
+    geo = galaxy.geometry
+    counts = jnp.array([geo.V0, 0, 0, 0] + ([geo.V_outer, 0, 0, 0] if geo.beyond_ghz else []),
+                       jnp.int32)
     return ClockState(lattice, t_int, j_int, r_f, hz_f, jnp.zeros(shape, jnp.int32), t_hab,
                       counts, u_run, init_record(lattice) if record else None)
 
@@ -583,6 +591,10 @@ def process_round(tb: ClockTables, first, size: int, c: Carry, inp: StepInputs,
     to, any_ = jnp.where(changed, idx, N), jnp.where(ok, idx, N)
     delta = (jax.nn.one_hot(new, N_STATES, dtype=jnp.int32)
              - jax.nn.one_hot(s0, N_STATES, dtype=jnp.int32))
+    delta = jnp.where(changed[:, None], delta, 0)
+    if tb.outer is not None:  # the GHZ's census, then the outer region's
+        out = tb.outer[i][:, None]
+        delta = jnp.concatenate([jnp.where(out, 0, delta), jnp.where(out, delta, 0)], -1)
     kind = jnp.where(hit, ORIGIN_RESET, jnp.where(phi_i <= phi_f, ORIGIN_INTRINSIC, ORIGIN_FORCED))
     return Carry(
         lat=c.lat.at[to].set(new.astype(jnp.uint8), mode="drop"),
@@ -591,7 +603,7 @@ def process_round(tb: ClockTables, first, size: int, c: Carry, inp: StepInputs,
         rf=c.rf.at[any_].set(jnp.where(changed, r_f_e, r_before), mode="drop"),
         hzf=c.hzf if tb.scaled else c.hzf.at[:, to].set(hz_f_e.T, mode="drop"),
         entered=c.entered.at[to].set(t + 1, mode="drop"),
-        census=c.census + jnp.sum(jnp.where(changed[:, None], delta, 0), 0),
+        census=c.census + jnp.sum(delta, 0),
         rec=record_round(c.rec, to, kind, s0, c.entered[i], t),
     )
 
@@ -666,14 +678,15 @@ class ClockKernel(Kernel):
             return jax.tree.map(lambda x: x[0], batch_step(tb, one[0], t, one[1], one[2]))
 
         def census_fn(state: ClockState):
-            return state.census
+            return state.census[:N_STATES]
 
+        outer_fn = None if tb.outer is None else lambda state: state.census[N_STATES:]
         return Model(
             init_fn=lambda run_key, tensor: init_clock(tb, galaxy, run_key, tensor, self.record),
             step_fn=step_fn,
             batch_step_fn=lambda st, t, run_keys, tensor: batch_step(tb, st, t, run_keys, tensor),
             census_fn=census_fn, counts_fn=census_fn, cells_fn=lambda state: state,
-            layout=layout(structure),
+            layout=layout(structure), outer_counts_fn=outer_fn,
         )
 
     def result_key(self) -> str:

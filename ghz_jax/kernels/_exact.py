@@ -20,7 +20,6 @@ from ..model import (
     TensorStructure,
     TransitionTensor,
     categorical_from_rows,
-    census,
     entry_hazards,
     init_key,
     initial_lattice,
@@ -28,6 +27,7 @@ from ..model import (
     layout,
     make_hit_fn,
     perceive,
+    region_census,
     reset_rows,
     sample_exact,
     setting_weights,
@@ -173,11 +173,14 @@ class ExactKernel(Kernel):
             new = jnp.where(hit, categorical_from_rows(u, reset_rows(tensor), idx), new)
             return settle(state, new.astype(jnp.uint8), t, key, tensor, lay, habitable & ~hit)
 
-        def counts_fn(state: CellState):
-            return census(state.lattice)
+        ghz_counts, outer_counts = region_census(geo)
 
+        def counts_fn(state: CellState):
+            return ghz_counts(state.lattice)
+
+        outer_fn = None if outer_counts is None else lambda state: outer_counts(state.lattice)
         return Model(init_fn, step_fn, jax.vmap(step_fn, (0, None, 0, 0)), counts_fn, counts_fn,
-                     lambda state: state, lay)
+                     lambda state: state, lay, outer_fn)
 
     def bytes_per_cell(self, n_slots: int, spread: str) -> tuple[int, int]:
         # lattice, entered, t_hab, per-cell hazards; step temporaries: uniforms, hazards,

@@ -77,13 +77,13 @@ from ..model import (
     TransitionTensor,
     below,
     categorical_from_rows,
-    census,
     draw_tau,
     entry_hazards,
     hazard_from_tau,
     layout,
     make_hit_fn,
     perceive_onehot,
+    region_census,
     reset_rows,
     sample_exact,
     setting_weights,
@@ -619,6 +619,9 @@ class RelaxedKernel(Kernel):
         S = lay.n_slots
         mode, temperature, fused = self.mode, self.temperature, self.fused
         slot_w = setting_weights(galaxy, structure)
+        ghz_counts, outer_counts = region_census(galaxy.geometry)
+        # Σ x over the GHZ: the whole box, whose inert cells hold x = 0, without a disk.
+        ghz = jax.device_put(galaxy.geometry.ghz) if galaxy.geometry.beyond_ghz else None
 
         def init_fn(run_key, tensor: TransitionTensor) -> RelaxedState:
             cell = init_cells(galaxy, lay, run_key, tensor)
@@ -650,9 +653,11 @@ class RelaxedKernel(Kernel):
             return RelaxedState(_settle(cell, new.astype(jnp.uint8), t, key, tensor, lay), x_new)
 
         return Model(init_fn, step_fn, jax.vmap(step_fn, (0, None, 0, 0)),
-                     census_fn=lambda state: state.x.sum((1, 2)),
-                     counts_fn=lambda state: census(state.cell.lattice),
-                     cells_fn=lambda state: state.cell, layout=lay)
+                     census_fn=lambda state: (state.x if ghz is None else state.x * ghz).sum((1, 2)),
+                     counts_fn=lambda state: ghz_counts(state.cell.lattice),
+                     cells_fn=lambda state: state.cell, layout=lay,
+                     outer_counts_fn=None if outer_counts is None
+                     else lambda state: outer_counts(state.cell.lattice))
 
     def reattach(self, state: RelaxedState, tensor: TransitionTensor) -> RelaxedState:
         """The ``reattach`` of :func:`~ghz_jax.kernels.rollout` (``grad_from``): ``state``

@@ -46,6 +46,7 @@ from ._rule import (
     perceive,
     perceive_onehot,
     pick_slot,
+    region_census,
     reset_rows,
     sample_exact,
     setting_weights,

@@ -156,21 +156,32 @@ def default_amr() -> InputCurve:
 # --------------------------------------------------------------------------- geometry
 @dataclass(frozen=True)
 class Geometry:
-    """The GHZ annulus ``r_inner ≤ r < r_outer`` on a square box centred on the Galactic Centre.
+    """The GHZ annulus ``r_inner ≤ r < r_outer`` on a square box centred on the Galactic Centre,
+    optionally inside a wider colonizable disk (docs/model.md §1, §16).
 
-    The box has side ``2·r_outer`` and ``n = round(2·r_outer·cells_per_kpc)`` cells a side
-    (at least 3); ``r`` is the radius of the cell centre (docs/model.md §1). Bad values raise
-    a :class:`~ghz_jax.model.ParameterError` (kind ``"Geometry"``).
+    The active cells (those on the lattice) are the GHZ's, or with ``beyond_ghz`` those of the
+    disk ``disk_inner ≤ r < disk_outer``, which contains the GHZ. The box has side
+    ``2·r_box`` (``r_box`` the outermost active radius) and ``n = round(2·r_box·cells_per_kpc)``
+    cells a side (at least 3); ``r`` is the radius of the cell centre. Bad values raise a
+    :class:`~ghz_jax.model.ParameterError` (kind ``"Geometry"``).
 
     Attributes:
         cells_per_kpc: the resolution ``R``, cells per kpc (default 100).
         r_inner_kpc: the inner radius ``R_inn`` of the annulus, kpc (default 6).
         r_outer_kpc: the outer radius ``R_out``, kpc (default 10).
+        beyond_ghz: whether TCs can colonize the disk outside the GHZ (default False).
+        disk_inner_kpc: the inner radius of the colonizable disk, kpc, ``≤ r_inner_kpc``
+            (default 2; used with ``beyond_ghz`` only).
+        disk_outer_kpc: its outer radius, kpc, ``≥ r_outer_kpc`` (default 15; used with
+            ``beyond_ghz`` only).
     """
 
     cells_per_kpc: float = 100.0
     r_inner_kpc: float = 6.0
     r_outer_kpc: float = 10.0
+    beyond_ghz: bool = False
+    disk_inner_kpc: float = 2.0
+    disk_outer_kpc: float = 15.0
 
     def __post_init__(self):
         R, r_in, r_out = self.cells_per_kpc, self.r_inner_kpc, self.r_outer_kpc
@@ -185,23 +196,60 @@ class Geometry:
             problems.append(Problem(
                 "r_inner_kpc", f"must be < r_outer_kpc = {_shown(r_out)} (need 0 <= r_inner_kpc "
                 "< r_outer_kpc < inf)", r_in, "0 <= r_inner_kpc < r_outer_kpc"))
+        if not problems and self.beyond_ghz is not False and self.beyond_ghz is not True:
+            problems.append(Problem("beyond_ghz", "must be true or false", self.beyond_ghz, "true | false"))
+        elif not problems and self.beyond_ghz:
+            problems += self._disk_problems()
         if not problems and self.n < 3:
             problems.append(Problem(
-                "cells_per_kpc", f"gives a box of {self.n} cells a side (2 * r_outer_kpc * "
+                "cells_per_kpc", f"gives a box of {self.n} cells a side (2 * {self._box_key} * "
                 "cells_per_kpc, rounded), need >= 3", R, "a box of >= 3 cells a side"))
         elif not problems and self.n > MAX_SIDE:
             problems.append(Problem(
-                "cells_per_kpc", f"gives a box of {self.n} cells a side (2 * r_outer_kpc * "
+                "cells_per_kpc", f"gives a box of {self.n} cells a side (2 * {self._box_key} * "
                 f"cells_per_kpc, rounded), need <= {MAX_SIDE}: cells are indexed by int32 flat "
                 f"indices, so n * n must stay below 2^31", R,
                 f"a box of 3 to {MAX_SIDE} cells a side"))
         if problems:
             raise ParameterError("Geometry", problems)
 
+    def _disk_problems(self) -> list[Problem]:
+        d_in, d_out = self.disk_inner_kpc, self.disk_outer_kpc
+        problems = []
+        if not (0 <= d_in <= self.r_inner_kpc):
+            problems.append(Problem(
+                "disk_inner_kpc", f"must lie in [0, r_inner_kpc = {_shown(self.r_inner_kpc)}]: the "
+                "colonizable disk contains the GHZ", d_in, "0 <= disk_inner_kpc <= r_inner_kpc"))
+        if not (self.r_outer_kpc <= d_out < np.inf):
+            problems.append(Problem(
+                "disk_outer_kpc", f"must be finite and >= r_outer_kpc = {_shown(self.r_outer_kpc)}: "
+                "the colonizable disk contains the GHZ", d_out, "r_outer_kpc <= disk_outer_kpc < inf"))
+        return problems
+
+    def __repr__(self) -> str:
+        # The disk's radii only where they act, so that a setting without a disk keeps the
+        # fingerprint (checkpoints, stored programs) it had before the disk existed.
+        disk = (f", beyond_ghz=True, disk_inner_kpc={self.disk_inner_kpc!r}, "
+                f"disk_outer_kpc={self.disk_outer_kpc!r}") if self.beyond_ghz else ""
+        return (f"Geometry(cells_per_kpc={self.cells_per_kpc!r}, r_inner_kpc={self.r_inner_kpc!r}, "
+                f"r_outer_kpc={self.r_outer_kpc!r}{disk})")
+
+    @property
+    def _box_key(self) -> str:
+        return "disk_outer_kpc" if self.beyond_ghz else "r_outer_kpc"
+
+    @property
+    def active_radii_kpc(self) -> tuple[float, float]:
+        """``(inner, outer)`` radii of the active cells, kpc: the disk's with ``beyond_ghz``,
+        else the GHZ's."""
+        if self.beyond_ghz:
+            return (self.disk_inner_kpc, self.disk_outer_kpc)
+        return (self.r_inner_kpc, self.r_outer_kpc)
+
     @property
     def n(self) -> int:
         """Cells along each side of the box."""
-        return int(round(2 * self.r_outer_kpc * self.cells_per_kpc))
+        return int(round(2 * self.active_radii_kpc[1] * self.cells_per_kpc))
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -221,9 +269,20 @@ class Geometry:
 
     @functools.cached_property
     def active(self) -> np.ndarray:
-        """``(n, n)`` bool mask of the annulus (the active cells)."""
+        """``(n, n)`` bool mask of the active cells: the annulus, or the colonizable disk."""
+        r, (r_in, r_out) = self.radius_kpc, self.active_radii_kpc
+        return (r >= r_in) & (r < r_out)
+
+    @functools.cached_property
+    def ghz(self) -> np.ndarray:
+        """``(n, n)`` bool mask of the GHZ annulus (``active`` without ``beyond_ghz``)."""
         r = self.radius_kpc
         return (r >= self.r_inner_kpc) & (r < self.r_outer_kpc)
+
+    @property
+    def outer(self) -> np.ndarray:
+        """``(n, n)`` bool mask of the active cells outside the GHZ (docs/model.md §16)."""
+        return self.active & ~self.ghz
 
     @functools.cached_property
     def active_index(self) -> np.ndarray:
@@ -232,14 +291,27 @@ class Geometry:
 
     @functools.cached_property
     def V0(self) -> int:
-        """Number of active cells (the GHZ volume of the paper's ``V/V0``).
+        """Number of GHZ cells (the GHZ volume of the paper's ``V/V0``).
 
         Counted row by row in ``O(n)`` memory, without the ``(n, n)`` arrays, so that the memory
         a run needs is known before any lattice-sized array exists (docs/model.md §12.1); the
-        count is exactly ``active.sum()`` (:func:`_active_per_row`)."""
-        if "active_index" in self.__dict__:
+        count is exactly ``ghz.sum()`` (:func:`_active_per_row`)."""
+        if "active_index" in self.__dict__ and not self.beyond_ghz:
             return int(self.active_index.size)
-        return int(_active_per_row(self).sum())
+        return int(_active_per_row(self, self.r_inner_kpc, self.r_outer_kpc).sum())
+
+    @functools.cached_property
+    def n_active(self) -> int:
+        """Number of active cells: ``V0``, or with ``beyond_ghz`` the colonizable disk's
+        ``V0 + V_outer`` (counted as :attr:`V0` is)."""
+        if not self.beyond_ghz:
+            return self.V0
+        return int(_active_per_row(self, *self.active_radii_kpc).sum())
+
+    @property
+    def V_outer(self) -> int:
+        """Number of active cells outside the GHZ (0 without ``beyond_ghz``)."""
+        return self.n_active - self.V0
 
     def extent_kpc(self) -> tuple[float, float, float, float]:
         """``(x_min, x_max, y_min, y_max)`` of the box, kpc (for ``imshow``)."""
@@ -247,10 +319,13 @@ class Geometry:
         return (-h, h, -h, h)
 
 
-def _active_per_row(geo: Geometry, window: int = 4) -> np.ndarray:
-    """``(n,)`` int64 number of active cells in each row of the box, in ``O(n)`` memory.
+def _active_per_row(geo: Geometry, r_inner_kpc: float, r_outer_kpc: float,
+                    window: int = 4) -> np.ndarray:
+    """``(n,)`` int64 number of cells with ``r_inner_kpc ≤ r < r_outer_kpc`` in each row of the
+    box, in ``O(n)`` memory.
 
-    Bitwise the row sums of :attr:`Geometry.active`: each cell's radius is the same
+    Bitwise the row sums of that mask (:attr:`Geometry.ghz`, :attr:`Geometry.active`): each
+    cell's radius is the same
     ``np.hypot`` of the same ``float64`` coordinates. In a row at height ``y`` the radius grows
     with ``|x|``, so the cells with ``r < ρ`` are the ``k`` smallest ``|x|``, ``k`` found from the
     half-chord ``sqrt(ρ² − y²)``; the ``2·window`` sorted ``|x|`` around it are evaluated
@@ -268,7 +343,7 @@ def _active_per_row(geo: Geometry, window: int = 4) -> np.ndarray:
         exact = np.hypot(u[np.minimum(j, n - 1)], c[:, None]) < rho
         return lo + (exact & (j < hi[:, None])).sum(1)
 
-    return below(geo.r_outer_kpc) - below(geo.r_inner_kpc)
+    return below(r_outer_kpc) - below(r_inner_kpc)
 
 
 # --------------------------------------------------------------------------- planet formation
@@ -413,12 +488,13 @@ class Galaxy:
         return w / w.sum()
 
     def p_ever_habitable(self) -> np.ndarray:
-        """``(n, n)`` float64 probability that a cell ever becomes habitable (0 off the annulus)."""
+        """``(n, n)`` float64 probability that a cell ever becomes habitable (0 on inert cells;
+        at most 1, which the exponential profile reaches inside ``r_inner`` on a disk)."""
         h = self.habitability
         p = np.full(self.geometry.shape, h.f_hab)
         if h.radial == "exponential":
             p = p * np.exp(-(self.geometry.radius_kpc - self.geometry.r_inner_kpc) / h.scale_length_kpc)
-        return np.where(self.geometry.active, p, 0.0)
+        return np.where(self.geometry.active, np.minimum(p, 1.0), 0.0)
 
     def onset_sampler(self):
         """A pure function ``key → t_hab`` (``(n, n)`` int32) drawing each cell's onset step.

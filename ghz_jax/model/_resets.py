@@ -4,8 +4,9 @@ Each class is a Poisson process on the annulus whose per-cell hit rate follows t
 formation history, ``Γ_X(t) = Γ_X,0 · SFR(a(t)) / SFR(0)``. An event's centre is uniform over
 the active cells; a supernova hits that one cell, a GRB every cell whose centre lies within
 ``grb_radius_kpc`` of it. The expected number of events in a step is therefore
-``Γ_X(t) · V0 / A_X`` with ``A_X`` the footprint in cells, so the per-cell hit rate is ``Γ_X``
-away from the annulus edges (a disc centred near an edge loses its outside part).
+``Γ_X(t) · V / A_X`` with ``V`` the active cells (``V0``, or those of the colonizable disk,
+docs/model.md §16) and ``A_X`` the footprint in cells, so the per-cell hit rate is ``Γ_X`` away
+from the edges of the active region (a disc centred near an edge loses its outside part).
 """
 
 from __future__ import annotations
@@ -116,10 +117,10 @@ def hit_buffer_sizes(resets: Resets, galaxy: Galaxy) -> tuple[int, int, int]:
     a class switched off) and the cells of one GRB footprint, from the configuration alone:
     no lattice-sized array is built (the memory estimate uses it before any work starts).
     ``make_hit_indices(...).capacity == cap_sn + cap_grb · footprint``."""
-    V0 = galaxy.geometry.V0
+    V = galaxy.geometry.n_active  # events fall on every active cell (docs/model.md §16)
     footprint = disc_size(resets.grb_radius_kpc * galaxy.geometry.cells_per_kpc)
-    lam_sn = resets.sn_rate * V0  # expected SN per step today
-    lam_grb = resets.grb_rate * V0 / footprint
+    lam_sn = resets.sn_rate * V  # expected SN per step today
+    lam_grb = resets.grb_rate * V / footprint
     top = float(galaxy.sfr_ratio().max())
     cap_sn = _capacity(lam_sn * top) if lam_sn > 0 else 0
     cap_grb = _capacity(lam_grb * top) if lam_grb > 0 else 0
@@ -138,21 +139,21 @@ def make_hit_indices(resets: Resets, galaxy: Galaxy):
     if not resets.correlated:
         raise ValueError("make_hit_indices: resets.correlated is False (hits are per-cell coin flips)")
     geo = galaxy.geometry
-    n, V0 = geo.n, geo.V0
+    n, V = geo.n, geo.n_active
     # device_put, not jnp.asarray (a compiled program per array in JAX 0.10).
     active_flat = jax.device_put(np.append(geo.active.ravel(), False))
     ratio = jax.device_put(np.asarray(galaxy.sfr_ratio(), np.float32))
     disc = disc_offsets(resets.grb_radius_kpc * geo.cells_per_kpc)
     dy, dx = (jax.device_put(a - disc.shape[0] // 2) for a in np.nonzero(disc))
-    lam_sn = resets.sn_rate * V0  # expected SN per step today
-    lam_grb = resets.grb_rate * V0 / disc.sum()
+    lam_sn = resets.sn_rate * V  # expected SN per step today
+    lam_grb = resets.grb_rate * V / disc.sum()
     cap_sn, cap_grb, _ = hit_buffer_sizes(resets, galaxy)
     active_index = jax.device_put(geo.active_index)
 
     def centres(key, lam, cap):
         k_n, k_c = jax.random.split(key)
         count = jax.random.poisson(k_n, lam)
-        idx = active_index[jax.random.randint(k_c, (cap,), 0, V0)]
+        idx = active_index[jax.random.randint(k_c, (cap,), 0, V)]
         return idx, jnp.arange(cap) < count
 
     def hit_indices(key, t):

@@ -332,6 +332,17 @@ def census(lattice) -> jax.Array:
     return jnp.stack([jnp.sum(lattice == s, dtype=jnp.int32) for s in range(N_STATES)])
 
 
+def region_census(geometry: Geometry):
+    """``(ghz_counts, outer_counts)``: functions ``lattice (n, n) → (4,)`` int32 ``M_σ`` of the
+    GHZ and of the active cells outside it (docs/model.md §16). Without ``beyond_ghz`` every
+    active cell is the GHZ's: :func:`census` and ``None``."""
+    if not geometry.beyond_ghz:
+        return census, None
+    ghz, outer = jax.device_put(geometry.ghz), jax.device_put(geometry.outer)
+    return (lambda lattice: census(jnp.where(ghz, lattice, INERT)),
+            lambda lattice: census(jnp.where(outer, lattice, INERT)))
+
+
 def tc_age(state, t) -> jax.Array:
     """``(n, n)`` int32 TC age at step ``t``, −1 where σ ≠ 3 (docs/model.md §6).
 

@@ -42,11 +42,16 @@ class Weights:
         scale_length_kpc: ``L`` of the stellar density ``exp(−(r − r_sun)/L)``, kpc
             (default 2.6).
         r_sun_kpc: the radius where the stellar density weight is 1, kpc (default 8.0).
+        outside_ghz: the factor on the weight of every biogenesis element (intrinsic from
+            σ = 0, ``P_0j0``) in the active cells outside the GHZ, ``≥ 0`` (default 0: no life
+            arises there by itself); acts only on a geometry with ``beyond_ghz``
+            (docs/model.md §16).
     """
 
     elements: tuple = ()
     scale_length_kpc: float = 2.6
     r_sun_kpc: float = 8.0
+    outside_ghz: float = 0.0
 
     def __post_init__(self):
         items = self.elements.items() if isinstance(self.elements, Mapping) else self.elements
@@ -56,6 +61,9 @@ class Weights:
         for param, v in (("scale_length_kpc", self.scale_length_kpc), ("r_sun_kpc", self.r_sun_kpc)):
             if not (np.isfinite(v) and v > 0):
                 problems.append(Problem(param, "must be finite and > 0 (kpc)", v, "finite, > 0"))
+        if not (_is_number(self.outside_ghz) and np.isfinite(self.outside_ghz) and self.outside_ghz >= 0):
+            problems.append(Problem("outside_ghz", "must be a finite number >= 0", self.outside_ghz,
+                                    "finite, >= 0"))
         if problems:
             raise ParameterError("Weights", problems)
 
@@ -79,12 +87,32 @@ class Weights:
             return np.interp(r, table[:, 0], table[:, 1])
         return np.full_like(r, float(w))
 
+    def _outside(self, name: str, geometry) -> bool:
+        """Whether ``outside_ghz`` scales element ``name`` on ``geometry``."""
+        return bool(geometry.beyond_ghz) and _biogenesis(name) and self.outside_ghz != 1
 
-    def check(self, elements, timer: bool) -> None:
+    def weighted(self, elements, geometry) -> list[str]:
+        """The names in ``elements`` whose hazard carries a weight on ``geometry``: those with
+        a weight of their own or of panspermia, and with ``beyond_ghz`` the biogenesis
+        elements (unless ``outside_ghz`` is 1)."""
+        return [e for e in elements if self.weight_of(e) is not None or self._outside(e, geometry)]
+
+    def plane(self, name: str, geometry) -> np.ndarray:
+        """``(n, n)`` float64 weight of element ``name`` in every cell of ``geometry`` (1 on
+        inert cells): :meth:`field` at the cell radii, times ``outside_ghz`` outside the GHZ
+        for a biogenesis element on a disk."""
+        w = self.field(name, geometry.radius_kpc)
+        if self._outside(name, geometry):
+            w = np.where(geometry.ghz, w, w * self.outside_ghz)
+        return np.where(geometry.active, w, 1.0)
+
+    def check(self, elements, timer: bool, beyond_ghz: bool = False) -> None:
         """Raise a :class:`~ghz_jax.model.ParameterError` (kind ``"Weights"``) for a weight of
         an element not in ``elements``, or, under a timer reading (``timer``), for an intrinsic
-        element's weight that is not 0 or 1 (a number, or a table of 0s and 1s). Needs no
-        lattice; :func:`slot_weights` also checks every cell (a table's ramp between 0 and 1)."""
+        element's weight that is not 0 or 1 (a number, or a table of 0s and 1s), and on a
+        disk (``beyond_ghz``) for an ``outside_ghz`` other than 0 or 1 when a biogenesis
+        element is present. Needs no lattice; :func:`slot_weights` also checks every cell (a
+        table's ramp between 0 and 1)."""
         problems = [Problem(name, "has a weight but no timescale in the tensor (add it to "
                             "[tensor.timescales], or tensor.panspermia = true for P_012, P_013, "
                             "P_014)", name, ", ".join(elements), show_value=False)
@@ -95,6 +123,12 @@ class Weights:
             if (timer and w is not None and parse_element(name)[2] == 0
                     and not all(v in (0, 1) for v in values)):
                 problems.append(_timer_problem(name))
+        if (timer and beyond_ghz and self.outside_ghz not in (0, 1)
+                and any(_biogenesis(name) for name in elements)):
+            problems.append(Problem("outside_ghz", "must be 0 or 1 under a timer reading "
+                                    "(tensor.waiting): it weights the biogenesis elements, and a "
+                                    "timer's law is not a hazard that a weight could scale",
+                                    self.outside_ghz, "0 | 1"))
         if problems:
             raise ParameterError("Weights", problems)
 
@@ -102,6 +136,12 @@ class Weights:
 def _timer_problem(name: str) -> Problem:
     return Problem(name, "an intrinsic element's weight must be 0 or 1 in every cell under a timer "
                    "reading (tensor.waiting)", None, "0 | 1", show_value=False)
+
+
+def _biogenesis(name: str) -> bool:
+    """Whether ``name`` is intrinsic and leaves σ = 0 (``P_0j0``): life arising by itself."""
+    i, _, k = parse_element(name)
+    return i == 0 and k == 0
 
 
 def _frozen(w):
@@ -182,7 +222,7 @@ def slot_weights(weights: Weights, geometry, elements, layout, timer: bool) -> S
 
     Args:
         weights: the :class:`Weights`.
-        geometry: the :class:`~ghz_jax.model.Geometry` (its cell radii).
+        geometry: the :class:`~ghz_jax.model.Geometry` (its cell radii, GHZ and disk).
         elements: the tensor's element names.
         layout: its :class:`~ghz_jax.model.Layout`.
         timer: whether intrinsic elements follow a timer reading (docs/model.md §2a), under
@@ -190,14 +230,15 @@ def slot_weights(weights: Weights, geometry, elements, layout, timer: bool) -> S
 
     Raises:
         ParameterError: (kind ``"Weights"``) for a weight of an element the tensor lacks, or
-            an intrinsic weight other than 0 or 1 under a timer reading.
+            an intrinsic weight other than 0 or 1 under a timer reading (``outside_ghz``
+            included).
     """
-    weights.check(elements, timer)
-    weighted = [e for e, name in enumerate(elements) if weights.weight_of(name) is not None]
-    if not weighted:  # before any lattice-sized array (docs/model.md §12.1)
+    weights.check(elements, timer, geometry.beyond_ghz)
+    names = weights.weighted(elements, geometry)
+    if not names:  # before any lattice-sized array (docs/model.md §12.1)
         return None
-    fields = [np.where(geometry.active, weights.field(elements[e], geometry.radius_kpc), 1.0)
-              for e in weighted]
+    weighted = [elements.index(name) for name in names]
+    fields = [weights.plane(name, geometry) for name in names]
     ramps = [elements[e] for e, w in zip(weighted, fields)
              if timer and parse_element(elements[e])[2] == 0 and not np.all((w == 0) | (w == 1))]
     if ramps:

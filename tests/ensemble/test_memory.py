@@ -35,7 +35,7 @@ ROOT = Path(cli.__file__).resolve().parents[1]
 #: reaches the memory check.
 D2 = ["--set", "grid.cells_per_kpc=2000", "--set", "time.t_now=300", "--set", "run.runs=2",
       "--set", "run.snapshot_epochs=[300]"]
-LATTICE_ARRAYS = ("radius_kpc", "active", "active_index")
+LATTICE_ARRAYS = ("radius_kpc", "active", "ghz", "active_index")
 TENSOR = gio.resolve({}).tensor  # the paper's Table 2 tensor
 
 
@@ -59,7 +59,18 @@ def test_v0_counted_row_by_row_is_the_masks_count(R, r_in, r_out):
     assert not any(a in geo.__dict__ for a in LATTICE_ARRAYS)  # no (n, n) array was built
     mask = Geometry(R, r_in, r_out).active
     assert v0 == int(mask.sum())
-    np.testing.assert_array_equal(_active_per_row(geo), mask.sum(1))
+    np.testing.assert_array_equal(_active_per_row(geo, r_in, r_out), mask.sum(1))
+
+
+@pytest.mark.parametrize("R, disk", [(7.3, (2.0, 15.0)), (25.0, (0.0, 12.5)), (25.0, (2.0, 15.0)), (10.0, (6.0, 10.0))])
+def test_a_disks_counts_are_its_masks(R, disk):
+    geo = Geometry(R, 6.0, 10.0, beyond_ghz=True, disk_inner_kpc=disk[0], disk_outer_kpc=disk[1])
+    v0, n_active = geo.V0, geo.n_active
+    assert not any(a in geo.__dict__ for a in LATTICE_ARRAYS)
+    assert (v0, n_active) == (int(geo.ghz.sum()), int(geo.active.sum()))
+    assert geo.V_outer == int(geo.outer.sum()) and not np.any(geo.outer & geo.ghz)
+    if geo.n % 2 == Geometry(R).n % 2:  # then the cell centres are those of the GHZ's box
+        assert v0 == Geometry(R).V0
 
 
 @pytest.mark.parametrize("R", [5, 10, 25, 50, 100])

@@ -253,11 +253,38 @@ def test_the_panspermia_timescale_is_an_atlas_axis():
     taus = {**TAUS_MYR, "P_010": 60.0, "P_012": 20.0, "P_013": 20.0, "P_014": 20.0}
     space = ParameterSpace(TransitionTensor.from_timescales(taus, unit="Myr"),
                            ["P_012=P_013=P_014"], lower=[6.5], upper=[8.5])
-    atlas = inf.atlas_points(galaxy, NO_RESETS, space, (2,), runs=3, seed=5, tests=TESTS,
-                             chunk_steps=30, progress=False)
-    thetas = inf.grid_points(space, (2,))
-    spec = RunSpec(runs=3, seed=5, kernel=ClockKernel(), snapshot_epochs=(T_NOW,))
-    for p in range(2):
-        ens = simulate(galaxy, space.to_tensor(thetas[p]), NO_RESETS, spec, progress=False)
+    atlas, runs = _atlas_and_runs(galaxy, space)
+    for p, ens in enumerate(runs):
         np.testing.assert_array_equal(atlas["n_tc"].isel(point=p).to_numpy(), ens.census[0, :, -1, 3])
     assert atlas["n_tc"].isel(point=0).sum() > atlas["n_tc"].isel(point=1).sum()
+
+
+def _atlas_and_runs(galaxy, space):
+    """A 2-point atlas over one axis, and an independent run of each point with its keys."""
+    atlas = inf.atlas_points(galaxy, NO_RESETS, space, (2,), runs=3, seed=5, tests=TESTS,
+                             chunk_steps=30, progress=False)
+    spec = RunSpec(runs=3, seed=5, kernel=ClockKernel(), snapshot_epochs=(T_NOW,))
+    return atlas, [simulate(galaxy, space.to_tensor(theta), NO_RESETS, spec, progress=False)
+                   for theta in inf.grid_points(space, (2,))]
+
+
+def test_on_a_disk_the_global_tests_are_given_over_the_ghz_and_over_the_disk():
+    """``grid.beyond_ghz`` (docs/model.md §16): the disk variables of a point are those of an
+    independent run with the same keys, and the disk tests and ``consistent_all_disk`` are
+    the GHZ's definitions with V/V_disk."""
+    geo = Geometry(2.0, beyond_ghz=True)
+    galaxy = Galaxy(geo, t_now=T_NOW, habitability=Habitability(onset="immediate"))
+    base = TransitionTensor.from_timescales({**TAUS_MYR, "P_034": 10.0}, unit="Myr")
+    space = ParameterSpace(base, ["P_134=P_234=P_034"], lower=[6.5], upper=[7.5])
+    flat, runs = _atlas_and_runs(galaxy, space)
+    for p, ens in enumerate(runs):
+        np.testing.assert_array_equal(flat["v_now"].isel(point=p).to_numpy(), ens.v_over_v0[0, :, -1])
+        np.testing.assert_array_equal(flat["v_now_disk"].isel(point=p).to_numpy(),
+                                      ens.v_over_v_disk[0, :, -1])
+    assert flat["v_now_disk"].max() > 0 and not np.array_equal(flat["v_now_disk"], flat["v_now"])
+    out = inf.summaries(flat)
+    np.testing.assert_array_equal(out["p_global_disk"], (flat["v_now_disk"] < TESTS.threshold).mean("run"))
+    expect = np.logical_and.reduce([out["consistent_global_disk"], out["consistent_global_window_disk"]]
+                                   + [out["consistent_" + t.removeprefix("p_")] for t in inf.ALL_TESTS[2:]])
+    np.testing.assert_array_equal(out["consistent_all_disk"], expect)
+    assert "p_global_disk" in inf.assemble_atlas(flat)

@@ -201,17 +201,21 @@ def test_a_changed_tensor_is_never_labelled_fiducial():
     ("weights.elements.P_9=1", "weights.elements.P_9: element 'P_9': expected 'P_ijk'"),
     ("weights.elements=3", "weights.elements = 3: expected a table [weights.elements]"),
     ("weights.scale_length_kpc=0", "weights.scale_length_kpc = 0.0: must be finite and > 0"),
+    ("weights.outside_ghz=-1", "weights.outside_ghz = -1.0: must be a finite number >= 0"),
+    ("grid.beyond_ghz=true;grid.disk_inner_kpc=7", "grid.disk_inner_kpc = 7.0: must lie in [0, r_inner_kpc = 6.0]"),
+    ("grid.beyond_ghz=true;grid.disk_outer_kpc=9", "grid.disk_outer_kpc = 9.0: must be finite and >= r_outer_kpc = 10.0"),
 ])
 def test_bad_values_name_their_key_in_one_line(override, message):
     with pytest.raises(ConfigError) as err:
-        resolve(override)
+        resolve(*override.split(";"))
     assert message in str(err.value)
     assert "\n" not in str(err.value)
     # The key it carries leads the message; it is the key overridden, or (an unknown
     # section, a resolution that blames the other radius) the section or a key of it.
     key = err.value.key
     assert key and str(err.value).startswith(key) and err.value.keys[0] == key
-    assert override.split("=")[0].startswith(key) or key.split(".")[0] == override.split(".")[0]
+    last = override.split(";")[-1]
+    assert last.split("=")[0].startswith(key) or key.split(".")[0] == last.split(".")[0]
 
 
 def test_panspermia_adds_three_weighted_elements_at_a_gyr():
