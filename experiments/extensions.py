@@ -69,6 +69,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=str(ROOT / "results" / "extensions"), metavar="DIR")
     p.add_argument("--rerun", action="store_true", help="rerun variants whose numbers exist")
     p.add_argument("--update-md", metavar="PATH", help="splice the table into this markdown file")
+    p.add_argument("--figures-dir", default=str(HERE / "figures" / "extensions"), metavar="DIR",
+                   help="where the figures go ('' for none; default %(default)s)")
     return p
 
 
@@ -122,6 +124,86 @@ def disk_table(out: Path, names: list[str]) -> str:
     return "\n".join(lines)
 
 
+def figures(out: Path, names: list[str], fig_dir: Path) -> list[Path]:
+    """The extensions' figures in ``fig_dir``: the mean V/V0 (and V/V_disk) against the
+    thin-disk age, the lifeless and TC shares against radius at t_now, and the lattice of run 0
+    at t_now of every disk variant (docs/model.md §15–§16)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from matplotlib.colors import ListedColormap
+
+    from ghz_jax import load_results
+    from ghz_jax.analysis import disk_age_of, geometry_of
+
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    ens = {name: load_results(out / name / "main.h5") for name in names}
+    paths = []
+    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    for i, (name, e) in enumerate(ens.items()):
+        age, color = disk_age_of(e, e.t), f"C{i}"
+        ax.plot(age, e.v_over_v0[0].mean(0), color=color, label=f"{name}: V/V0 (GHZ)")
+        if e.census_outer is not None:
+            ax.plot(age, e.v_over_v_disk[0].mean(0), color=color, ls="--", label=f"{name}: V/V_disk")
+    ax.set(yscale="log", ylim=(1e-5, 1), xlabel="thin-disk age [Gyr]", ylabel="TC fraction (mean of runs)",
+           title="TCs per system: the GHZ (V/V0) and the whole colonizable disk (V/V_disk)")
+    ax.legend(fontsize="small", ncol=2)
+    paths.append(_save(fig, fig_dir / "extensions_v.png"))
+
+    edges = np.arange(0.0, 15.01, 0.25)
+    fig, (a0, a3) = plt.subplots(1, 2, figsize=(11, 4.2), sharex=True)
+    for i, (name, e) in enumerate(ens.items()):
+        geo = geometry_of(e)
+        lattice = e.snapshots[max(e.snapshots)]["lattice"][0]  # (runs, n, n)
+        ring = np.digitize(geo.radius_kpc, edges) - 1
+        mid, share0, share3 = [], [], []
+        for k in range(len(edges) - 1):
+            m = geo.active & (ring == k)
+            if m.any():
+                mid.append(edges[k] + 0.125)
+                share0.append((lattice[:, m] == 0).mean())
+                share3.append((lattice[:, m] == 3).mean())
+        a0.plot(mid, share0, f"C{i}.-", label=name)
+        a3.plot(mid, share3, f"C{i}.-", label=name)
+    for a, what in ((a0, "lifeless (σ = 0)"), (a3, "TC (σ = 3)")):
+        a.axvspan(6, 10, color="0.9", zorder=0)
+        a.set(xlabel="galactocentric radius [kpc]", ylabel=f"share {what} at t_now", ylim=(0, 1.02))
+    a3.set_yscale("log")
+    a3.set_ylim(1e-4, 1.02)
+    a0.legend(fontsize="small")
+    fig.suptitle("Radial profiles at t_now, all runs pooled (GHZ shaded)")
+    paths.append(_save(fig, fig_dir / "extensions_radial.png"))
+
+    disks = [n for n, e in ens.items() if e.census_outer is not None]
+    if disks:
+        cmap = ListedColormap(["#f2efe6", "#9ccf8a", "#3f8f5a", "#d62728", "white"])
+        fig, axes = plt.subplots(1, len(disks), figsize=(5.6 * len(disks), 5.6), squeeze=False)
+        for ax, name in zip(axes[0], disks):
+            e, geo = ens[name], geometry_of(ens[name])
+            t = max(e.snapshots)
+            ax.imshow(e.snapshots[t]["lattice"][0, 0], cmap=cmap, vmin=-0.5, vmax=4.5, origin="lower",
+                      extent=geo.extent_kpc(), interpolation="nearest")
+            for r, ls in ((geo.disk_inner_kpc, ":"), (geo.r_inner_kpc, "--"), (geo.r_outer_kpc, "--"),
+                          (geo.disk_outer_kpc, ":")):
+                ax.add_patch(plt.Circle((0, 0), r, fill=False, ls=ls, lw=0.8, color="k"))
+            ax.set(title=f"{name}, run 0, t = {t}: σ = 0/1/2/3 light/green/dark green/red",
+                   xlabel="x [kpc]", ylabel="y [kpc]")
+            ax.title.set_fontsize("small")
+        paths.append(_save(fig, fig_dir / "extensions_disk_map.png"))
+    return paths
+
+
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run (or reuse) every variant, then write the table; returns the exit status."""
     args = _parser().parse_args(argv)
@@ -135,6 +217,9 @@ def main(argv: list[str] | None = None) -> int:
     table = (wr.readings_table(results, SCRIPT) + "\n\n" + radial_table(out, names) + "\n\n"
              + disk_table(out, names))
     (out / "extensions_table.md").write_text(table + "\n")
+    if args.figures_dir:
+        for path in figures(out, names, Path(args.figures_dir)):
+            rp.log(f"wrote {path}")
     rp.log(f"wrote {out / 'extensions_table.md'}")
     if args.update_md:
         wr.splice(Path(args.update_md), table, BEGIN, END, SCRIPT)

@@ -154,7 +154,7 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec,
     vectorised = resolve_batching(spec.batching) == "vmap"
     per_device = P * R // devices  # members each device holds
     at_once = P * R if vectorised else devices  # members whose step temporaries coexist
-    per_cell, temp_cell = spec.kernel.bytes_per_cell(S, tensor.spread)
+    per_cell, temp_cell = spec.kernel.bytes_per_cell(tensor)
     member_copy = per_cell if not vectorised and per_device > 1 else 0
 
     if resets.correlated:

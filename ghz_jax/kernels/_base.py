@@ -76,8 +76,8 @@ class Kernel(eqx.Module):
         return self.name
 
     @abc.abstractmethod
-    def bytes_per_cell(self, n_slots: int, spread: str) -> tuple[int, int]:
+    def bytes_per_cell(self, structure: TensorStructure) -> tuple[int, int]:
         """``(state, step temporaries)``: bytes per lattice cell, for the memory estimate.
 
-        Those of one run's carried state and of one step's temporaries, given the slot count
-        ``n_slots`` and the tensor's ``spread``."""
+        Those of one run's carried state and of one step's temporaries, given a tensor or its
+        :class:`~ghz_jax.model.TensorStructure` (its slots, spread and waiting reading)."""

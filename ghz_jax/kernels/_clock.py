@@ -281,8 +281,8 @@ def clock_tables(galaxy: Galaxy, resets: Resets, structure: TensorStructure,
     lay = layout(structure)
     n = galaxy.geometry.n
     K = event_capacity(galaxy.geometry.n_active) if capacity is None else capacity
-    forced = [np.flatnonzero((lay.source[i] > 0) & (lay.element[i] >= 0)) for i in range(5)]
-    Fn = max([len(f) for f in forced] + [1])
+    forced = _forced(lay)
+    Fn = forced_slots(lay)
     f_slot = np.zeros((5, Fn), np.int32)  # main-layout slot of each forced slot
     f_ok = np.zeros((5, Fn), bool)
     for i, fs in enumerate(forced):
@@ -306,6 +306,17 @@ def clock_tables(galaxy: Galaxy, resets: Resets, structure: TensorStructure,
         weights=setting_weights(galaxy, structure),
         outer=jax.device_put(galaxy.geometry.outer.ravel()) if galaxy.geometry.beyond_ghz else None,
     )
+
+
+def _forced(lay) -> list[np.ndarray]:
+    """Per state (5), the layout slots of its forced channels."""
+    return [np.flatnonzero((lay.source[i] > 0) & (lay.element[i] >= 0)) for i in range(5)]
+
+
+def forced_slots(lay) -> int:
+    """``F``: the most forced slots of any state, at least 1 (``hz_f`` holds ``F`` planes
+    unless ``F = 1``)."""
+    return max([len(f) for f in _forced(lay)] + [1])
 
 
 # ----------------------------------------------------------------------------- clocks
@@ -693,8 +704,11 @@ class ClockKernel(Kernel):
         # A checkpoint of a run with a record holds a state of another shape.
         return f"{self.name}+record" if self.record else self.name
 
-    def bytes_per_cell(self, n_slots: int, spread: str) -> tuple[int, int]:
-        # lattice, t_int, j_int, r_f, (hz_f), entered, t_hab; step temporaries: flags, words.
+    def bytes_per_cell(self, structure: TensorStructure) -> tuple[int, int]:
+        # lattice, t_int, j_int, r_f, hz_f (F float32 planes, none when every state has at
+        # most one forced slot), entered, t_hab; step temporaries: flags, words.
         # The record: how, came_from (uint8), prev_entered, tc_left (int32).
-        return 1 + 4 + 1 + 4 + 4 + 4 + 4 + (10 if self.record else 0), 8
+        F = forced_slots(layout(structure))
+        hz_f = 0 if F == 1 else 4 * F
+        return 1 + 4 + 1 + 4 + hz_f + 4 + 4 + (10 if self.record else 0), 8
 

@@ -182,10 +182,12 @@ class ExactKernel(Kernel):
         return Model(init_fn, step_fn, jax.vmap(step_fn, (0, None, 0, 0)), counts_fn, counts_fn,
                      lambda state: state, lay, outer_fn)
 
-    def bytes_per_cell(self, n_slots: int, spread: str) -> tuple[int, int]:
-        # lattice, entered, t_hab, per-cell hazards; step temporaries: uniforms, hazards,
-        # cumulative hazards, counts (an unfused bound).
-        state = 1 + 4 + 4 + (4 * n_slots if spread == "entry" else 0)
+    def bytes_per_cell(self, structure: TensorStructure) -> tuple[int, int]:
+        # lattice, entered, t_hab, per-cell hazards, a timer's clock age; step temporaries:
+        # uniforms, hazards, cumulative hazards, counts (an unfused bound).
+        n_slots = layout(structure).n_slots
+        state = (1 + 4 + 4 + (4 * n_slots if structure.spread == "entry" else 0)
+                 + (4 if is_timer(structure.waiting) else 0))
         return state, 4 * (1 + n_slots) + 8 * n_slots + 16
 
 

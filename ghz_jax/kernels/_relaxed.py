@@ -668,11 +668,12 @@ class RelaxedKernel(Kernel):
     def result_key(self) -> str:
         return f"{self.name}-{self.mode}"  # the hard lattice does not depend on the temperature
 
-    def bytes_per_cell(self, n_slots: int, spread: str) -> tuple[int, int]:
+    def bytes_per_cell(self, structure: TensorStructure) -> tuple[int, int]:
         # The reference state plus x (4 float32); a dense step that evaluates all four
         # branches: about 4 times the reference step's temporaries and their Gumbels. The
         # fused step stores its uniforms (1 + S, and S + 1 Gumbels) and int8 targets.
-        state, temp = ExactKernel().bytes_per_cell(n_slots, spread)
+        state, temp = ExactKernel().bytes_per_cell(structure)
+        n_slots = layout(structure).n_slots
         if self.fused:
             return state + 16, temp + 4 * (2 * n_slots + 2) + 12 + 2 * n_slots
         return state + 16, 4 * temp + 4 * (n_slots + 2)

@@ -81,7 +81,7 @@ def test_the_estimates_n_and_v0_are_the_geometrys(R):
     reference = Geometry(R)
     n, V0 = reference.n, int(reference.active.sum())
     assert est["tables"] == 15 * n * n + 4 * V0  # the part that holds V0
-    per_cell, _ = RunSpec().kernel.bytes_per_cell(layout(TENSOR).n_slots, TENSOR.spread)
+    per_cell, _ = RunSpec().kernel.bytes_per_cell(TENSOR)
     assert est["state"] == 2 * n * n * per_cell
     assert est["total"] == sum(v for k, v in est.items() if k != "total")
 

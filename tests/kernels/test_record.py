@@ -18,6 +18,7 @@ from ghz_jax import (
     Resets,
     RunSpec,
     TransitionTensor,
+    fiducial,
     simulate,
 )
 from ghz_jax.kernels import (
@@ -97,8 +98,8 @@ def test_record_changes_no_ensemble_bitwise():
 def test_kernel_options_of_the_record():
     assert ClockKernel().result_key() == "clock"
     assert ClockKernel(record=True).result_key() == "clock+record"
-    s0, t0 = ClockKernel().bytes_per_cell(3, "entry")
-    s1, t1 = ClockKernel(record=True).bytes_per_cell(3, "entry")
+    s0, t0 = ClockKernel().bytes_per_cell(fiducial())
+    s1, t1 = ClockKernel(record=True).bytes_per_cell(fiducial())
     assert (s1 - s0, t1) == (10, t0)
     with pytest.raises(TypeError, match="record"):
         ClockKernel(record=1)
