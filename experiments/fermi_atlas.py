@@ -69,6 +69,30 @@ def figures(args) -> None:
         print(path.name, len(written), "files")
 
 
+def _merge_boundary(ds, trace, newton: bool):
+    """``ds`` with the trace's roots merged into its boundary variables: τ_310 values not there
+    yet are added (sorted), a value traced again takes the new bisection root, and the new
+    Newton root where this trace ran Newton (a bisection-only trace keeps earlier Newton roots)."""
+    new = trace.to_dataset_vars("tau_310")
+    if "boundary_bisection" not in ds:
+        return ds.assign(new)
+    old_along = ds["boundary_log10_tau_310"].to_numpy()
+    along = np.union1d(np.round(old_along, 9), np.round(trace.along, 9))
+    merged = {}
+    for name, (dims, values) in new.items():
+        shape = (len(along),) + np.shape(values)[1:]
+        out = np.full(shape, np.nan)
+        out[np.searchsorted(along, np.round(old_along, 9))] = ds[name].to_numpy()
+        at = np.searchsorted(along, np.round(trace.along, 9))
+        if name == "boundary_wall_s" and not newton:  # columns (Newton, bisection)
+            out[at, 1] = np.asarray(values)[:, 1]
+        elif name != "boundary_newton" or newton:
+            out[at] = values
+        merged[name] = (dims, out)
+    merged["boundary_log10_tau_310"] = ("boundary", along)
+    return ds.drop_vars(list(new)).assign(merged)
+
+
 def boundary(args) -> None:
     path = ATLAS / f"atlas_R{args.R}.nc"
     ds = inf.open_atlas(path)
@@ -87,12 +111,7 @@ def boundary(args) -> None:
                                newton_kernel=gj.RelaxedKernel(fused=True), safeguard=args.safeguard)
     wall = time.perf_counter() - t0
     if not args.safeguard:  # a safeguarded trace goes to the numbers only; the maps draw Newton
-        if "boundary_bisection" not in ds:
-            for name, value in trace.to_dataset_vars("tau_310").items():
-                ds[name] = value
-        else:  # a later Newton run on some of the values: fill them in
-            at = [int(np.argmin(np.abs(ds["boundary_log10_tau_310"].to_numpy() - a))) for a in along]
-            ds["boundary_newton"][at] = trace.newton
+        ds = _merge_boundary(ds, trace, newton=not args.no_newton)
         inf.save_atlas(ds, path)
         write_atlas_figures(ds, FIGURES / path.stem)
     name = "_bisection" if args.no_newton else "_safeguarded" if args.safeguard else "_newton"
