@@ -204,6 +204,8 @@ def test_a_changed_tensor_is_never_labelled_fiducial():
     ("weights.outside_ghz=-1", "weights.outside_ghz = -1.0: must be a finite number >= 0"),
     ("grid.beyond_ghz=true;grid.disk_inner_kpc=7", "grid.disk_inner_kpc = 7.0: must lie in [0, r_inner_kpc = 6.0]"),
     ("grid.beyond_ghz=true;grid.disk_outer_kpc=9", "grid.disk_outer_kpc = 9.0: must be finite and >= r_outer_kpc = 10.0"),
+    ("grid.beyond_ghz=true;tensor.waiting=uniform;weights.outside_ghz=0.5",
+     "weights.outside_ghz = 0.5: must be 0 or 1 under a timer reading"),
 ])
 def test_bad_values_name_their_key_in_one_line(override, message):
     with pytest.raises(ConfigError) as err:
