@@ -1,5 +1,5 @@
 """Figures of a Fermi atlas (docs/model.md §14.3): a map of each test's probability over the
-first two parameter axes, with the consistent region's contour and, where the atlas carries
+first two parameter axes (the disk's global tests too, docs/model.md §16), with the consistent region's contour and, where the atlas carries
 it, the optimistix boundary ``⟨V/V0⟩(t_now) = θ``.
 
 Axes are log10 τ / yr. A third parameter axis gives one panel per value. Figures are built
@@ -26,7 +26,10 @@ MAPS = {
     "p_candidate_hart": "P(such a cell never held a TC)",
     "p_joint": "P(V/V0 < θ, silence and no past TC for one like us)",
     "p_spanning": "P(a TC cluster spans the GHZ)",
+    "p_global_disk": "P(V/V_disk < θ at t_now), the whole disk",
+    "p_global_window_disk": "P(V/V_disk < θ over the window)",
     "v_now_mean": "⟨V/V0⟩ at t_now",
+    "v_now_disk_mean": "⟨V/V_disk⟩ at t_now",
     "alpha_mean": "⟨α⟩ of TC clusters at t_now",
 }
 _PROBABILITIES = {k for k in MAPS if k.startswith("p_")}
@@ -104,7 +107,7 @@ def plot_atlas_lines(ds: xr.Dataset) -> Figure:
     x = ds["log10_" + dim].to_numpy()
     fig = Figure(figsize=(7.0, 4.2), layout="constrained")
     ax = fig.subplots()
-    for name in sorted(_PROBABILITIES):
+    for name in sorted(_PROBABILITIES & set(ds.data_vars)):
         ax.errorbar(x, ds[name].to_numpy(), yerr=ds[name + "_se"].to_numpy(), marker="o",
                     ms=3, capsize=2, label=MAPS[name])
     ax.set_xlabel(f"log10 {ds[dim].attrs.get('long_name', dim)} / yr")

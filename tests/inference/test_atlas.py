@@ -268,7 +268,7 @@ def _atlas_and_runs(galaxy, space):
                    for theta in inf.grid_points(space, (2,))]
 
 
-def test_on_a_disk_the_global_tests_are_given_over_the_ghz_and_over_the_disk():
+def test_on_a_disk_the_global_tests_are_given_over_the_ghz_and_over_the_disk(tmp_path):
     """``grid.beyond_ghz`` (docs/model.md §16): the disk variables of a point are those of an
     independent run with the same keys, and the disk tests and ``consistent_all_disk`` are
     the GHZ's definitions with V/V_disk."""
@@ -287,4 +287,8 @@ def test_on_a_disk_the_global_tests_are_given_over_the_ghz_and_over_the_disk():
     expect = np.logical_and.reduce([out["consistent_global_disk"], out["consistent_global_window_disk"]]
                                    + [out["consistent_" + t.removeprefix("p_")] for t in inf.ALL_TESTS[2:]])
     np.testing.assert_array_equal(out["consistent_all_disk"], expect)
-    assert "p_global_disk" in inf.assemble_atlas(flat)
+    from ghz_jax.plots import write_atlas_figures
+
+    atlas = inf.assemble_atlas(flat)
+    assert atlas["p_global_disk"].attrs["long_name"].startswith("P(V/V_disk")
+    assert [p.name for p in write_atlas_figures(atlas, tmp_path)] == ["atlas_lines.png", "atlas_lines.pdf"]
