@@ -83,7 +83,9 @@ class Ensemble:
         ``[tensor.timescales]`` (in ``tensor.unit``). Variables: ``census (point, run, t,
         state)`` int32, ``v_over_v0 (point, run, t)`` float64, ``lattice`` uint8 and ``tc_age``
         (int16, int32 from ``t_now`` = 32768) on ``(point, run, epoch, y, x)``, ``active (y,
-        x)`` uint8. Numeric variables carry CF ``units`` and ``long_name``; the lattice
+        x)`` uint8; on a colonizable disk also ``census_outer``, ``v_over_v_disk`` and ``disk
+        (y, x)`` (docs/model.md §16; without a ``grid`` section ``active`` is then every
+        non-inert cell, the GHZ being unknown). Numeric variables carry CF ``units`` and ``long_name``; the lattice
         ``flag_values``/``flag_meanings``; ``tc_age`` its ``_FillValue`` −1.
 
         What the ensemble does not know is left out: ``x``/``y`` values and ``tau_*`` without a

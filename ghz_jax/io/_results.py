@@ -11,6 +11,9 @@ HDF5 tool) still reads every array by name:
 * ``lattice (point, run, epoch, y, x)`` uint8 (4 = inert) and ``tc_age`` (same dims, −1 fill
   where σ ≠ 3), zlib-compressed in chunks of one (point, run, epoch) slab;
 * ``active (y, x)`` uint8: the GHZ annulus mask;
+* on a colonizable disk (docs/model.md §16) also ``census_outer`` (as ``census``, the cells
+  outside the GHZ), ``v_over_v_disk`` (as ``v_over_v0``, over the whole disk) and ``disk``
+  (as ``active``);
 * coordinates ``t`` (Myr), ``disk_age_gyr`` (on ``t``), ``state``, ``epoch`` (Myr), ``run``,
   ``x``/``y`` (kpc), ``label`` and ``tau_<element>``/``dtau_<element>`` on ``point``;
 * file attributes ``format`` (``"ghz_jax-results-2"``), ``Conventions``, ``title``, ``source``,
