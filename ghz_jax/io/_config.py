@@ -104,6 +104,19 @@ class Key:
     doc: str
 
 
+def with_added_keys(cfg: Mapping) -> dict:
+    """``cfg`` with every key of :data:`SCHEMA` that a section of it lacks set to the key's
+    default (a copy). A file written before a key existed thus reads as that version ran: every
+    key added since defaults to the behaviour before it (e.g. ``grid.beyond_ghz = false``), so
+    files of either age compare equal where they ran the same model."""
+    out = copy.deepcopy(dict(cfg))
+    for section, keys in SCHEMA.items():
+        if isinstance(out.get(section), dict):
+            for name, key in keys.items():
+                out[section].setdefault(name, copy.deepcopy(key.default))
+    return out
+
+
 def _choices(values: Iterable[str]) -> str:
     return " | ".join(f'"{v}"' for v in values)
 

@@ -42,7 +42,7 @@ import numpy as np
 import xarray as xr
 
 from ..ensemble import Ensemble, write_atomically
-from ._config import point_labels, to_toml
+from ._config import point_labels, to_toml, with_added_keys
 
 FORMAT = Ensemble.FORMAT
 #: The format of an atlas file (:mod:`ghz_jax.inference`; written with :func:`write_dataset`).
@@ -239,7 +239,7 @@ def _ensemble(census, snapshots, attrs, census_outer=None) -> Ensemble:
     metadata = json.loads(attrs["metadata_json"])
     metadata.update(created_utc=str(attrs["created_utc"]), config_toml=str(attrs["config_toml"]))
     return Ensemble(census=census, snapshots=dict(sorted(snapshots.items())), V0=int(attrs["V0"]),
-                    config=json.loads(attrs["config_json"]), metadata=metadata,
+                    config=with_added_keys(json.loads(attrs["config_json"])), metadata=metadata,
                     census_outer=census_outer)
 
 

@@ -63,6 +63,25 @@ def test_round_trip_is_exact(ensemble, results):
     assert_same_ensemble(gio.load_results(results), ensemble)
 
 
+def test_a_file_from_before_a_key_existed_reads_with_its_default(ensemble, results, tmp_path):
+    """A file written before ``grid.beyond_ghz`` and ``weights.outside_ghz`` existed (its
+    configuration lacks them) reads as that version ran, with them at their defaults, so its
+    sweep merges with a newer file's (docs/model.md §12.2)."""
+    from ghz_jax.analysis import merge_sweeps
+
+    old = tmp_path / "old.h5"
+    old.write_bytes(results.read_bytes())
+    with h5py.File(old, "r+") as f:
+        cfg = json.loads(f.attrs["config_json"])
+        del cfg["grid"]["beyond_ghz"], cfg["grid"]["disk_outer_kpc"], cfg["weights"]["outside_ghz"]
+        f.attrs["config_json"] = json.dumps(cfg)
+    back = gio.load_results(old)
+    assert back.config == ensemble.config
+    assert back.config["grid"]["beyond_ghz"] is False and back.config["weights"]["outside_ghz"] == 0.0
+    merged = merge_sweeps([back, gio.load_results(results)])
+    assert merged.census.shape[0] == 4
+
+
 def test_xarray_opens_a_labelled_dataset(ensemble, resolved, results):
     geometry = resolved.galaxy.geometry
     with xr.open_dataset(results, engine="h5netcdf") as ds:
