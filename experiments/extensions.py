@@ -207,10 +207,7 @@ def _save(fig, path: Path) -> Path:
 def main(argv: list[str] | None = None) -> int:
     """Run (or reuse) every variant, then write the table; returns the exit status."""
     args = _parser().parse_args(argv)
-    names = [v.strip() for v in args.variants.split(",") if v.strip()]
-    bad = [v for v in names if v not in VARIANTS]
-    if bad:
-        raise SystemExit(f"--variants: unknown {bad}; allowed {', '.join(VARIANTS)}")
+    names = wr.parse_names(args.variants, VARIANTS, "--variants")
     args.stages, args.sweep_set = "main", []  # what waiting_readings.run_variant reads
     out = Path(args.out)
     results = {v: wr.run_variant(v, VARIANTS[v], args, out / v) for v in names}

@@ -212,13 +212,19 @@ def splice(path: Path, table: str, begin: str = BEGIN, end_mark: str = END,
     path.write_text(text)
 
 
+def parse_names(text: str, allowed, flag: str) -> list[str]:
+    """The comma-separated names of ``text``; exits naming ``flag`` on one not in ``allowed``."""
+    names = [v.strip() for v in text.split(",") if v.strip()]
+    bad = [v for v in names if v not in allowed]
+    if bad:
+        raise SystemExit(f"{flag}: unknown {bad}; allowed {', '.join(allowed)}")
+    return names
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run (or reuse) every reading, then write the table; returns the exit status."""
     args = _parser().parse_args(argv)
-    readings = [r.strip() for r in args.readings.split(",") if r.strip()]
-    bad = [r for r in readings if r not in WAITING_MODES]
-    if bad:
-        raise SystemExit(f"--readings: unknown {bad}; allowed {', '.join(WAITING_MODES)}")
+    readings = parse_names(args.readings, WAITING_MODES, "--readings")
     out = Path(args.out)
     results = {r: run_reading(r, args, out / r) for r in readings}
     table = readings_table(results)

@@ -25,7 +25,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from ..kernels import ClockKernel, Kernel, Model
-from ..model import Galaxy, Resets, TensorStructure, TransitionTensor, census, region_census, tc_age
+from ..model import INERT, Galaxy, Resets, TensorStructure, TransitionTensor, census, tc_age
 from ._checkpoint import _check_state, _fingerprint, _load_checkpoint, _save_checkpoint, _setting
 from ._compile_cache import StoredProgram
 from ._devices import _run_axis, resolve_batching, run_mesh
@@ -203,14 +203,19 @@ def make_ensemble_fns(galaxy: Galaxy, resets: Resets, structure: TensorStructure
 _census_all = jax.jit(jax.vmap(jax.vmap(census)))  # (P, R, n, n) → (P, R, 4)
 
 
+@jax.jit
+def _region_counts_all(lattice, masks):
+    """``(P, R, n, n)`` lattice, ``(G, n, n)`` bool masks → ``(P, R, 4·G)``: the census of each
+    masked region in turn. One program per shape, however many settings call it."""
+    return jnp.concatenate([_census_all(jnp.where(m, lattice, INERT)) for m in masks], -1)
+
+
 def lattice_counts(geometry, lattice) -> np.ndarray:
     """``(P, R, W)`` the census of a ``(P, R, n, n)`` lattice as :func:`recorded_counts`
     records it (the GHZ's, then the outer region's on a colonizable disk)."""
     if not geometry.beyond_ghz:
         return np.asarray(_census_all(lattice))
-    ghz, outer = region_census(geometry)
-    both = jax.jit(jax.vmap(jax.vmap(lambda lat: jnp.concatenate([ghz(lat), outer(lat)]))))
-    return np.asarray(both(lattice))
+    return np.asarray(_region_counts_all(lattice, np.stack([geometry.ghz, geometry.outer])))
 _tc_age = jax.jit(tc_age)  # (P, R, n, n)
 
 
@@ -359,7 +364,7 @@ def simulate(
     metadata = {"seed": spec.seed, "versions": versions(), "wall_s": time.perf_counter() - t_start,
                 "memory_estimate_bytes": est, "points": n_points(batch), "runs": spec.runs,
                 "first_run": spec.first_run}
-    if cen.shape[-1] == 8:  # a colonizable disk: the GHZ's census, and the outer region's
+    if progs.model.outer_counts_fn is not None:  # a disk: the GHZ's census, the outer region's
         cen, outer = np.ascontiguousarray(cen[..., :4]), np.ascontiguousarray(cen[..., 4:])
     else:
         outer = None

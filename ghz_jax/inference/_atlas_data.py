@@ -90,8 +90,11 @@ def summaries(flat: xr.Dataset) -> dict[str, np.ndarray]:
     tests = FermiTests(**json.loads(flat.attrs["tests"]))
     v = {k: flat[k].to_numpy().astype(np.float64) for k in flat.data_vars if "run" in flat[k].dims}
     out = {}
-    out["p_global"], out["p_global_se"] = _binomial(v["v_now"] < tests.threshold)
-    out["p_global_window"], out["p_global_window_se"] = _binomial(v["v_max_window"] < tests.threshold)
+    disk = "v_now_disk" in v
+    for sfx in ("", "_disk") if disk else ("",):  # over the GHZ, and over a colonizable disk
+        out[f"p_global{sfx}"], out[f"p_global{sfx}_se"] = _binomial(v[f"v_now{sfx}"] < tests.threshold)
+        out[f"p_global_window{sfx}"], out[f"p_global_window{sfx}_se"] = _binomial(
+            v[f"v_max_window{sfx}"] < tests.threshold)
     out["p_sun_silence"], out["p_sun_silence_se"] = _binomial(v["sun_silent"])
     out["p_observer_silence"], out["p_observer_silence_se"] = _pooled(v["n_observers_silent"], v["n_observers"])
     out["p_hart"], out["p_hart_se"] = _pooled(v["n_observers_never_held"], v["n_observers"])
@@ -99,14 +102,9 @@ def summaries(flat: xr.Dataset) -> dict[str, np.ndarray]:
     out["p_candidate_hart"], out["p_candidate_hart_se"] = _pooled(v["n_candidates_never_held"], v["n_candidates"])
     out["p_spanning"], out["p_spanning_se"] = _binomial(v["spanning"])
     out["p_joint"], out["p_joint_se"] = _mean_se(v["joint"])
-    for name in ("v_now", "v_mean_window", "alpha", "n_observers", "n_candidates"):
+    means = ("v_now", "v_mean_window", "alpha", "n_observers", "n_candidates")
+    for name in means + (("v_now_disk",) if disk else ()):
         out[f"{name}_mean"], out[f"{name}_mean_se"] = _mean_se(v[name])
-    disk = "v_now_disk" in v
-    if disk:
-        out["p_global_disk"], out["p_global_disk_se"] = _binomial(v["v_now_disk"] < tests.threshold)
-        out["p_global_window_disk"], out["p_global_window_disk_se"] = _binomial(
-            v["v_max_window_disk"] < tests.threshold)
-        out["v_now_disk_mean"], out["v_now_disk_mean_se"] = _mean_se(v["v_now_disk"])
     for t in {**TESTS, **(DISK_TESTS if disk else {})}:
         out["consistent_" + t.removeprefix("p_")] = np.nan_to_num(out[t], nan=-1.0) >= tests.level
 
