@@ -2,7 +2,7 @@
 docs/model.md, not from the library. Nothing here imports ``ghz_jax``'s rule code: a tensor is
 read only through its public fields (``elements``, ``tau_myr``, ``conversion``).
 
-* :func:`moore_counts` — brute-force Moore neighbour counts (docs/model.md §1).
+* :func:`moore_counts` — brute-force Moore neighbour counts, 2-D or 3-D (docs/model.md §1, §17).
 * :func:`chebyshev_bfs` — graph distance through 8-connected cells.
 * :func:`bfs_labels` — cluster labels by breadth-first flood fill.
 * :func:`cell_distances_kpc` — distances between cell centres.
@@ -28,17 +28,15 @@ _ELEMENT = re.compile(r"^P_([0-3])([0-3])([0-4])$")
 
 # --------------------------------------------------------------------------- lattices
 def moore_counts(lattice: np.ndarray, state: int) -> np.ndarray:
-    """``(n_y, n_x)`` number of the 8 surrounding cells in ``state``; cells beyond the box edge
-    do not exist (no wrap)."""
-    n_y, n_x = lattice.shape
-    out = np.zeros((n_y, n_x), int)
-    for y in range(n_y):
-        for x in range(n_x):
-            for dy in (-1, 0, 1):
-                for dx in (-1, 0, 1):
-                    yy, xx = y + dy, x + dx
-                    if (dy or dx) and 0 <= yy < n_y and 0 <= xx < n_x and lattice[yy, xx] == state:
-                        out[y, x] += 1
+    """Number of the surrounding cells in ``state``, of ``lattice``'s shape: the 8 of a 2-D
+    box, the 26 of a 3-D one; cells beyond the box edge do not exist (no wrap)."""
+    out = np.zeros(lattice.shape, int)
+    offsets = [d for d in itertools.product((-1, 0, 1), repeat=lattice.ndim) if any(d)]
+    for cell in np.ndindex(*lattice.shape):
+        for d in offsets:
+            other = tuple(c + o for c, o in zip(cell, d))
+            if all(0 <= c < m for c, m in zip(other, lattice.shape)) and lattice[other] == state:
+                out[cell] += 1
     return out
 
 
@@ -168,15 +166,16 @@ def joint_chain_census(active: np.ndarray, tensor, n_steps: int) -> np.ndarray:
 
     Each step every cell moves independently given the configuration, by
     :func:`competing_hazards` with hazards ``h[i, j, 0] + Σ_k n_{k−1} h[i, j, k]``, ``n_s`` the
-    number of active Moore neighbours in state ``s`` (docs/model.md §3 step 2). Valid without
+    number of active Moore neighbours in state ``s`` (docs/model.md §3 step 2; 2-D or 3-D
+    ``active``). Valid without
     resets, with mean timescales (spread "none") and every cell habitable from t = 0."""
     cells = list(zip(*np.nonzero(active)))
     V = len(cells)
     if 4**V > 4096:
         raise ValueError(f"4^{V} configurations is too many for the oracle")
-    neighbours = [[b for b, (yb, xb) in enumerate(cells)
-                   if b != a and max(abs(yb - ya), abs(xb - xa)) == 1]
-                  for a, (ya, xa) in enumerate(cells)]
+    neighbours = [[b for b, cb in enumerate(cells)
+                   if b != a and max(abs(int(p) - int(q)) for p, q in zip(cb, ca)) == 1]
+                  for a, ca in enumerate(cells)]
     h = element_hazards(tensor)
     configs = list(itertools.product(range(4), repeat=V))  # index = base-4 number, cell 0 first
     Q = np.zeros((len(configs), len(configs)))

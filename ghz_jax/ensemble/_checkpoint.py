@@ -341,7 +341,8 @@ def _check_state(path, lattice, t_done: int, cen, snaps, geometry, epochs) -> No
         rows = cen[:, :, : t_done + 1, 4 * r: 4 * r + 4]
         if np.any(rows < 0) or np.any(rows.sum(-1) != V):
             raise _refuse(path, f"is inconsistent: its census rows do not each sum to {name} = {V}; {_AFRESH}")
-        counts = np.stack([((lat == s) & mask).sum((-2, -1)) for s in range(4)], -1)
+        cells = tuple(range(-len(geometry.shape), 0))  # the box's axes, 3 on a slab
+        counts = np.stack([((lat == s) & mask).sum(cells) for s in range(4)], -1)
         if not np.array_equal(counts, rows[:, :, t_done]):
             raise _refuse(path, f"is inconsistent: its census at t = {t_done} is not the lattice's counts; {_AFRESH}")
     due = {e for e in epochs if e <= t_done}

@@ -96,7 +96,7 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec,
     """Peak bytes a run needs, by part, from the configuration alone (docs/model.md §12.1).
 
     No lattice-sized array is built (see the module docstring for the phases). With ``B = n²``
-    box cells, ``P`` points, ``R`` runs, ``D`` devices (:func:`run_mesh`), ``S`` slots and the
+    box cells (``N_z·n²`` on a slab, docs/model.md §17), ``P`` points, ``R`` runs, ``D`` devices (:func:`run_mesh`), ``S`` slots and the
     kernel's ``(state, step)`` bytes per cell (:meth:`~ghz_jax.kernels.Kernel.bytes_per_cell`):
 
     * ``"runtime"``: the interpreter, the modules and the XLA client (:data:`RUNTIME_BYTES`).
@@ -106,8 +106,9 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec,
       onset probabilities (float32 on the device), the initial lattice, the hit mask, and the
       ``W`` weight planes of weighted elements (docs/model.md §15; float64 on the host while
       built, float32 on the device).
-    * ``"grb_footprints"``: the GRB disc, ``(2m + 1)²`` bools with ``m`` its radius in cells,
-      and its offsets, 64 B per footprint cell (:data:`GRB_OFFSET`).
+    * ``"grb_footprints"``: the GRB disc, ``(2m + 1)²`` bools with ``m`` its radius in cells
+      (a ball's layers of them on a slab), and its offsets, 64 B per footprint cell
+      (:data:`GRB_OFFSET`).
     * ``"compiler"``: XLA's working sets: the init program's (:data:`COMPILE_INIT_BYTES` +
       :data:`COMPILE_INIT_CELL` per cell), which stays resident, and the chunk program's
       (:data:`COMPILE_CHUNK_BYTES`, stepping phase).
@@ -144,7 +145,7 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec,
     """
     resets = Resets() if resets is None else resets
     geo = galaxy.geometry
-    box, V0, T = geo.n ** 2, geo.n_active, galaxy.t_now
+    box, V0, T = geo.n_cells, geo.n_active, galaxy.t_now  # all layers of a slab (§17)
     S = layout(tensor).n_slots
     weighted = len(galaxy.weights.weighted(tensor.elements, geo))
     regions = 2 if geo.beyond_ghz else 1  # census rows of the GHZ, and of the outer region
@@ -160,7 +161,8 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec,
     if resets.correlated:
         cap_sn, cap_grb, footprint = hit_buffer_sizes(resets, galaxy)
         m = int(resets.grb_radius_kpc * geo.cells_per_kpc)
-        discs = (2 * m + 1) ** 2 + GRB_OFFSET * footprint
+        ball = (2 * min(m, geo.layers - 1) + 1) if geo.layers else 1  # the ball's layers (§17)
+        discs = ball * (2 * m + 1) ** 2 + GRB_OFFSET * footprint
         events = SN_SLOT * cap_sn + GRB_SLOT * cap_grb * footprint
     else:
         discs, events = 0, 8 * box

@@ -52,7 +52,7 @@ def joint_chain_census(galaxy: Galaxy, space: ParameterSpace, theta, n_steps: in
     lay = layout(space.base)
     configs = np.array(list(itertools.product(range(4), repeat=V)), np.uint8)
     N = len(configs)
-    lattices = np.full((N, geo.n * geo.n), INERT, np.uint8)
+    lattices = np.full((N, geo.n_cells), INERT, np.uint8)
     lattices[:, geo.active_index] = configs
     lattices = jnp.asarray(lattices.reshape((N,) + geo.shape))
     table = table_hazards(tensor, lay, None)

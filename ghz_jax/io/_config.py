@@ -168,6 +168,19 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "Outer radius of the colonizable disk, then half the side of the box (with "
             "beyond_ghz). Unit: kpc. Allowed: r_outer_kpc <= disk_outer_kpc < inf. "
             "docs/model.md §16."),
+        "layers": Key(_GEO.layers, "int",
+            "0: the paper's 2-D plane. N_z >= 1: a 3-D slab of N_z layers of cubic cells "
+            "(side 1/cells_per_kpc) centred on the mid-plane, with the 26-cell Moore "
+            "neighbourhood, GRB balls, V0 counted in 3-D and 3-D snapshots (e.g. 45 layers at "
+            "cells_per_kpc = 25: +-0.9 kpc, three scale heights). Allowed: integer >= 0, at most "
+            "2^31 - 1 cells in the box. docs/model.md §17."),
+        "vertical": Key(_GEO.vertical, "str",
+            "The slab's vertical density profile rho(z)/rho(0), weighting the chance of "
+            "habitability, the reset rates and the stellar-density weight (with layers >= 1). "
+            'Allowed: "exponential" (exp(-|z|/scale_height_kpc)) | "uniform". docs/model.md §17.'),
+        "scale_height_kpc": Key(_GEO.scale_height_kpc, "float",
+            "Scale height h of the exponential vertical profile (with layers >= 1). Unit: kpc. "
+            "Allowed: finite, > 0. docs/model.md §17."),
     },
     "time": {
         "t_now": Key(Galaxy.__dataclass_fields__["t_now"].default, "int",
@@ -393,7 +406,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
 #: rule instead (:func:`toml_key`). The curves are named by the quantity they hold.
 PARAMETER_KEYS: dict[tuple[str, str], str] = {
     **{("Geometry", k): f"grid.{k}" for k in ("cells_per_kpc", "r_inner_kpc", "r_outer_kpc",
-                                                "beyond_ghz", "disk_inner_kpc", "disk_outer_kpc")},
+                                                "beyond_ghz", "disk_inner_kpc", "disk_outer_kpc",
+                                                "layers", "vertical", "scale_height_kpc")},
     ("Galaxy", "t_now"): "time.t_now",
     ("Galaxy", "sfr"): "habitability.sfr_csv",
     ("Galaxy", "amr"): "habitability.amr_csv",

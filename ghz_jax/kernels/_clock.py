@@ -81,8 +81,8 @@ from ..model import (
 from ._base import Kernel, Model
 
 #: Bits of the per-cell flag byte of a step: a reset hit (bit 6); the forcing-neighbour count
-#: (bits 0–3, fast path).
-HIT_BIT, COUNT_MASK = 64, 15
+#: (bits 0–4, fast path: up to 26 neighbours in a slab).
+HIT_BIT, COUNT_MASK = 64, 31
 
 #: How a cell entered its current state (:attr:`CellRecord.how`, docs/model.md §7.1): never
 #: changed since t = 0; an intrinsic channel (k = 0); a forced channel (k = 1..4); a reset hit.
@@ -158,7 +158,8 @@ class ClockTables(NamedTuple):
 
     Attributes:
         n: the box side, cells.
-        N: ``n²`` cells (also the sentinel index).
+        shape: the lattice's shape, ``(n, n)`` or a slab's ``(N_z, n, n)``.
+        N: the box's cells (also the sentinel index).
         S: slots per state.
         K: event cells per round.
         K_f: forcing cells per round.
@@ -187,6 +188,7 @@ class ClockTables(NamedTuple):
     """
 
     n: int
+    shape: tuple[int, ...]
     N: int
     S: int
     K: int
@@ -279,7 +281,7 @@ def clock_tables(galaxy: Galaxy, resets: Resets, structure: TensorStructure,
         The :class:`~ghz_jax.kernels.ClockTables`.
     """
     lay = layout(structure)
-    n = galaxy.geometry.n
+    geo = galaxy.geometry
     K = event_capacity(galaxy.geometry.n_active) if capacity is None else capacity
     forced = _forced(lay)
     Fn = forced_slots(lay)
@@ -293,7 +295,7 @@ def clock_tables(galaxy: Galaxy, resets: Resets, structure: TensorStructure,
     # device_put, not jnp.asarray: in JAX 0.10 the latter runs a small compiled program per
     # array, milliseconds of every process start.
     return ClockTables(
-        n=n, N=n * n, S=lay.n_slots, K=K,
+        n=geo.n, shape=geo.shape, N=geo.n_cells, S=lay.n_slots, K=K,
         K_f=2 * K,  # forcing cells per round: TCs number up to a few % of the cells late on
         element=jax.device_put(lay.element), target=jax.device_put(lay.target),
         intrinsic=jax.device_put(lay.intrinsic),
@@ -422,18 +424,30 @@ def init_clock(tb: ClockTables, galaxy: Galaxy, run_key, tensor: TransitionTenso
 
 
 # ----------------------------------------------------------------------------- forced clocks
-_DY, _DX = np.array([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1) if (a, b) != (0, 0)]).T
+def moore_offsets(ndim: int) -> np.ndarray:
+    """``(ndim, 3^ndim − 1)`` int offsets of the Moore neighbourhood (8 on the plane, 26 in a
+    slab, docs/model.md §17), in row-major order."""
+    grid = np.stack(np.meshgrid(*[(-1, 0, 1)] * ndim, indexing="ij"), -1).reshape(-1, ndim)
+    return grid[np.any(grid != 0, axis=1)].T
 
 
 def neighbours(tb: ClockTables, idx):
-    """(K,) flat indices (sentinel N) → (8K,) their Moore neighbours (sentinel N off the box)."""
+    """(K,) flat indices (sentinel N) → (MK,) their M Moore neighbours (sentinel N off the box;
+    M = 8, or 26 in a slab)."""
     n, N = tb.n, tb.N
+    off = moore_offsets(len(tb.shape))
+    M = off.shape[1]
     # Repeated by a gather, not a broadcast: a broadcast lets XLA fuse the whole of
     # `select` into every one of the 8K neighbour indices (≈ 1 ms more per step at R = 100).
-    rep = idx[jnp.arange(8 * idx.size, dtype=jnp.int32) // 8].reshape(-1, 8)
-    y, x = rep // n + jnp.asarray(_DY), rep % n + jnp.asarray(_DX)
+    rep = idx[jnp.arange(M * idx.size, dtype=jnp.int32) // M].reshape(-1, M)
+    row = rep // n if len(tb.shape) == 2 else rep // n % n
+    y, x = row + jnp.asarray(off[-2]), rep % n + jnp.asarray(off[-1])
     inside = (rep < N) & (y >= 0) & (y < n) & (x >= 0) & (x < n)
-    return jnp.where(inside, y * n + x, N).ravel()
+    if len(tb.shape) == 2:
+        return jnp.where(inside, y * n + x, N).ravel()
+    z = rep // (n * n) + jnp.asarray(off[0])
+    inside = inside & (z >= 0) & (z < tb.shape[0])
+    return jnp.where(inside, (z * n + y) * n + x, N).ravel()
 
 
 def gated(tb: ClockTables, F, lat, t_hab, t):
@@ -445,7 +459,7 @@ def forced_dense(tb: ClockTables, lat, rf, hzf, t_hab, t):
     """The forced update of every cell (the general path).
 
     Returns the counts (C, N) uint8 and the thresholds after this step's forced hazard."""
-    counts = perceive(lat.reshape(tb.n, tb.n), tb.counted).reshape(-1, tb.N)
+    counts = perceive(lat.reshape(tb.shape), tb.counted).reshape(-1, tb.N)
     n_f = slot_multipliers(lat, counts, tb.f_source, base=0.0)  # (F, N)
     F = gated(tb, n_f[0] if tb.scaled else jnp.sum(hzf * n_f, axis=0), lat, t_hab, t)
     return counts, rf - F
@@ -454,7 +468,7 @@ def forced_dense(tb: ClockTables, lat, rf, hzf, t_hab, t):
 def force_round(tb: ClockTables, first, size: int, src, lat, rf, aux, t_hab, t):
     """A round of forcing cells: ranks ``first .. first + size − 1`` of the packed ``src``.
 
-    Each adds 1 to the forcing count (``aux``, bits 0–3) of each of its neighbours and advances
+    Each adds 1 to the forcing count (``aux``, bits 0–4) of each of its neighbours and advances
     their forced clocks by one neighbour-step (``r_f`` is in neighbour-steps; it is inf in
     states without a forced channel). Every decrement is the same 1, so the result does not
     depend on how the forcing cells are split into rounds."""

@@ -183,6 +183,11 @@ def uniform_planes(key, n: int, shape: tuple[int, ...], minval: float = 0.0) -> 
 
 
 # ----------------------------------------------------------------------------- CPU helpers
+def _cells(a, nd: int):
+    """``(S,)`` per-slot values as ``(S, 1, …)``, broadcasting against ``nd`` cell axes."""
+    return jnp.reshape(a, a.shape + (1,) * nd)
+
+
 def _select(index, table, default):
     """``table[index]`` for a small static table, by selects (a gather from a tiny table costs
     more than the whole elementwise step on a CPU); ``default`` where no entry matches."""
@@ -341,11 +346,11 @@ def _straight_through(cell: CellState, counts, draws: _Draws, tensor, lay: Layou
 def _entry_hazards(tensor: TransitionTensor, lay: Layout, lattice, u) -> jax.Array:
     """:func:`~ghz_jax.model.entry_hazards` (bit for bit, derivatives included), with the
     per-state element tables applied by selects instead of gathers."""
-    lat = lattice.astype(jnp.int32)[None]
+    lat, nd = lattice.astype(jnp.int32)[None], lattice.ndim
     rows = [np.maximum(row, 0) for row in lay.element]  # (S,) element of each slot, per state
-    tau = _select(lat, [tensor.tau_myr[r][:, None, None] for r in rows], tensor.tau_myr[0])
-    dtau = _select(lat, [tensor.dtau_myr[r][:, None, None] for r in rows], tensor.dtau_myr[0])
-    live = _select(lat, [(row >= 0)[:, None, None] for row in lay.element], False)
+    tau = _select(lat, [_cells(tensor.tau_myr[r], nd) for r in rows], tensor.tau_myr[0])
+    dtau = _select(lat, [_cells(tensor.dtau_myr[r], nd) for r in rows], tensor.dtau_myr[0])
+    live = _select(lat, [_cells(row >= 0, nd) for row in lay.element], False)
     return jnp.where(live, hazard_from_tau(draw_tau(tau, dtau, u), tensor.conversion), 0.0)
 
 
@@ -460,9 +465,9 @@ def _branch_hards(i: int, cell: CellState, counts, u, u_cf, hit, habitable, tens
     ``u_cf``), the step's ``u``, a hit's reset row, and the slots' weights."""
     elem = lay.element[i]
     if tensor.spread == "entry":
-        hz = sojourn_hazards(tensor, jnp.asarray(elem)[:, None, None], u_cell=u_cf)
+        hz = sojourn_hazards(tensor, _cells(jnp.asarray(elem), cell.lattice.ndim), u_cell=u_cf)
     else:
-        hz = jax.lax.stop_gradient(cell.hz)[i][:, None, None]
+        hz = _cells(jax.lax.stop_gradient(cell.hz)[i], cell.lattice.ndim)
     counts = jax.lax.stop_gradient(counts)
     h = []
     for s in range(lay.n_slots):
@@ -564,7 +569,7 @@ def reattach_hazards(cell: CellState, tensor: TransitionTensor) -> CellState:
     lay = layout(tensor)
     if tensor.spread == "entry":
         lat = cell.lattice.astype(jnp.int32)[None]
-        elem = _select(lat, [row[:, None, None] for row in lay.element], -1)
+        elem = _select(lat, [_cells(row, cell.lattice.ndim) for row in lay.element], -1)
     else:
         elem = jnp.asarray(lay.element)
     return cell._replace(hz=_reattached(cell.hz, elem, tensor))
@@ -653,7 +658,8 @@ class RelaxedKernel(Kernel):
             return RelaxedState(_settle(cell, new.astype(jnp.uint8), t, key, tensor, lay), x_new)
 
         return Model(init_fn, step_fn, jax.vmap(step_fn, (0, None, 0, 0)),
-                     census_fn=lambda state: (state.x if ghz is None else state.x * ghz).sum((1, 2)),
+                     census_fn=lambda state: (state.x if ghz is None else state.x * ghz).sum(
+                         tuple(range(1, state.x.ndim))),
                      counts_fn=lambda state: ghz_counts(state.cell.lattice),
                      cells_fn=lambda state: state.cell, layout=lay,
                      outer_counts_fn=None if outer_counts is None

@@ -18,14 +18,17 @@ import numpy as np
 
 from ._errors import ParameterError, Problem, _shown
 from ._time import DT_MYR, F32_MAX
-from ._weights import Weights
+from ._weights import Weights, _is_number
 
 RADIAL_MODES = ("uniform", "exponential")
+VERTICAL_MODES = ("exponential", "uniform")
 ONSET_MODES = ("pfr", "immediate")
 #: Lattice value of an inert cell (outside the annulus): never changes, never a neighbour.
 INERT = 4
 #: Most cells a side of the box: flat cell indices (and their sentinel ``n·n``) are int32.
 MAX_SIDE = 46_340
+#: Most cells of a box (all layers): flat indices and their sentinel are int32.
+MAX_CELLS = 2**31 - 1
 
 
 # --------------------------------------------------------------------------- input curves
@@ -174,6 +177,13 @@ class Geometry:
             (default 2; used with ``beyond_ghz`` only).
         disk_outer_kpc: its outer radius, kpc, ``≥ r_outer_kpc`` (default 15; used with
             ``beyond_ghz`` only).
+        layers: ``0`` (default) for the paper's 2-D plane, or the number ``N_z ≥ 1`` of layers
+            of a 3-D slab of cubic cells centred on the mid-plane (docs/model.md §17): every
+            lattice array is then ``(N_z, n, n)`` and the neighbourhood the 26-cell Moore one.
+        vertical: the slab's vertical density profile ``ρ(z)/ρ(0)``: ``"exponential"``
+            (default, ``exp(−|z|/scale_height_kpc)``) or ``"uniform"`` (1); it weights the
+            chance of habitability and the reset rates (3-D only).
+        scale_height_kpc: the thin disk's scale height ``h``, kpc (default 0.3; 3-D only).
     """
 
     cells_per_kpc: float = 100.0
@@ -182,6 +192,9 @@ class Geometry:
     beyond_ghz: bool = False
     disk_inner_kpc: float = 2.0
     disk_outer_kpc: float = 15.0
+    layers: int = 0
+    vertical: str = "exponential"
+    scale_height_kpc: float = 0.3
 
     def __post_init__(self):
         R, r_in, r_out = self.cells_per_kpc, self.r_inner_kpc, self.r_outer_kpc
@@ -200,6 +213,7 @@ class Geometry:
             problems.append(Problem("beyond_ghz", "must be true or false", self.beyond_ghz, "true | false"))
         elif not problems and self.beyond_ghz:
             problems += self._disk_problems()
+        problems += self._slab_problems()
         if not problems and self.n < 3:
             problems.append(Problem(
                 "cells_per_kpc", f"gives a box of {self.n} cells a side (2 * {self._box_key} * "
@@ -210,8 +224,27 @@ class Geometry:
                 f"cells_per_kpc, rounded), need <= {MAX_SIDE}: cells are indexed by int32 flat "
                 f"indices, so n * n must stay below 2^31", R,
                 f"a box of 3 to {MAX_SIDE} cells a side"))
+        elif not problems and self.layers * self.n * self.n > MAX_CELLS:
+            problems.append(Problem(
+                "layers", f"gives a box of {self.layers} x {self.n} x {self.n} cells, need at most "
+                f"{MAX_CELLS} (int32 flat indices)", self.layers,
+                f"1 to {MAX_CELLS // (self.n * self.n)} layers at this resolution"))
         if problems:
             raise ParameterError("Geometry", problems)
+
+    def _slab_problems(self) -> list[Problem]:
+        problems = []
+        L = self.layers
+        if isinstance(L, bool) or not isinstance(L, (int, np.integer)) or L < 0:
+            problems.append(Problem("layers", "must be an integer >= 0 (0: the 2-D plane; N_z >= 1: "
+                                    "a 3-D slab of N_z layers)", L, "integer >= 0"))
+        if self.vertical not in VERTICAL_MODES:
+            problems.append(Problem("vertical", f"allowed {VERTICAL_MODES}", self.vertical,
+                                    str(VERTICAL_MODES)))
+        h = self.scale_height_kpc
+        if not (_is_number(h) and np.isfinite(h) and h > 0):
+            problems.append(Problem("scale_height_kpc", "must be finite and > 0 (kpc)", h, "finite, > 0"))
+        return problems
 
     def _disk_problems(self) -> list[Problem]:
         d_in, d_out = self.disk_inner_kpc, self.disk_outer_kpc
@@ -227,12 +260,14 @@ class Geometry:
         return problems
 
     def __repr__(self) -> str:
-        # The disk's radii only where they act, so that a setting without a disk keeps the
-        # fingerprint (checkpoints, stored programs) it had before the disk existed.
+        # The disk's radii and the slab only where they act, so that a 2-D setting without a
+        # disk keeps the fingerprint (checkpoints, stored programs) it had before they existed.
         disk = (f", beyond_ghz=True, disk_inner_kpc={self.disk_inner_kpc!r}, "
                 f"disk_outer_kpc={self.disk_outer_kpc!r}") if self.beyond_ghz else ""
+        slab = (f", layers={self.layers!r}, vertical={self.vertical!r}, "
+                f"scale_height_kpc={self.scale_height_kpc!r}") if self.layers else ""
         return (f"Geometry(cells_per_kpc={self.cells_per_kpc!r}, r_inner_kpc={self.r_inner_kpc!r}, "
-                f"r_outer_kpc={self.r_outer_kpc!r}{disk})")
+                f"r_outer_kpc={self.r_outer_kpc!r}{disk}{slab})")
 
     @property
     def _box_key(self) -> str:
@@ -252,9 +287,49 @@ class Geometry:
         return int(round(2 * self.active_radii_kpc[1] * self.cells_per_kpc))
 
     @property
-    def shape(self) -> tuple[int, int]:
-        """``(n, n)``, the shape of every lattice array."""
+    def plane_shape(self) -> tuple[int, int]:
+        """``(n, n)``, the shape of one layer."""
         return (self.n, self.n)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """The shape of every lattice array: ``(n, n)``, or ``(N_z, n, n)`` for a slab."""
+        return ((self.layers,) if self.layers else ()) + self.plane_shape
+
+    @property
+    def n_layers(self) -> int:
+        """Layers of the box: ``N_z``, or 1 for the plane."""
+        return max(self.layers, 1)
+
+    @property
+    def n_cells(self) -> int:
+        """Cells of the box (all layers), also the sentinel flat index."""
+        return self.n_layers * self.n * self.n
+
+    @functools.cached_property
+    def height_kpc(self) -> np.ndarray:
+        """``(N_z,)`` float64 height of each layer's centre above the mid-plane, kpc (``[0]``
+        for the plane)."""
+        return (np.arange(self.n_layers) + 0.5 - self.n_layers / 2) * self.cell_kpc
+
+    @functools.cached_property
+    def layer_weight(self) -> np.ndarray:
+        """``(N_z,)`` float64 ``ρ(z)/ρ(0)`` of each layer (docs/model.md §17): the
+        exponential or uniform profile; ``[1]`` for the plane (and for one layer, ``z = 0``)."""
+        if not self.layers or self.vertical == "uniform":
+            return np.ones(self.n_layers)
+        return np.exp(-np.abs(self.height_kpc) / self.scale_height_kpc)
+
+    @property
+    def vertical_profile(self) -> np.ndarray:
+        """:attr:`layer_weight` broadcast to :attr:`shape` (a read-only view; 1 on the plane)."""
+        if not self.layers:
+            return np.ones(self.shape)
+        return np.broadcast_to(self.layer_weight[:, None, None], self.shape)
+
+    def _full(self, plane: np.ndarray) -> np.ndarray:
+        """A ``(n, n)`` per-layer array as :attr:`shape` (a read-only view for a slab)."""
+        return np.broadcast_to(plane, self.shape) if self.layers else plane
 
     @property
     def cell_kpc(self) -> float:
@@ -262,32 +337,56 @@ class Geometry:
         return 1.0 / self.cells_per_kpc
 
     @functools.cached_property
-    def radius_kpc(self) -> np.ndarray:
-        """``(n, n)`` galactocentric radius of each cell centre, kpc."""
+    def plane_radius_kpc(self) -> np.ndarray:
+        """``(n, n)`` galactocentric (cylindrical) radius of each cell centre of a layer, kpc."""
         c = (np.arange(self.n) + 0.5 - self.n / 2) * self.cell_kpc
         return np.hypot(c[None, :], c[:, None])
 
+    @property
+    def radius_kpc(self) -> np.ndarray:
+        """Cylindrical radius of each cell centre, kpc, of :attr:`shape`."""
+        return self._full(self.plane_radius_kpc)
+
     @functools.cached_property
-    def active(self) -> np.ndarray:
-        """``(n, n)`` bool mask of the active cells: the annulus, or the colonizable disk."""
-        r, (r_in, r_out) = self.radius_kpc, self.active_radii_kpc
+    def plane_active(self) -> np.ndarray:
+        """``(n, n)`` bool active cells of a layer: the annulus, or the colonizable disk."""
+        r, (r_in, r_out) = self.plane_radius_kpc, self.active_radii_kpc
         return (r >= r_in) & (r < r_out)
 
     @functools.cached_property
-    def ghz(self) -> np.ndarray:
-        """``(n, n)`` bool mask of the GHZ annulus (``active`` without ``beyond_ghz``)."""
-        r = self.radius_kpc
+    def plane_ghz(self) -> np.ndarray:
+        """``(n, n)`` bool GHZ cells of a layer."""
+        r = self.plane_radius_kpc
         return (r >= self.r_inner_kpc) & (r < self.r_outer_kpc)
 
     @property
+    def active(self) -> np.ndarray:
+        """Bool mask of the active cells, of :attr:`shape`: the annulus (in every layer of a
+        slab), or the colonizable disk."""
+        return self._full(self.plane_active)
+
+    @property
+    def ghz(self) -> np.ndarray:
+        """Bool mask of the GHZ cells, of :attr:`shape` (``active`` without ``beyond_ghz``)."""
+        return self._full(self.plane_ghz)
+
+    @property
     def outer(self) -> np.ndarray:
-        """``(n, n)`` bool mask of the active cells outside the GHZ (docs/model.md §16)."""
+        """Bool mask of the active cells outside the GHZ, of :attr:`shape` (docs/model.md §16)."""
         return self.active & ~self.ghz
 
     @functools.cached_property
+    def plane_active_index(self) -> np.ndarray:
+        """Flat indices (into one ``n·n`` layer) of a layer's active cells, int32."""
+        return np.flatnonzero(self.plane_active.ravel()).astype(np.int32)
+
+    @functools.cached_property
     def active_index(self) -> np.ndarray:
-        """Flat indices (into the ``n·n`` box) of the active cells, int32."""
-        return np.flatnonzero(self.active.ravel()).astype(np.int32)
+        """Flat indices (into the box, all layers) of the active cells, int32."""
+        plane, nn = self.plane_active_index, self.n * self.n
+        if not self.layers:
+            return plane
+        return (np.arange(self.layers, dtype=np.int64)[:, None] * nn + plane).ravel().astype(np.int32)
 
     @functools.cached_property
     def V0(self) -> int:
@@ -296,17 +395,25 @@ class Geometry:
         Counted row by row in ``O(n)`` memory, without the ``(n, n)`` arrays, so that the memory
         a run needs is known before any lattice-sized array exists (docs/model.md §12.1); the
         count is exactly ``ghz.sum()`` (:func:`_active_per_row`)."""
-        if "active_index" in self.__dict__ and not self.beyond_ghz:
-            return int(self.active_index.size)
-        return int(_active_per_row(self, self.r_inner_kpc, self.r_outer_kpc).sum())
+        if "plane_active_index" in self.__dict__ and not self.beyond_ghz:
+            return self.n_layers * int(self.plane_active_index.size)
+        return self.n_layers * int(_active_per_row(self, self.r_inner_kpc, self.r_outer_kpc).sum())
 
     @functools.cached_property
     def n_active(self) -> int:
         """Number of active cells: ``V0``, or with ``beyond_ghz`` the colonizable disk's
-        ``V0 + V_outer`` (counted as :attr:`V0` is)."""
+        ``V0 + V_outer`` (counted as :attr:`V0` is; in every layer of a slab)."""
         if not self.beyond_ghz:
             return self.V0
-        return int(_active_per_row(self, *self.active_radii_kpc).sum())
+        return self.n_layers * int(_active_per_row(self, *self.active_radii_kpc).sum())
+
+    @property
+    def weighted_active(self) -> float:
+        """``Σ ρ(z)/ρ(0)`` over the active cells: :attr:`n_active` on the plane (docs/model.md
+        §17: the reset events per step scale with it)."""
+        if not self.layers:
+            return float(self.n_active)
+        return float(self.layer_weight.sum()) * (self.n_active // self.layers)
 
     @property
     def V_outer(self) -> int:
@@ -488,16 +595,20 @@ class Galaxy:
         return w / w.sum()
 
     def p_ever_habitable(self) -> np.ndarray:
-        """``(n, n)`` float64 probability that a cell ever becomes habitable (0 on inert cells;
-        at most 1, which the exponential profile reaches inside ``r_inner`` on a disk)."""
-        h = self.habitability
-        p = np.full(self.geometry.shape, h.f_hab)
+        """Float64 probability, of the lattice's shape, that a cell ever becomes habitable (0
+        on inert cells; at most 1, which the exponential profile reaches inside ``r_inner`` on
+        a disk). On a slab it is weighted by the vertical profile ``ρ(z)/ρ(0)`` (§17)."""
+        h, geo = self.habitability, self.geometry
+        p = np.full(geo.shape, h.f_hab)
         if h.radial == "exponential":
-            p = p * np.exp(-(self.geometry.radius_kpc - self.geometry.r_inner_kpc) / h.scale_length_kpc)
-        return np.where(self.geometry.active, np.minimum(p, 1.0), 0.0)
+            p = p * np.exp(-(geo.radius_kpc - geo.r_inner_kpc) / h.scale_length_kpc)
+        if geo.layers:
+            p = p * geo.vertical_profile
+        return np.where(geo.active, np.minimum(p, 1.0), 0.0)
 
     def onset_sampler(self):
-        """A pure function ``key → t_hab`` (``(n, n)`` int32) drawing each cell's onset step.
+        """A pure function ``key → t_hab`` (int32, of the lattice's shape) drawing each cell's
+        onset step.
 
         The step is drawn from the PFR by inverse CDF (or is 0 with ``onset = "immediate"``);
         cells that never become habitable get ``t_now + 1`` (docs/model.md §4)."""

@@ -88,26 +88,56 @@ def disc_offsets(radius_cells: float) -> np.ndarray:
     return (d[None, :] ** 2 + d[:, None] ** 2) <= radius_cells**2 + 1e-9
 
 
+def footprint_offsets(radius_cells: float, layers: int = 0) -> np.ndarray:
+    """``(3, A)`` int64 ``(dz, dy, dx)`` offsets of a GRB's footprint (docs/model.md §5, §17):
+    the disc of :func:`disc_offsets` on the plane (``dz = 0``); on a slab of ``layers`` layers
+    the ball of cells within ``radius_cells``, less the offsets that no centre in the slab can
+    reach (``|dz| ≥ layers``), so one layer's footprint is the plane's disc."""
+    disc = disc_offsets(radius_cells)
+    m = disc.shape[0] // 2
+    if not layers:
+        dy, dx = np.nonzero(disc)
+        return np.stack([np.zeros_like(dy), dy - m, dx - m])
+    top = min(m, layers - 1)
+    d = np.arange(-m, m + 1)
+    dz = np.arange(-top, top + 1)
+    ball = (dz[:, None, None] ** 2 + d[None, :, None] ** 2 + d[None, None, :] ** 2
+            <= radius_cells**2 + 1e-9)
+    z, y, x = np.nonzero(ball)
+    return np.stack([z - top, y - m, x - m])
+
+
 def _capacity(mean_max: float) -> int:
     # Poisson(λ) exceeds λ + 10√λ + 10 with probability < 1e-15 for every λ: a fixed buffer
     # that never truncates in practice keeps shapes static under jit.
     return int(np.ceil(mean_max + 10.0 * np.sqrt(mean_max) + 10.0))
 
 
-def disc_size(radius_cells: float) -> int:
+def disc_size(radius_cells: float, dz: int = 0) -> int:
     """Cells of :func:`disc_offsets` ``(radius_cells)``, counted row by row in ``O(radius)``
     memory (the mask itself has ``(2m+1)²`` cells; the rows go in blocks of 2^20); the same
-    comparison, so the same count."""
+    comparison, so the same count. With ``dz`` the cells of the ball's layer at that offset
+    (the comparison of :func:`footprint_offsets`)."""
     m = int(np.floor(radius_cells))
-    top = radius_cells**2 + 1e-9
+    top = radius_cells**2 + 1e-9 - dz * dz
+    if top < 0:
+        return 0
     total = 0
     for first in range(-m, m + 1, 2**20):
         d2 = np.arange(first, min(first + 2**20, m + 1)) ** 2
         k = np.floor(np.sqrt(np.maximum(top - d2, 0.0))).astype(np.int64)
         k += (d2 + (k + 1) ** 2) <= top  # the float root may be one off either way
         k -= (d2 + k**2) > top
-        total += int((2 * np.minimum(k, m) + 1).sum())
+        total += int(np.where(d2 <= top, 2 * np.minimum(k, m) + 1, 0).sum())
     return total
+
+
+def footprint_size(radius_cells: float, layers: int = 0) -> int:
+    """Cells of :func:`footprint_offsets` in ``O(radius)`` memory."""
+    if not layers:
+        return disc_size(radius_cells)
+    top = min(int(np.floor(radius_cells)), layers - 1)
+    return sum(disc_size(radius_cells, dz) for dz in range(-top, top + 1))
 
 
 def hit_buffer_sizes(resets: Resets, galaxy: Galaxy) -> tuple[int, int, int]:
@@ -117,8 +147,10 @@ def hit_buffer_sizes(resets: Resets, galaxy: Galaxy) -> tuple[int, int, int]:
     a class switched off) and the cells of one GRB footprint, from the configuration alone:
     no lattice-sized array is built (the memory estimate uses it before any work starts).
     ``make_hit_indices(...).capacity == cap_sn + cap_grb · footprint``."""
-    V = galaxy.geometry.n_active  # events fall on every active cell (docs/model.md §16)
-    footprint = disc_size(resets.grb_radius_kpc * galaxy.geometry.cells_per_kpc)
+    geo = galaxy.geometry
+    # Events fall on every active cell (docs/model.md §16), at the slab's density (§17).
+    V = geo.weighted_active
+    footprint = footprint_size(resets.grb_radius_kpc * geo.cells_per_kpc, geo.layers)
     lam_sn = resets.sn_rate * V  # expected SN per step today
     lam_grb = resets.grb_rate * V / footprint
     top = float(galaxy.sfr_ratio().max())
@@ -131,29 +163,36 @@ def make_hit_indices(resets: Resets, galaxy: Galaxy):
     """Factory: a pure ``hit_indices(key, t)`` giving the cells hit in step ``t``.
 
     Correlated events only. The result is ``(capacity,)`` int32 flat box indices; unused
-    entries and footprint cells off the annulus hold the sentinel ``n·n``, and a cell may
-    appear more than once (hit twice).
+    entries and footprint cells off the annulus hold the sentinel (the box's cell count), and
+    a cell may appear more than once (hit twice). On a slab an event's layer is drawn ∝ the
+    layer's density (docs/model.md §17), from its own stream, so one layer draws as the plane.
 
     The buffer sizes follow docs/model.md §5 ("Fixed buffer"); ``hit_indices.capacity`` is
     the length of the result. Raises ``ValueError`` when ``resets.correlated`` is False."""
     if not resets.correlated:
         raise ValueError("make_hit_indices: resets.correlated is False (hits are per-cell coin flips)")
     geo = galaxy.geometry
-    n, V = geo.n, geo.n_active
+    n, N, V = geo.n, geo.n_cells, geo.weighted_active
     # device_put, not jnp.asarray (a compiled program per array in JAX 0.10).
     active_flat = jax.device_put(np.append(geo.active.ravel(), False))
     ratio = jax.device_put(np.asarray(galaxy.sfr_ratio(), np.float32))
-    disc = disc_offsets(resets.grb_radius_kpc * geo.cells_per_kpc)
-    dy, dx = (jax.device_put(a - disc.shape[0] // 2) for a in np.nonzero(disc))
+    offsets = footprint_offsets(resets.grb_radius_kpc * geo.cells_per_kpc, geo.layers)
+    dz, dy, dx = (jax.device_put(a) for a in offsets)
     lam_sn = resets.sn_rate * V  # expected SN per step today
-    lam_grb = resets.grb_rate * V / disc.sum()
+    lam_grb = resets.grb_rate * V / offsets.shape[1]
     cap_sn, cap_grb, _ = hit_buffer_sizes(resets, galaxy)
-    active_index = jax.device_put(geo.active_index)
+    plane_index = jax.device_put(geo.plane_active_index)
+    n_plane = geo.plane_active_index.size
+    layer_cdf = jax.device_put(np.cumsum(geo.layer_weight / geo.layer_weight.sum()).astype(np.float32))
 
     def centres(key, lam, cap):
         k_n, k_c = jax.random.split(key)
         count = jax.random.poisson(k_n, lam)
-        idx = active_index[jax.random.randint(k_c, (cap,), 0, V)]
+        idx = plane_index[jax.random.randint(k_c, (cap,), 0, n_plane)]
+        if geo.layers:
+            u = jax.random.uniform(jax.random.fold_in(k_c, 1), (cap,))
+            z = jnp.minimum(jnp.searchsorted(layer_cdf, u, side="right"), geo.layers - 1)
+            idx = z.astype(jnp.int32) * (n * n) + idx
         return idx, jnp.arange(cap) < count
 
     def hit_indices(key, t):
@@ -161,40 +200,46 @@ def make_hit_indices(resets: Resets, galaxy: Galaxy):
         out = []
         if cap_sn:
             idx, valid = centres(k_sn, lam_sn * ratio[t], cap_sn)
-            out.append(jnp.where(valid, idx, n * n))
+            out.append(jnp.where(valid, idx, N))
         if cap_grb:
             idx, valid = centres(k_grb, lam_grb * ratio[t], cap_grb)
-            y = idx[:, None] // n + dy[None, :]
+            z = idx[:, None] // (n * n) + dz[None, :]
+            y = idx[:, None] // n % n + dy[None, :]
             x = idx[:, None] % n + dx[None, :]
-            inside = valid[:, None] & (y >= 0) & (y < n) & (x >= 0) & (x < n)
-            flat = jnp.where(inside, y * n + x, n * n)
-            out.append(jnp.where(active_flat[flat], flat, n * n).ravel())
-        return jnp.concatenate(out) if out else jnp.full((0,), n * n, jnp.int32)
+            inside = (valid[:, None] & (z >= 0) & (z < geo.n_layers) & (y >= 0) & (y < n)
+                      & (x >= 0) & (x < n))
+            flat = jnp.where(inside, (z * n + y) * n + x, N)
+            out.append(jnp.where(active_flat[flat], flat, N).ravel())
+        return jnp.concatenate(out) if out else jnp.full((0,), N, jnp.int32)
 
-    hit_indices.capacity = cap_sn + cap_grb * int(disc.sum())
+    hit_indices.capacity = cap_sn + cap_grb * int(offsets.shape[1])
     return hit_indices
 
 
 def make_hit_fn(resets: Resets, galaxy: Galaxy):
-    """Factory: a pure ``hit_fn(key, t) → (n, n)`` bool mask of cells hit in step ``t``.
+    """Factory: a pure ``hit_fn(key, t)`` → bool mask (of the lattice's shape) of the cells hit
+    in step ``t``.
 
-    ``t`` may be traced. Inactive cells are never hit."""
+    ``t`` may be traced. Inactive cells are never hit; on a slab the rate follows the layer's
+    density (docs/model.md §17)."""
     geo = galaxy.geometry
-    n = geo.n
+    shape = geo.shape
     active = jax.device_put(geo.active)
     ratio = jax.device_put(np.asarray(galaxy.sfr_ratio(), np.float32))
 
     if not resets.correlated:
+        density = jax.device_put(geo.layer_weight.astype(np.float32)[:, None, None]) if geo.layers else 1.0
 
         def independent_hits(key, t):
-            p = -jnp.expm1(-(resets.sn_rate + resets.grb_rate) * ratio[t])
-            return (jax.random.uniform(key, (n, n)) < p) & active
+            p = -jnp.expm1(-(resets.sn_rate + resets.grb_rate) * ratio[t] * density)
+            return (jax.random.uniform(key, shape) < p) & active
 
         return independent_hits
 
     hit_indices = make_hit_indices(resets, galaxy)
 
     def hit_fn(key, t):
-        return jnp.zeros(n * n, bool).at[hit_indices(key, t)].set(True, mode="drop").reshape(n, n)
+        hit = jnp.zeros(geo.n_cells, bool).at[hit_indices(key, t)].set(True, mode="drop")
+        return hit.reshape(shape)
 
     return hit_fn

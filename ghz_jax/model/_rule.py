@@ -94,12 +94,13 @@ def setting_weights(galaxy, structure) -> SlotWeights | None:
 
 # ----------------------------------------------------------------------------- perceive
 def perceive(lattice: jax.Array, counted: tuple[int, ...]) -> jax.Array:
-    """``(len(counted), n, n)`` uint8 Moore-neighbour counts of each state in ``counted``.
+    """``(len(counted), *shape)`` uint8 Moore-neighbour counts of each state in ``counted``.
 
-    Inert cells never equal a live state and the box edge contributes zeros, so cells outside
-    the annulus never count as neighbours (docs/model.md §1). The 3 × 3 box sum is taken
-    separably (rows, then columns) minus the centre, with zero-filled shifts rather than a
-    padded copy (about twice as fast on CPU)."""
+    ``lattice`` is ``(n, n)`` (8 neighbours) or a slab's ``(N_z, n, n)`` (26, docs/model.md
+    §17). Inert cells never equal a live state and the box edge contributes zeros, so cells
+    outside the annulus never count as neighbours (docs/model.md §1). The box sum is taken
+    separably (rows, then columns, then layers) minus the centre, with zero-filled shifts
+    rather than a padded copy (about twice as fast on CPU)."""
     out = [_box_sum((lattice == state).astype(jnp.uint8)) for state in counted]
     return jnp.stack(out) if out else jnp.zeros((0,) + lattice.shape, jnp.uint8)
 
@@ -114,11 +115,22 @@ def perceive_onehot(onehot: jax.Array, counted: tuple[int, ...]) -> jax.Array:
 
 
 def _box_sum(eq):
-    z_col = jnp.zeros((eq.shape[0], 1), eq.dtype)
-    rows = eq + jnp.concatenate([eq[:, 1:], z_col], 1) + jnp.concatenate([z_col, eq[:, :-1]], 1)
-    z_row = jnp.zeros((1, eq.shape[1]), eq.dtype)
-    box = rows + jnp.concatenate([rows[1:], z_row], 0) + jnp.concatenate([z_row, rows[:-1]], 0)
+    """The Moore box sum minus the centre: 3 × 3 over the last two axes, and 3 × 3 × 3 with
+    the layers of a slab (docs/model.md §17); the plane's sums in the plane's order."""
+    box = eq
+    for axis in range(eq.ndim - 1, -1, -1):
+        box = _shift_sum(box, axis)
     return box - eq
+
+
+def _shift_sum(a, axis: int):
+    """``a`` plus its two zero-filled shifts by one cell along ``axis``."""
+    edge = list(a.shape)
+    edge[axis] = 1
+    z = jnp.zeros(edge, a.dtype)
+    head = jax.lax.slice_in_dim(a, 1, a.shape[axis], axis=axis)
+    tail = jax.lax.slice_in_dim(a, 0, a.shape[axis] - 1, axis=axis)
+    return a + jnp.concatenate([head, z], axis) + jnp.concatenate([z, tail], axis)
 
 
 # ----------------------------------------------------------------------------- update rule

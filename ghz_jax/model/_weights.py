@@ -98,10 +98,13 @@ class Weights:
         return [e for e in elements if self.weight_of(e) is not None or self._outside(e, geometry)]
 
     def plane(self, name: str, geometry) -> np.ndarray:
-        """``(n, n)`` float64 weight of element ``name`` in every cell of ``geometry`` (1 on
+        """Float64 weight of element ``name`` in every cell of ``geometry`` (of its shape; 1 on
         inert cells): :meth:`field` at the cell radii, times ``outside_ghz`` outside the GHZ
-        for a biogenesis element on a disk."""
+        for a biogenesis element on a disk; the stellar density of a slab also falls off with
+        height as the slab's vertical profile (docs/model.md §17)."""
         w = self.field(name, geometry.radius_kpc)
+        if geometry.layers and self.weight_of(name) == STELLAR_DENSITY:
+            w = w * geometry.vertical_profile
         if self._outside(name, geometry):
             w = np.where(geometry.ghz, w, w * self.outside_ghz)
         return np.where(geometry.active, w, 1.0)
