@@ -301,7 +301,7 @@ def _run(args) -> int:
     out, geo = resolved.output, resolved.galaxy.geometry  # geo.V0 is counted row by row
     points = n_points(resolved.tensor) or 1
     print(f"ghz-jax: {points} tensor point(s) x {resolved.spec.runs} runs, {resolved.galaxy.t_now} "
-          f"steps, {geo.n} x {geo.n} lattice (V0 = {geo.V0} cells{_outer(geo)}) -> {out['path']}",
+          f"steps, {_box(geo)} lattice (V0 = {geo.V0} cells{_outer(geo)}) -> {out['path']}",
           file=sys.stderr)
     checkpoint = Path(out["checkpoint"]) if out["checkpoint"] else None
 
@@ -344,6 +344,11 @@ def _run(args) -> int:
             print(f"final {name} (t = {resolved.galaxy.t_now}, {label}): {v.mean():.4g} ± "
                   f"{v.std():.2g} (mean ± std over {v.size} runs)")
     return 0
+
+
+def _box(geo) -> str:
+    """The box's cells per axis, e.g. ``500 x 500`` or a slab's ``45 x 500 x 500``."""
+    return " x ".join(map(str, geo.shape))
 
 
 def _outer(geo) -> str:
@@ -392,7 +397,7 @@ def _atlas(args) -> int:
     setup = atlas_setup(io.resolve(cfg))
     r, geo = setup.resolved, setup.resolved.galaxy.geometry
     print(f"ghz-jax atlas: {setup.n_points} points ({' x '.join(map(str, setup.shape))}) x "
-          f"{r.spec.runs} runs, {r.galaxy.t_now} steps, {geo.n} x {geo.n} lattice (V0 = {geo.V0}{_outer(geo)}); "
+          f"{r.spec.runs} runs, {r.galaxy.t_now} steps, {_box(geo)} lattice (V0 = {geo.V0}{_outer(geo)}); "
           f"finished points kept in {setup.work_dir}", file=sys.stderr)
     try:
         path = run_atlas(setup, process_index=index, process_count=count,

@@ -50,8 +50,13 @@ def sun_cell(geometry: Geometry, r_sun_kpc: float = R_SUN_KPC, azimuth_deg: floa
         ``(row, col)`` of the cell.
 
     Raises:
-        ValueError: ``r_sun_kpc`` lies outside the annulus ``[r_inner, r_outer]``.
+        ValueError: ``r_sun_kpc`` lies outside the annulus ``[r_inner, r_outer]``, or the
+            geometry is a 3-D slab (the tests of this module are defined in the plane,
+            docs/model.md §17).
     """
+    if geometry.layers:
+        raise ValueError(f"sun_cell: geometry.layers = {geometry.layers}: the Sun, the observers "
+                         "and their silence are defined in the plane (layers = 0)")
     if not geometry.r_inner_kpc <= r_sun_kpc <= geometry.r_outer_kpc:
         raise ValueError(f"r_sun_kpc = {r_sun_kpc} lies outside the annulus "
                          f"[{geometry.r_inner_kpc}, {geometry.r_outer_kpc}] kpc")

@@ -62,7 +62,7 @@ def atlas_setup(resolved: Resolved) -> AtlasSetup:
     Raises:
         ConfigError: naming the key: a grid that does not fit ``atlas.free``, a free element
             not in the tensor, bounds out of range, a test option out of range, a sweep
-            (the atlas is its own sweep) or a kernel other than the clock kernel.
+            (the atlas is its own sweep), a kernel other than the clock kernel, or a 3-D slab.
     """
     a = resolved.config["atlas"]
     problem = _grid_problem(a)
@@ -70,6 +70,10 @@ def atlas_setup(resolved: Resolved) -> AtlasSetup:
         raise ConfigError(*problem)
     if resolved.config["sweep"]["elements"]:
         raise ConfigError("sweep.elements", "an atlas is its own sweep: leave [sweep] empty")
+    if resolved.galaxy.geometry.layers:
+        raise ConfigError("grid.layers", f"grid.layers = {resolved.galaxy.geometry.layers}: the "
+                          "atlas's local tests (the Sun, observers, Hart) are defined in the "
+                          "plane; use grid.layers = 0 (docs/model.md §17)")
     if resolved.spec.kernel.name != "clock":
         raise ConfigError("run.kernel", f"run.kernel = {resolved.spec.kernel.name!r}: the atlas "
                           "needs \"clock\", whose record says how each TC arose")
