@@ -136,7 +136,8 @@ def experiment_config(path: str | Path) -> dict:
             "p230_divisor": float(exp.get("sensitivity", {}).get("p230_divisor", 10 ** PAPER["p230_raise_dex"])),
             "follow_sweep": bool(exp.get("sensitivity", {}).get("follow_sweep", True)),
         },
-        "analysis": {"epoch": PAPER["epoch"], "connectivity": 8, "large_mass": 100, "n_boot": 200,
+        # connectivity None: the model's Moore neighbourhood (8, or 26 on a slab, docs/model.md §17).
+        "analysis": {"epoch": PAPER["epoch"], "connectivity": None, "large_mass": 100, "n_boot": 200,
                      **exp.get("analysis", {})},
     }
     return out
@@ -230,7 +231,7 @@ def run_stage(name: str, cfg: dict, path: Path, checkpoint: Path | None = None):
     geo, spec = resolved.galaxy.geometry, resolved.spec
     points = n_points(resolved.tensor) or 1
     log(f"stage {name}: {points} tensor point(s) x {spec.runs} runs x {resolved.galaxy.t_now} steps "
-        f"at {geo.cells_per_kpc:g} cells/kpc ({geo.n} x {geo.n} lattice, V0 = {geo.V0}), "
+        f"at {geo.cells_per_kpc:g} cells/kpc ({' x '.join(map(str, geo.shape))} lattice, V0 = {geo.V0}), "
         f"{len(spec.snapshot_epochs)} snapshot epochs -> {path}")
     t0 = time.perf_counter()
     if checkpoint is not None and checkpoint.exists():
@@ -1126,7 +1127,8 @@ def report(args, exp, main_ens, sweep_ens, sens_ens, timings, t_start) -> int:
     from ghz_jax import plots  # matplotlib is loaded only when drawing
 
     a = exp["analysis"]
-    kw = dict(epoch=int(a["epoch"]), connectivity=int(a["connectivity"]),
+    conn = a["connectivity"]
+    kw = dict(epoch=int(a["epoch"]), connectivity=None if conn is None else int(conn),
               large_mass=int(a["large_mass"]), n_boot=int(a["n_boot"]))
     if main_ens is None:
         log("no main ensemble: nothing to analyse")

@@ -231,8 +231,9 @@ def _add_output_commands(parser: argparse.ArgumentParser, sub) -> argparse.Argum
     p.add_argument("results", metavar="RESULTS", help="results file written by `ghz-jax run`")
     p.add_argument("--out", metavar="PATH",
                    help="catalogue file (default: RESULTS with the suffix .clusters.nc, beside it)")
-    p.add_argument("--connectivity", type=int, choices=(4, 8), default=8,
-                   help="cluster neighbourhood (default: %(default)s, the Moore neighbourhood)")
+    p.add_argument("--connectivity", type=int, choices=(4, 8, 6, 26), default=None,
+                   help="cluster neighbourhood: 4 or 8 on the plane, 6 or 26 on a 3-D slab "
+                        "(default: the model's Moore neighbourhood, 8 or 26)")
     p.add_argument("--min-mass", type=int, default=1, metavar="CELLS",
                    help="smallest cluster catalogued, cells (default: %(default)s)")
     p.set_defaults(func=_catalogue)

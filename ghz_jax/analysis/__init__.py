@@ -1,10 +1,10 @@
 """Analysis of simulated histories (docs/model.md §6–8).
 
-Clusters of TCs and their statistics (mass-index fits and tail tests via the ``powerlaw``
-package, :func:`compare_tails`; their catalogue over every snapshot, :func:`cluster_catalogue`),
-the Fermi-paradox constraints evaluated on states, and the analysis behind the paper's figures
-and claims (its numbers, ensemble readers, :func:`analyse`), and the observers of
-docs/model.md §7.1 (:func:`observers`, their silence and Hart's constraint)."""
+Clusters of TCs (on the plane, or 3-D on a slab) and their statistics (mass-index fits and tail
+tests via the ``powerlaw`` package, :func:`compare_tails`; their catalogue over every snapshot,
+:func:`cluster_catalogue`), the Fermi-paradox constraints evaluated on states, and the analysis
+behind the paper's figures and claims (its numbers, ensemble readers, :func:`analyse`), and the
+observers of docs/model.md §7.1 (:func:`observers`, their silence and Hart's constraint)."""
 
 from . import _constraints as constraints
 from ._catalogue import CATALOGUE_FORMAT, cluster_catalogue, hull_area_kpc2, point_catalogue, write_catalogue
@@ -20,8 +20,10 @@ from ._clusters import (
     compare_tails,
     fit_alpha_lsq,
     fit_alpha_mle,
+    hull_footprint,
     label_clusters,
     mass_function,
+    resolve_connectivity,
 )
 from ._fermi_tests import FermiTests
 from ._constraints import (

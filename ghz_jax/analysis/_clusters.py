@@ -1,11 +1,15 @@
 """Cluster analysis of technological civilizations (docs/model.md §6).
 
-Implements the cluster part of docs/model.md §6 for the σ = 3 cells of a lattice snapshot:
+Implements the cluster part of docs/model.md §6 for the σ = 3 cells of a lattice snapshot, on
+the 2-D plane ``(ny, nx)`` or on a 3-D slab ``(N_z, ny, nx)`` (``Geometry(layers=N_z)``):
 
-* labelling of 8-connected (default) or 4-connected clusters; mass ``S`` = cell count;
+* labelling of connected clusters: 8- (default) or 4-connected on the plane, 26- (default) or
+  6-connected on a slab (the defaults are the model's Moore neighbourhoods, docs/model.md §1);
+  mass ``S`` = cell count;
 * the paper's polygonal representation of a cluster, taken as the convex hull of its cell
-  centres **[assumed]**, with the filling factor (S / active cells inside or on the hull), the
-  lengthscale (hull diameter), the radial span and the spanning flag;
+  centres **[assumed]** (a convex polyhedron on a slab), with the filling factor (S / active
+  cells inside or on the hull), the lengthscale (hull diameter), the radial span (of the
+  cylindrical galactocentric radius) and the spanning flag;
 * the cluster mass function ``N(>S) ∝ S^-α``, fitted by least squares on the cumulative in
   log-log (the paper's estimator, :func:`fit_alpha_lsq`) and by the discrete power-law
   maximum-likelihood estimate of Clauset, Shalizi & Newman (2009, SIAM Review 51, 661), with a
@@ -19,7 +23,9 @@ Everything here is plain numpy/scipy/powerlaw: it runs on host copies of the lat
 Coordinates: the lattice is a box centred on the Galactic Centre (docs/model.md §1); the cell
 ``(iy, ix)`` of an ``(ny, nx)`` lattice has its centre at
 ``x = (ix + 0.5 - nx/2)·cell_kpc``, ``y = (iy + 0.5 - ny/2)·cell_kpc`` and galactocentric radius
-``r = hypot(x, y)``, all in kpc.
+``r = hypot(x, y)``, all in kpc; on a slab the cell ``(iz, iy, ix)`` has the same ``x``, ``y``
+and ``r`` (cylindrical: the height does not enter) and height
+``z = (iz + 0.5 - N_z/2)·cell_kpc`` above the mid-plane (``Geometry.height_kpc``).
 """
 
 from __future__ import annotations
@@ -51,8 +57,10 @@ __all__ = [
     "compare_tails",
     "fit_alpha_lsq",
     "fit_alpha_mle",
+    "hull_footprint",
     "label_clusters",
     "mass_function",
+    "resolve_connectivity",
 ]
 
 # Bounds of the density exponent γ searched by the MLE (docs/model.md §6), powerlaw's
@@ -60,33 +68,63 @@ __all__ = [
 _GAMMA_BOUNDS = (1.0001, 6.0)
 
 # Hull tests run in cell units, where distinct lattice points outside a lattice polygon lie at
-# least ~1/diameter ≳ 1e-4 from it, so this only absorbs rounding of the hull equations.
+# least ~1/diameter ≳ 1e-4 from it (~1/diameter² ≳ 1e-7 from a lattice polyhedron), so this only
+# absorbs rounding of the hull equations.
 _HULL_TOL_CELLS = 1e-9
 
+# The connectivities label_clusters takes, by the mask's dimension; the first is the default,
+# the model's Moore neighbourhood (docs/model.md §1).
+_CONNECTIVITIES = {2: (8, 4), 3: (26, 6)}
 
-def label_clusters(mask: np.ndarray, connectivity: int = 8) -> tuple[np.ndarray, int]:
+
+def resolve_connectivity(connectivity: int | None, ndim: int) -> int:
+    """The connectivity of clusters on an ``ndim``-D lattice (docs/model.md §6).
+
+    Args:
+        connectivity: 8 or 4 on the plane (``ndim`` 2), 26 or 6 on a slab (``ndim`` 3), or
+            ``None`` for the model's neighbourhood: 8 on the plane, 26 on a slab.
+        ndim: 2 for a ``(ny, nx)`` lattice, 3 for an ``(N_z, ny, nx)`` slab.
+
+    Returns:
+        The connectivity (int).
+
+    Raises:
+        ValueError: ``ndim`` is not 2 or 3, or ``connectivity`` is not one of its values.
+    """
+    if ndim not in _CONNECTIVITIES:
+        raise ValueError(f"mask must be 2-D (ny, nx) or 3-D (N_z, ny, nx), got {ndim} dimensions")
+    allowed = _CONNECTIVITIES[ndim]
+    if connectivity is None:
+        return allowed[0]
+    if isinstance(connectivity, bool) or connectivity not in allowed:
+        raise ValueError(f"connectivity must be {allowed[1]} or {allowed[0]} for a {ndim}-D "
+                         f"mask, got {connectivity!r}")
+    return int(connectivity)
+
+
+def label_clusters(mask: np.ndarray, connectivity: int | None = None) -> tuple[np.ndarray, int]:
     """Label the connected clusters of a boolean lattice (docs/model.md §6).
 
     Args:
-        mask: ``(ny, nx)`` bool occupied cells, e.g. ``(lattice == 3) & active``.
-        connectivity: 8, the Moore neighbourhood (default, the model's neighbourhood,
-            docs/model.md §1), or 4, the von Neumann neighbourhood.
+        mask: ``(ny, nx)`` or ``(N_z, ny, nx)`` bool occupied cells, e.g.
+            ``(lattice == 3) & active``.
+        connectivity: on the plane 8, the Moore neighbourhood, or 4, the von Neumann one; on a
+            slab 26 (Moore) or 6 (von Neumann); ``None`` (default): the model's neighbourhood,
+            8 on the plane and 26 on a slab (docs/model.md §1).
 
     Returns:
-        ``(labels, n)``: ``labels`` ``(ny, nx)`` int32, 0 for empty cells and ``1..n`` for the
-        clusters (open boundaries, no wrap-around); ``n`` (int) the number of clusters.
+        ``(labels, n)``: ``labels`` int32 of ``mask``'s shape, 0 for empty cells and ``1..n``
+        for the clusters (open boundaries, no wrap-around); ``n`` (int) the number of clusters.
 
     Raises:
-        ValueError: ``connectivity`` is not 4 or 8, or ``mask`` is not 2-D.
+        ValueError: ``mask`` is not 2-D or 3-D, or ``connectivity`` is not one of its values.
     """
-    if connectivity not in (4, 8):
-        raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
     mask = np.asarray(mask, dtype=bool)
-    if mask.ndim != 2:
-        raise ValueError(f"mask must be 2-D, got shape {mask.shape}")
+    connectivity = resolve_connectivity(connectivity, mask.ndim)
     from scipy import ndimage
 
-    structure = ndimage.generate_binary_structure(2, 1 if connectivity == 4 else 2)
+    # rank 1: faces only (4 or 6 neighbours); rank ndim: faces, edges and corners (8 or 26).
+    structure = ndimage.generate_binary_structure(mask.ndim, 1 if connectivity in (4, 6) else mask.ndim)
     labels, n = ndimage.label(mask, structure=structure, output=np.int32)
     return labels, int(n)
 
@@ -95,20 +133,30 @@ def label_clusters(mask: np.ndarray, connectivity: int = 8) -> tuple[np.ndarray,
 class Cluster:
     """One cluster and its polygonal representation (docs/model.md §6).
 
-    ``eq=False``: clusters compare by identity, since ``hull`` is an array.
+    ``eq=False``: clusters compare by identity, since ``hull`` is an array. On a slab
+    (``(N_z, ny, nx)`` lattices) the polygon is a convex polyhedron and every length is 3-D,
+    but the radii are cylindrical (``hypot(x, y)`` of the cell centres: the height does not
+    enter).
 
     Attributes:
         label: its label (int) in the output of :func:`~ghz_jax.analysis.label_clusters`.
         mass: ``S``, the number of cells.
-        hull: ``(k, 2)`` float64, kpc, columns ``(x, y)``: the vertices of the convex hull of
-            the cell centres, counter-clockwise (k ≥ 3); for collinear cells the two end
-            points of the segment (k = 2); for one cell its centre (k = 1). Read-only.
+        hull: float64, kpc, read-only. On the plane ``(k, 2)``, columns ``(x, y)``: the
+            vertices of the convex hull of the cell centres, counter-clockwise (k ≥ 3); for
+            collinear cells the two end points of the segment (k = 2); for one cell its centre
+            (k = 1). On a slab ``(k, 3)``, columns ``(x, y, z)``: the vertices of the 3-D
+            convex hull (k ≥ 4, in raster order of the cells); for coplanar cells the
+            polygon of the plane they lie in (k ≥ 3, counter-clockwise in the two coordinates
+            other than the one the plane's normal is largest along: a cluster within one layer
+            has the plane's hull in ``(x, y)`` and that layer's ``z``); for collinear cells
+            the two end points; for one cell its centre.
         filling: ``S`` / number of active cells whose centre lies inside or on the hull (≤ 1;
-            1 for a single cell).
-        lengthscale_kpc: largest distance between hull vertices (the hull diameter), kpc; 0
-            for a single cell.
-        r_min_kpc: smallest galactocentric radius of the cell centres, kpc.
-        r_max_kpc: largest galactocentric radius of the cell centres, kpc.
+            1 for a single cell; for coplanar cells on a slab, the active cells of that plane
+            inside or on the polygon).
+        lengthscale_kpc: largest distance between hull vertices (the hull diameter, 3-D on a
+            slab), kpc; 0 for a single cell.
+        r_min_kpc: smallest galactocentric (cylindrical) radius of the cell centres, kpc.
+        r_max_kpc: largest galactocentric (cylindrical) radius of the cell centres, kpc.
         radial_span_kpc: ``r_max_kpc - r_min_kpc``, kpc.
         spanning: ``radial_span_kpc >= r_outer - r_inner - span_tol_kpc`` (see
             :func:`~ghz_jax.analysis.analyse_clusters`).
@@ -125,6 +173,13 @@ class Cluster:
     spanning: bool
 
 
+def _ends(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The lexicographic extremes (first, last) of integer points ``(k, d)``, columns x, y[, z]."""
+    # Lexicographic order is monotone along any lattice line, so its ends are the extremes.
+    order = np.lexsort(pts.T[::-1])
+    return pts[order[0]], pts[order[-1]]
+
+
 def _polygon(pts: np.ndarray) -> tuple[np.ndarray, ConvexHull | None]:
     """Hull of integer points, shape (k, 2) columns (x, y), in cell units.
 
@@ -132,9 +187,7 @@ def _polygon(pts: np.ndarray) -> tuple[np.ndarray, ConvexHull | None]:
     collinear points; the point itself for one point) and the scipy hull, or None when the
     points are collinear.
     """
-    # Lexicographic order is monotone along any lattice line, so its ends are the extremes.
-    order = np.lexsort((pts[:, 1], pts[:, 0]))
-    first, last = pts[order[0]], pts[order[-1]]
+    first, last = _ends(pts)
     d = pts - first
     far = last - first
     # Exact integer cross products: collinearity needs no tolerance, and Qhull never sees a
@@ -148,27 +201,103 @@ def _polygon(pts: np.ndarray) -> tuple[np.ndarray, ConvexHull | None]:
     return pts[hull.vertices], hull
 
 
-def _active_in_polygon(hull: ConvexHull, row_prefix: np.ndarray, x0: int, y0: int) -> int:
+def _active_in_hull(hull: ConvexHull, prefix: np.ndarray, origin) -> int:
     """Count active cells whose centre is inside or on a hull (docs/model.md §6).
 
-    ``hull`` from :func:`_polygon`, in cell units relative to the lattice cell ``(y0, x0)``.
-    ``row_prefix`` is shape (ny, nx + 1): ``row_prefix[iy, ix]`` = number of active cells in row
-    ``iy`` left of ``ix``. Work is per hull row, not per cell, so a GHZ-spanning hull costs
-    O(rows × edges).
+    ``hull`` (2-D or 3-D, points columns x, y[, z]) in cell units relative to the lattice cell
+    ``origin`` = ``(x0, y0[, z0])``. ``prefix`` is shape ``([N_z,] ny, nx + 1)``:
+    ``prefix[..., iy, ix]`` = number of active cells in row ``iy`` (of its layer) left of
+    ``ix``. Work is per hull row (a line along x), not per cell, so a GHZ-spanning hull costs
+    O(rows × facets).
     """
-    # Inside: a·x + b·y + c ≤ tol for every edge; on row y that is an interval in x.
-    a, b, c = hull.equations.T
+    # Inside: a·x + b·y [+ c·z] + d ≤ tol for every facet; on a row that is an interval in x.
+    a, rest, off = hull.equations[:, 0], hull.equations[:, 1:-1], hull.equations[:, -1]
     vertices = hull.points[hull.vertices]
-    ys = np.arange(int(vertices[:, 1].min()), int(vertices[:, 1].max()) + 1)
-    rhs = _HULL_TOL_CELLS - c[None, :] - b[None, :] * ys[:, None]
+    lo_v, hi_v = vertices.min(0), vertices.max(0)
+    axes = [np.arange(int(lo_v[k]), int(hi_v[k]) + 1) for k in range(1, vertices.shape[1])]
+    rows = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1)  # y[, z]
+    rhs = _HULL_TOL_CELLS - off[None, :]
+    for k in range(rows.shape[1]):
+        rhs = rhs - rest[None, :, k] * rows[:, k, None]
     upper = np.min(rhs[:, a > 0] / a[a > 0], axis=1)
     lower = np.max(rhs[:, a < 0] / a[a < 0], axis=1)
     row_ok = np.all(rhs[:, a == 0] >= 0, axis=1)
-    lo = np.maximum(np.ceil(lower), vertices[:, 0].min()).astype(np.int64)
-    hi = np.minimum(np.floor(upper), vertices[:, 0].max()).astype(np.int64)
+    lo = np.maximum(np.ceil(lower), lo_v[0]).astype(np.int64)
+    hi = np.minimum(np.floor(upper), hi_v[0]).astype(np.int64)
     row_ok &= hi >= lo
-    iy = ys[row_ok] + y0
-    return int((row_prefix[iy, hi[row_ok] + x0 + 1] - row_prefix[iy, lo[row_ok] + x0]).sum())
+    where = tuple(rows[row_ok, k] + origin[k + 1] for k in reversed(range(rows.shape[1])))  # ([z,] y)
+    x0 = origin[0]
+    return int((prefix[(*where, hi[row_ok] + x0 + 1)] - prefix[(*where, lo[row_ok] + x0)]).sum())
+
+
+def _coplanar(pts: np.ndarray, normal: np.ndarray, active_box: np.ndarray) -> tuple[np.ndarray, int]:
+    """Hull vertices ``(k, 3)`` and active-cell count of coplanar, non-collinear integer points.
+
+    ``pts`` ``(m, 3)`` columns (x, y, z) in cells from the corner of ``active_box`` (its cluster's
+    bounding box, ``(bz, by, bx)`` bool); ``normal`` an integer normal of their plane. The plane
+    is mapped one to one onto the two axes other than the normal's largest component, where
+    the 2-D polygon of :func:`_polygon` counts the active cells of the plane (for a cluster in
+    one layer: exactly the 2-D hull and count of that layer).
+    """
+    k = int(np.argmax(np.abs(normal)))
+    keep = [i for i in range(3) if i != k]
+    level = int(normal @ pts[0])
+    vertices2, hull2 = _polygon(pts[:, keep])
+    size = active_box.shape[::-1]  # (bx, by, bz)
+    u, v = np.meshgrid(np.arange(size[keep[0]]), np.arange(size[keep[1]]))  # (nv, nu)
+    num = level - normal[keep[0]] * u - normal[keep[1]] * v
+    w = num // normal[k]
+    on = (num % normal[k] == 0) & (w >= 0) & (w < size[k])
+    xyz = [None] * 3
+    xyz[keep[0]], xyz[keep[1]], xyz[k] = u, v, np.where(on, w, 0)
+    plane_active = on & active_box[xyz[2], xyz[1], xyz[0]]
+    prefix = np.zeros((plane_active.shape[0], plane_active.shape[1] + 1), dtype=np.int64)
+    np.cumsum(plane_active, axis=1, out=prefix[:, 1:])
+    vertices = np.empty((len(vertices2), 3), dtype=np.int64)
+    vertices[:, keep] = vertices2
+    vertices[:, k] = (level - vertices2 @ normal[keep]) // normal[k]
+    return vertices, _active_in_hull(hull2, prefix, (0, 0))
+
+
+def _polyhedron(pts: np.ndarray, origin, prefix: np.ndarray, active_box: np.ndarray,
+                mass: int) -> tuple[np.ndarray, int]:
+    """Hull vertices ``(k, 3)`` (cells from the box corner) and active cells inside or on the
+    hull of the integer points ``pts`` ``(m, 3)`` (columns x, y, z) of one slab cluster.
+
+    ``origin`` = ``(x0, y0, z0)``, the box corner in the lattice; ``prefix`` the slab's row prefix
+    sums of ``active`` (:func:`_active_in_hull`); ``active_box`` the active cells of the box.
+    Degenerate sets fall back as :class:`Cluster` documents (exact integer tests, so Qhull never
+    sees a flat input): one cell, a segment (filled, count = ``mass``), a plane polygon.
+    """
+    first, last = _ends(pts)
+    far = last - first
+    if not far.any():
+        return first[None, :], mass
+    cross = np.cross(pts - first, far)
+    if not cross.any():
+        # A 26-connected collinear set holds every lattice point of its segment.
+        return np.stack([first, last]), mass
+    normal = cross[np.flatnonzero(cross.any(axis=1))[0]]
+    if not np.any((pts - first) @ normal):
+        return _coplanar(pts, normal // np.gcd.reduce(normal), active_box)
+    from scipy.spatial import ConvexHull
+
+    hull = ConvexHull(pts)
+    return pts[hull.vertices], _active_in_hull(hull, prefix, origin)
+
+
+def _shape(labels: np.ndarray, box: tuple, origin: np.ndarray, label: int, mass: int,
+           prefix: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(pts, vertices, inside)`` of one cluster: its cells and hull vertices (integer, columns
+    x, y[, z], cells from ``origin``, the corner of its bounding box ``box``) and the active
+    cells inside or on its hull."""
+    pts = np.column_stack(np.nonzero(labels[box] == label)[::-1])
+    if labels.ndim == 3:
+        vertices, inside = _polyhedron(pts, origin, prefix, active[box], mass)
+        return pts, vertices, inside
+    vertices, hull = _polygon(pts)
+    # A connected collinear set holds every lattice point of its segment, so fills it.
+    return pts, vertices, mass if hull is None else _active_in_hull(hull, prefix, origin)
 
 
 def analyse_clusters(
@@ -178,7 +307,7 @@ def analyse_clusters(
     r_inner_kpc: float,
     r_outer_kpc: float,
     state: int = 3,
-    connectivity: int = 8,
+    connectivity: int | None = None,
     min_mass: int = 1,
     span_tol_kpc: float | None = None,
 ) -> list[Cluster]:
@@ -186,20 +315,25 @@ def analyse_clusters(
 
     Per-cluster work is confined to its bounding box (``scipy.ndimage.find_objects``), and the
     hull's point count is done per row with prefix sums of ``active``: about 40 µs per cluster
-    (2 × 10^4 clusters on the default 2000 × 2000 lattice in ≈ 1 s).
+    (2 × 10^4 clusters on the default 2000 × 2000 lattice in ≈ 1 s). On a slab the hull is the
+    3-D convex hull of the cell centres (``scipy.spatial.ConvexHull``), its count done per row
+    along x the same way; degenerate clusters (coplanar, collinear, one cell) fall back as
+    :class:`~ghz_jax.analysis.Cluster` documents.
 
     Args:
-        lattice: ``(ny, nx)`` int states σ of one snapshot (uint8 in a results file).
-        active: ``(ny, nx)`` bool, the GHZ annulus (docs/model.md §1). Only active cells can
-            belong to a cluster, and only active cells count in the filling factor's
-            denominator.
+        lattice: ``(ny, nx)``, or ``(N_z, ny, nx)`` on a slab, int states σ of one snapshot
+            (uint8 in a results file).
+        active: bool of ``lattice``'s shape, the GHZ annulus (docs/model.md §1; in every layer
+            of a slab, e.g. ``Geometry.ghz``). Only active cells can belong to a cluster, and
+            only active cells count in the filling factor's denominator.
         cell_kpc: cell side, kpc (``1 / R``).
         r_inner_kpc: inner GHZ radius, kpc.
         r_outer_kpc: outer GHZ radius, kpc; ``r_outer_kpc - r_inner_kpc`` is the width a
             spanning cluster must cover.
         state: the state whose clusters are analysed (default σ = 3, technological
             civilizations).
-        connectivity: 8 (default) or 4; see :func:`~ghz_jax.analysis.label_clusters`.
+        connectivity: 8 or 4 on the plane, 26 or 6 on a slab; ``None`` (default): 8 on the
+            plane, 26 on a slab; see :func:`~ghz_jax.analysis.label_clusters`.
         min_mass: clusters with fewer cells are skipped (their polygons are not built).
         span_tol_kpc: slack of the spanning test
             ``radial_span >= (r_outer - r_inner) - span_tol_kpc``, kpc **[assumed]**. The
@@ -215,38 +349,36 @@ def analyse_clusters(
         cluster's first cell).
 
     Raises:
-        ValueError: ``lattice`` and ``active`` are not 2-D of one shape.
+        ValueError: ``lattice`` and ``active`` are not 2-D or 3-D of one shape, or a bad
+            ``connectivity``.
     """
     lattice = np.asarray(lattice)
     active = np.asarray(active, dtype=bool)
-    if lattice.ndim != 2 or lattice.shape != active.shape:
-        raise ValueError(
-            f"lattice and active must be 2-D of one shape, got {lattice.shape} and {active.shape}"
-        )
+    if lattice.ndim not in (2, 3) or lattice.shape != active.shape:
+        raise ValueError("lattice and active must be 2-D or 3-D of one shape, got "
+                         f"{lattice.shape} and {active.shape}")
     from scipy import ndimage
     from scipy.spatial.distance import pdist
 
-    ny, nx = lattice.shape
     labels, n = label_clusters((lattice == state) & active, connectivity)
     masses = np.bincount(labels.ravel(), minlength=n + 1)
-    row_prefix = np.zeros((ny, nx + 1), dtype=np.int64)
-    np.cumsum(active, axis=1, out=row_prefix[:, 1:])
+    prefix = np.zeros((*active.shape[:-1], active.shape[-1] + 1), dtype=np.int64)
+    np.cumsum(active, axis=-1, out=prefix[..., 1:])
     # Cell centres never reach both GHZ edges, hence the slack (see span_tol_kpc).
     span_tol = 2.0 * cell_kpc if span_tol_kpc is None else span_tol_kpc
     min_span = r_outer_kpc - r_inner_kpc - span_tol
+    half = np.array(lattice.shape[::-1]) / 2  # (nx, ny[, nz]) / 2: the box is centred on the GC
 
     clusters = []
     for label, box in enumerate(ndimage.find_objects(labels), start=1):
         if masses[label] < min_mass:
             continue
-        ly, lx = np.nonzero(labels[box] == label)
-        y0, x0 = box[0].start, box[1].start
-        vertices, hull = _polygon(np.column_stack([lx, ly]))
-        # A connected collinear set holds every lattice point of its segment, so fills it.
-        inside = masses[label] if hull is None else _active_in_polygon(hull, row_prefix, x0, y0)
+        origin = np.array([s.start for s in box[::-1]])  # (x0, y0[, z0])
+        pts, vertices, inside = _shape(labels, box, origin, label, int(masses[label]), prefix, active)
         lengthscale = float(pdist(vertices).max()) * cell_kpc if len(vertices) > 1 else 0.0
-        r = np.hypot((lx + x0 + 0.5 - nx / 2) * cell_kpc, (ly + y0 + 0.5 - ny / 2) * cell_kpc)
-        hull_kpc = (vertices + [x0 + 0.5 - nx / 2, y0 + 0.5 - ny / 2]) * cell_kpc
+        centres = (pts + origin + 0.5 - half) * cell_kpc
+        r = np.hypot(centres[:, 0], centres[:, 1])  # cylindrical on a slab
+        hull_kpc = (vertices + (origin + 0.5 - half)) * cell_kpc
         hull_kpc.setflags(write=False)
         span = float(r.max() - r.min())
         clusters.append(
@@ -263,6 +395,32 @@ def analyse_clusters(
             )
         )
     return clusters
+
+
+def hull_footprint(hull: np.ndarray) -> np.ndarray:
+    """The footprint of a cluster's hull on the Galactic plane, kpc (docs/model.md §6).
+
+    Args:
+        hull: a :attr:`Cluster.hull`, ``(k, 2)`` (the plane) or ``(k, 3)`` (a slab), kpc.
+
+    Returns:
+        ``(m, 2)`` float64 kpc, columns ``(x, y)``: a plane hull itself; for a slab the convex
+        hull of the vertices' ``(x, y)``, counter-clockwise (m ≥ 3), or the two end points
+        of a segment, or one point.
+    """
+    hull = np.asarray(hull, dtype=float)
+    if hull.shape[1] == 2:
+        return hull
+    xy = np.unique(hull[:, :2], axis=0)
+    if len(xy) < 3:
+        return xy
+    d, far = xy - xy[0], xy[-1] - xy[0]  # unique rows are sorted, so xy[-1] is an extreme
+    # Vertices are lattice points in kpc: a cross product of a proper polygon is ≳ cell².
+    if np.all(np.abs(d[:, 0] * far[1] - d[:, 1] * far[0]) <= 1e-9 * float(far @ far)):
+        return xy[[0, -1]]
+    from scipy.spatial import ConvexHull
+
+    return xy[ConvexHull(xy).vertices]
 
 
 def cluster_table(clusters: Sequence[Cluster]) -> dict[str, np.ndarray]:
@@ -601,7 +759,7 @@ def alpha_over_epochs(
     snapshots: Mapping[int, np.ndarray] | Sequence[tuple[int, np.ndarray]],
     active: np.ndarray,
     state: int = 3,
-    connectivity: int = 8,
+    connectivity: int | None = None,
     method: str = "mle",
     s_min: int = 1,
     s_max: int | None = None,
@@ -616,13 +774,16 @@ def alpha_over_epochs(
 
     Args:
         snapshots: a mapping epoch → lattice, or a sequence of ``(epoch, lattice)``. Lattices
-            are ``(ny, nx)`` int arrays; epochs are steps (Myr). A lattice may also be a stack
-            ``(k, ny, nx)``, e.g. the runs of one epoch: the clusters of each of the k
-            lattices are labelled apart and their masses pooled (in stack order) into one fit.
-        active: ``(ny, nx)`` bool, the GHZ annulus.
+            are int arrays of ``active``'s shape, ``(ny, nx)`` or on a slab ``(N_z, ny, nx)``;
+            epochs are steps (Myr). A lattice may also be a stack ``(k, *active.shape)``, e.g.
+            the runs of one epoch: the clusters of each of the k lattices are labelled apart
+            and their masses pooled (in stack order) into one fit.
+        active: ``(ny, nx)`` bool, the GHZ annulus, or ``(N_z, ny, nx)`` on a slab (which
+            also tells a slab from a stack of planes).
         state: the state whose clusters are fitted (default σ = 3), as in
             :func:`~ghz_jax.analysis.analyse_clusters`.
-        connectivity: 8 (default) or 4, as in :func:`~ghz_jax.analysis.analyse_clusters`.
+        connectivity: 8 or 4 on the plane, 26 or 6 on a slab (``None``, default: 8 or 26), as
+            in :func:`~ghz_jax.analysis.analyse_clusters`.
         method: ``"mle"`` (:func:`~ghz_jax.analysis.fit_alpha_mle`, default) or ``"lsq"``
             (:func:`~ghz_jax.analysis.fit_alpha_lsq`).
         s_min: lower end of the fit range (cells), the same at every epoch.
@@ -661,10 +822,12 @@ def alpha_over_epochs(
     return fits
 
 
-def _stack_masses(lattice: np.ndarray, active: np.ndarray, state: int, connectivity: int) -> np.ndarray:
-    """Cluster masses of one lattice (ny, nx), or of each lattice of a stack (k, ny, nx) pooled."""
+def _stack_masses(lattice: np.ndarray, active: np.ndarray, state: int,
+                  connectivity: int | None) -> np.ndarray:
+    """Cluster masses of one lattice of ``active``'s shape, or of each lattice of a stack
+    ``(k, *active.shape)`` pooled."""
     masses = []
-    for lat in lattice.reshape(-1, *lattice.shape[-2:]):
+    for lat in lattice.reshape(-1, *active.shape):
         labels, n = label_clusters((lat == state) & active, connectivity)
         masses.append(np.bincount(labels.ravel(), minlength=n + 1)[1:])
     return np.concatenate(masses)

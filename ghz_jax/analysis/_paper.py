@@ -42,6 +42,7 @@ from ._clusters import (
     choose_s_min_ks,
     fit_alpha_lsq,
     fit_alpha_mle,
+    resolve_connectivity,
 )
 
 __all__ = [
@@ -204,7 +205,8 @@ class Analysis:
         runs: the number of runs.
         epoch: the analysis epoch (step, Myr): the stored snapshot nearest the one asked for;
             None without snapshots.
-        connectivity: 8 (Moore) or 4 (von Neumann) clusters.
+        connectivity: 8 (Moore) or 4 (von Neumann) clusters on the plane, 26 (Moore) or 6 (von
+            Neumann) on a slab.
         large_mass: the mass (cells) from which a cluster counts as large.
         clusters: per run, the :class:`~ghz_jax.analysis.Cluster` list at ``epoch`` (their
             polygons are what the maps draw).
@@ -277,13 +279,14 @@ def _nearest_epoch(ens: Ensemble, epoch: int) -> int | None:
     return min(ens.snapshots, key=lambda e: (abs(e - epoch), -e))
 
 
-def analyse(ens: Ensemble, point: int = 0, epoch: int = PAPER["epoch"], connectivity: int = 8,
+def analyse(ens: Ensemble, point: int = 0, epoch: int = PAPER["epoch"], connectivity: int | None = None,
             large_mass: int = 100, n_boot: int = 200, alpha_epochs: bool = True,
             seed: int = 0) -> Analysis:
     """Cluster analysis of one tensor point (docs/model.md §6).
 
     Polygons and mass-function fits at the snapshot nearest ``epoch``, and ``α`` at every
-    snapshot epoch. Fits (pooled over runs, and per run): least squares on the cumulative from
+    snapshot epoch. On a 3-D slab (``grid.layers`` ≥ 1) the clusters are 3-D (26-connected by
+    default) and their polygons polyhedra (:class:`~ghz_jax.analysis.Cluster`). Fits (pooled over runs, and per run): least squares on the cumulative from
     S = 1 (``"lsq"``) and from the KS ``s_min`` (``"lsq_smin"``); the discrete MLE from the KS
     ``s_min`` (``"mle"``, bootstrap error) and from S = 1 (``"mle_s1"``). The KS ``s_min`` of the
     analysis epoch is kept fixed over the epochs of ``α(t)``.
@@ -292,7 +295,8 @@ def analyse(ens: Ensemble, point: int = 0, epoch: int = PAPER["epoch"], connecti
         ens: the ensemble.
         point: the tensor point analysed.
         epoch: the analysis epoch asked for (step, Myr); the nearest stored snapshot is used.
-        connectivity: 8 (Moore) or 4 (von Neumann) clusters.
+        connectivity: 8 (Moore) or 4 (von Neumann) clusters on the plane, 26 or 6 on a slab;
+            ``None`` (default): the model's neighbourhood, 8 or 26.
         large_mass: the mass (cells) from which a cluster counts as large (filling factors).
         n_boot: bootstrap resamples of the MLE error at ``epoch`` (at most 100 over the epochs).
         alpha_epochs: whether to fit ``α`` at every snapshot epoch as well.
@@ -303,6 +307,7 @@ def analyse(ens: Ensemble, point: int = 0, epoch: int = PAPER["epoch"], connecti
     """
     geo = geometry_of(ens)
     runs = ens.census.shape[1]
+    connectivity = resolve_connectivity(connectivity, len(geo.shape))
     an = Analysis(point, geo, runs, _nearest_epoch(ens, epoch), connectivity, large_mass)
     if an.epoch is None:
         return an
@@ -386,7 +391,7 @@ def _alpha_over_epochs(ens: Ensemble, an: Analysis, n_boot: int, seed: int) -> N
         seed: seed of the bootstrap.
     """
     an.alpha_epochs = sorted(ens.snapshots)
-    lattices = {ep: ens.snapshots[ep]["lattice"][an.point] for ep in an.alpha_epochs}  # (runs, ny, nx)
+    lattices = {ep: ens.snapshots[ep]["lattice"][an.point] for ep in an.alpha_epochs}  # (runs, [N_z,] ny, nx)
 
     def series(snapshots: dict, method: str, s_min: int) -> tuple[np.ndarray, np.ndarray]:
         """``(α, α error)`` at every epoch, each ``(epochs,)``, of ``{epoch: lattice or stack}``."""

@@ -13,13 +13,14 @@ __all__ = ["disk_age_of", "disk_offset_gyr", "geometry_of", "last_gyr_mask"]
 
 
 def geometry_of(ens: Ensemble) -> Geometry:
-    """The lattice geometry of an ensemble (from its configuration's ``[grid]``)."""
+    """The lattice geometry of an ensemble (from its configuration's ``[grid]``; its ``layers``
+    from :attr:`~ghz_jax.ensemble.Ensemble.layers` where ``[grid]`` lacks the key)."""
     grid = ens.config.get("grid")
     if grid:
-        return Geometry(**grid)
-    if ens.snapshots:  # no configuration: the default radii, the box size from a snapshot
+        return Geometry(**{**grid, "layers": ens.layers})
+    if ens.snapshots:  # no configuration: the default radii, the box (and layers) from a snapshot
         n = next(iter(ens.snapshots.values()))["lattice"].shape[-1]
-        return Geometry(n / (2 * Geometry().r_outer_kpc))
+        return Geometry(n / (2 * Geometry().r_outer_kpc), layers=ens.layers)
     raise ValueError("ensemble has neither a [grid] configuration nor snapshots")
 
 

@@ -25,7 +25,8 @@ class Ensemble:
     """Results of :func:`simulate` (or :func:`ghz_jax.io.load_results`).
 
     ``census``: ``(points, runs, t_now + 1, 4)`` int32 ``M_σ(t)``. ``snapshots``:
-    ``{epoch: {"lattice": (points, runs, n, n) uint8, "tc_age": (points, runs, n, n) int}}``
+    ``{epoch: {"lattice": (points, runs, n, n) uint8, "tc_age": (points, runs, n, n) int}}``,
+    on a 3-D slab (``grid.layers = N_z ≥ 1``) ``(points, runs, N_z, n, n)`` each
     (σ = 4 marks inert cells; TC age −1 where σ ≠ 3). ``V0``: the GHZ's cells. ``config``:
     the full resolved configuration (a dict), ``metadata``: seed, versions, timings.
     ``census_outer``: on a colonizable disk (``grid.beyond_ghz``, docs/model.md §16) the census
@@ -64,6 +65,18 @@ class Ensemble:
         return self.census_disk[..., 3] / (self.V0 + self.V_outer)
 
     @property
+    def layers(self) -> int:
+        """``N_z`` of a 3-D slab, 0 for the 2-D plane (docs/model.md §17): the configuration's
+        ``grid.layers``, else read from the snapshots (``(points, runs, N_z, n, n)`` on a slab),
+        else 0."""
+        grid = self.config.get("grid", {})
+        if "layers" in grid:
+            return int(grid["layers"])
+        for snap in self.snapshots.values():
+            return snap["lattice"].shape[2] if snap["lattice"].ndim == 5 else 0
+        return 0
+
+    @property
     def t(self) -> np.ndarray:
         """Steps ``0..t_now`` (Myr since the start)."""
         return np.arange(self.census.shape[2])
@@ -76,19 +89,23 @@ class Ensemble:
         ``ens.to_xarray(io.point_labels(ens.config, points))`` is identical to
         ``open_results(p)`` (docs/model.md §12.2).
 
-        Dimensions ``point, run, t, state, epoch, y, x``. Coordinates: ``t`` (steps, Myr since
-        the start) and ``disk_age_gyr`` on it; ``state`` names; ``epoch`` (Myr) and
-        ``epoch_disk_age_gyr``; ``run`` ids; ``x``/``y`` cell centres in kpc; on ``point``,
-        ``label`` and ``tau_<element>``/``dtau_<element>`` for every element of
-        ``[tensor.timescales]`` (in ``tensor.unit``). Variables: ``census (point, run, t,
-        state)`` int32, ``v_over_v0 (point, run, t)`` float64, ``lattice`` uint8 and ``tc_age``
-        (int16, int32 from ``t_now`` = 32768) on ``(point, run, epoch, y, x)``, ``active (y,
-        x)`` uint8; on a colonizable disk also ``census_outer``, ``v_over_v_disk`` and ``disk
-        (y, x)`` (docs/model.md §16; without a ``grid`` section ``active`` is then every
-        non-inert cell, the GHZ being unknown). Numeric variables carry CF ``units`` and ``long_name``; the lattice
-        ``flag_values``/``flag_meanings``; ``tc_age`` its ``_FillValue`` −1.
+        Dimensions ``point, run, t, state, epoch, y, x``, and ``z`` on a 3-D slab
+        (:attr:`layers` ≥ 1). Coordinates: ``t`` (steps, Myr since the start) and
+        ``disk_age_gyr`` on it; ``state`` names; ``epoch`` (Myr) and ``epoch_disk_age_gyr``;
+        ``run`` ids; ``x``/``y`` cell centres in kpc, on a slab ``z`` the heights of the layer
+        centres above the mid-plane in kpc; on ``point``, ``label`` and
+        ``tau_<element>``/``dtau_<element>`` for every element of ``[tensor.timescales]`` (in
+        ``tensor.unit``). Variables: ``census (point, run, t, state)`` int32, ``v_over_v0
+        (point, run, t)`` float64, ``lattice`` uint8 and ``tc_age`` (int16, int32 from
+        ``t_now`` = 32768) on ``(point, run, epoch, y, x)`` (``(point, run, epoch, z, y, x)``
+        on a slab), ``active (y, x)`` uint8 (on a slab the mask of every layer: they are all
+        alike); on a colonizable disk also ``census_outer``, ``v_over_v_disk`` and ``disk (y,
+        x)`` (docs/model.md §16; without a ``grid`` section ``active`` is then every
+        non-inert cell, the GHZ being unknown). Numeric variables carry CF ``units`` and
+        ``long_name``; the lattice ``flag_values``/``flag_meanings``; ``tc_age`` its
+        ``_FillValue`` −1.
 
-        What the ensemble does not know is left out: ``x``/``y`` values and ``tau_*`` without a
+        What the ensemble does not know is left out: ``x``/``y``/``z`` values and ``tau_*`` without a
         ``grid`` or ``tensor`` section in ``config`` (e.g. from :func:`simulate` called without
         one), the spatial variables when neither the grid nor a snapshot gives the box. The
         snapshots are copied into one array each (the memory of the snapshots, once more).
@@ -160,48 +177,72 @@ def _axis_coords(ens: Ensemble, labels: Sequence[str] | None) -> dict:
     return coords
 
 
-def _spatial(ens: Ensemble) -> tuple[dict, dict]:
-    """``(coords, data)``: ``x``/``y`` in kpc (from ``[grid]``), ``active`` and the snapshot
-    arrays ``lattice``/``tc_age`` stacked over ``epoch``; nothing where the box is unknown."""
+def _box(ens: Ensemble) -> tuple[dict, int, np.ndarray, np.ndarray | None] | None:
+    """``(coords, n, active, disk)`` of the box: the ``x``/``y`` coordinates in kpc (and ``z``
+    on a slab; none without ``[grid]``), its side ``n`` and the ``(n, n)`` masks of one layer
+    (``disk`` None without a colonizable disk), from ``[grid]`` or else the first snapshot;
+    None where neither gives the box."""
     from ..model import INERT, Geometry
-    from ._driver import _age_dtype
 
-    P, R, T1, _ = ens.census.shape
     epochs = sorted(ens.snapshots)
-    coords = {}
     if "grid" in ens.config:
-        geometry = Geometry(**ens.config["grid"])
-        n, active = geometry.n, geometry.ghz
-        disk = geometry.active if geometry.beyond_ghz else None
+        geometry = Geometry(**{**ens.config["grid"], "layers": ens.layers})
+        n = geometry.n
+        disk = geometry.plane_active if geometry.beyond_ghz else None
+        coords = {}
+        if geometry.layers:
+            coords["z"] = ("z", np.array(geometry.height_kpc), {
+                **_cf("height of the layer centre above the Galactic mid-plane", "kpc"),
+                "axis": "Z", "positive": "up"})
         # Cell centres, as Geometry.radius_kpc places them: the box is centred on the GC.
         centres = (np.arange(n) + 0.5 - n / 2) * geometry.cell_kpc
         for axis in "yx":
             coords[axis] = (axis, centres, {
                 **_cf(f"Galactocentric {axis} of the cell centre", "kpc"), "axis": axis.upper()})
-    elif epochs:
+        return coords, n, geometry.plane_ghz, disk
+    if epochs:
         first = ens.snapshots[epochs[0]]["lattice"]
-        n, active, disk = first.shape[-1], first[0, 0] != INERT, None
-    else:
+        plane = first[0, 0, 0] if first.ndim == 5 else first[0, 0]  # the layers are all alike
+        return {}, first.shape[-1], plane != INERT, None
+    return None
+
+
+def _spatial(ens: Ensemble) -> tuple[dict, dict]:
+    """``(coords, data)``: ``x``/``y`` (``z`` on a slab) in kpc (from ``[grid]``), ``active``
+    (and ``disk``) on ``(y, x)`` and the snapshot arrays ``lattice``/``tc_age`` stacked over
+    ``epoch``; nothing where the box is unknown."""
+    from ._driver import _age_dtype
+
+    box = _box(ens)
+    if box is None:
         return {}, {}
+    coords, n, active, disk = box
+    P, R, T1, _ = ens.census.shape
+    epochs, layers = sorted(ens.snapshots), ens.layers
     if epochs:
         lattice = np.stack([ens.snapshots[e]["lattice"] for e in epochs], axis=2)
         tc_age = np.stack([ens.snapshots[e]["tc_age"] for e in epochs], axis=2)
     else:
-        lattice = np.zeros((P, R, 0, n, n), np.uint8)
-        tc_age = np.zeros((P, R, 0, n, n), _age_dtype(T1 - 1))
-    dims = ("point", "run", "epoch", "y", "x")
+        empty = (P, R, 0, *((layers,) if layers else ()), n, n)
+        lattice = np.zeros(empty, np.uint8)
+        tc_age = np.zeros(empty, _age_dtype(T1 - 1))
+    dims = ("point", "run", "epoch", *(("z",) if layers else ()), "y", "x")
+    # On a slab the masks are those of every layer (Geometry.active is one layer broadcast).
+    every = ("; the same in every layer of the slab, so {} is N_z times the sum" if layers
+             else "; {} is the sum")
     data = {
         "active": (("y", "x"), np.asarray(active, dtype=np.uint8), {
             **_cf("cell of the GHZ annulus r_inner <= r < r_outer", "1",
-                  "r of the cell centre; V0 is the sum. docs/model.md §1."),
+                  f"r of the cell centre{every.format('V0')}. docs/model.md §1."),
             "flag_values": np.array([0, 1], np.uint8), "flag_meanings": "outside_ghz inside_ghz"}),
         **({} if disk is None else {"disk": (("y", "x"), np.asarray(disk, dtype=np.uint8), {
             **_cf("cell of the colonizable disk disk_inner <= r < disk_outer", "1",
-                  "r of the cell centre; V0 + V_outer is the sum. docs/model.md §16."),
+                  f"r of the cell centre{every.format('V0 + V_outer')}. docs/model.md §16."),
             "flag_values": np.array([0, 1], np.uint8), "flag_meanings": "inert on_disk"})}),
         "lattice": (dims, lattice.astype(np.uint8, copy=False), {
             **_cf("cell state sigma at the snapshot epoch", "1",
-                  "Row y, column x; 4 marks an inert cell outside the annulus. docs/model.md §1, §6."),
+                  f"{'Layer z, row' if layers else 'Row'} y, column x; 4 marks an inert cell outside "
+                  "the annulus. docs/model.md §1, §6."),
             "flag_values": np.arange(5, dtype=np.uint8), "flag_meanings": _FLAG_MEANINGS}),
         "tc_age": (dims, tc_age, {
             **_cf("age of the technological civilization of the cell", "Myr",

@@ -3,19 +3,22 @@
 The file is the labelled Dataset of :meth:`ghz_jax.ensemble.Ensemble.to_xarray`, written by
 xarray with the h5netcdf engine: netCDF-4 conventions on plain HDF5, so
 ``xarray.open_dataset(path, engine="h5netcdf")`` (or :func:`open_results`) gives named
-dimensions ``point, run, t, state, epoch, y, x`` with their coordinates, and plain h5py (or any
-HDF5 tool) still reads every array by name:
+dimensions ``point, run, t, state, epoch, y, x`` (and ``z`` on a 3-D slab, ``grid.layers`` ≥ 1)
+with their coordinates, and plain h5py (or any HDF5 tool) still reads every array by name:
 
 * ``census (point, run, t, state)`` int32: ``M_σ(t)``, cells in each state;
 * ``v_over_v0 (point, run, t)`` float64: ``M_3(t) / V0``;
 * ``lattice (point, run, epoch, y, x)`` uint8 (4 = inert) and ``tc_age`` (same dims, −1 fill
-  where σ ≠ 3), zlib-compressed in chunks of one (point, run, epoch) slab;
-* ``active (y, x)`` uint8: the GHZ annulus mask;
+  where σ ≠ 3), zlib-compressed in chunks of one (point, run, epoch) slab; on a 3-D slab
+  ``(point, run, epoch, z, y, x)``, a chunk being the whole ``(z, y, x)`` box of one epoch;
+* ``active (y, x)`` uint8: the GHZ annulus mask (on a slab that of every layer, all alike);
 * on a colonizable disk (docs/model.md §16) also ``census_outer`` (as ``census``, the cells
   outside the GHZ), ``v_over_v_disk`` (as ``v_over_v0``, over the whole disk) and ``disk``
   (as ``active``);
 * coordinates ``t`` (Myr), ``disk_age_gyr`` (on ``t``), ``state``, ``epoch`` (Myr), ``run``,
-  ``x``/``y`` (kpc), ``label`` and ``tau_<element>``/``dtau_<element>`` on ``point``;
+  ``x``/``y`` (kpc), on a slab ``z`` (kpc, the layer centres' heights above the mid-plane,
+  CF ``axis = "Z"``, ``positive = "up"``), ``label`` and ``tau_<element>``/``dtau_<element>``
+  on ``point``;
 * file attributes ``format`` (``"ghz_jax-results-2"``), ``Conventions``, ``title``, ``source``,
   ``references``, ``config_toml`` and ``config_json`` (the full resolved configuration),
   ``seed``, ``versions_json``, ``metadata_json``, ``V0``, ``created_utc``.
@@ -120,7 +123,8 @@ def _utc_now() -> str:
 
 
 def _encoding(ds: xr.Dataset) -> dict:
-    """Chunks and compression: one run of the time series, one 2-D slab of a snapshot. Floats
+    """Chunks and compression: one run of the time series, one ``(y, x)`` or ``(z, y, x)``
+    box of a snapshot (every dimension but point, run and epoch whole). Floats
     get no ``_FillValue`` (xarray would add NaN): every value of the file is a value."""
     out = {}
     for name, var in ds.variables.items():

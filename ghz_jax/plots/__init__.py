@@ -1,4 +1,5 @@
-"""Figures (matplotlib): the census and V/V0 of a results file, the paper's figures, a movie.
+"""Figures (matplotlib): the census and V/V0 of a results file, the paper's figures, a movie;
+on a 3-D slab the maps show one layer or a projection (:func:`snapshot_map`).
 
 The analysis the paper's figures draw lives in :mod:`ghz_jax.analysis`; its names used here
 (:func:`~ghz_jax.analysis.analyse`, :data:`~ghz_jax.analysis.PAPER`,
@@ -19,6 +20,7 @@ from ..analysis import (
 )
 from ._census import BAND_LABEL, STATE_COLORS, STATE_LABELS, ordered_colors, plot_census, plot_v_over_v0
 from ._census import write_figures as write_census_figures
+from ._maps import PROJECTION, snapshot_map
 from ._movie import MOVIE_SUFFIXES, SNAPSHOT_HINT, movie_epochs, write_movie
 from ._paper import (
     CATALOGUE_FILE,

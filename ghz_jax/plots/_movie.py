@@ -7,6 +7,10 @@ One frame per stored snapshot epoch of one tensor point and run: the map of the 
 ffmpeg (on the ``PATH``, or from the ``imageio-ffmpeg`` package). The figure is a
 :class:`matplotlib.figure.Figure` rendered by Agg, so no pyplot state is touched.
 
+On a 3-D slab (``grid.layers`` ≥ 1) the frames show one layer, by default the middle one, or
+the projection along ``z`` (``layer=``, :func:`~ghz_jax.plots.snapshot_map`), named in the
+frame's title.
+
 The snapshots are those recorded by ``run.snapshot_epochs``; for the whole 10 Gyr every
 100 Myr, run e.g. ``ghz-jax run --set 'run.snapshot_epochs=[0,100,...,10000]'`` (see
 :data:`SNAPSHOT_HINT`).
@@ -28,6 +32,7 @@ from matplotlib.patches import Circle, Patch
 from ..analysis import disk_age_of, geometry_of
 from ..ensemble import Ensemble
 from ._census import STATE_COLORS, STATE_LABELS
+from ._maps import snapshot_map
 
 __all__ = ["MOVIE_SUFFIXES", "SNAPSHOT_HINT", "movie_epochs", "write_movie"]
 
@@ -91,15 +96,16 @@ def _census_text(ensemble: Ensemble, point: int, run: int, epoch: int) -> str:
     return "   ".join(f"M{s} = {int(c):,}" for s, c in enumerate(counts)) + f"   (V0 = {ensemble.V0:,} cells)"
 
 
-def _frame_figure(ensemble: Ensemble, point: int, run: int, dpi: float):
-    """The figure of a movie and its updatable artists: ``(fig, image, title, census)``."""
-    geo = geometry_of(ensemble)
+def _frame_figure(ensemble: Ensemble, geo, point: int, run: int, dpi: float, layer: int | str | None):
+    """The figure of a movie of ``ensemble`` (of geometry ``geo``), its updatable artists and
+    the words naming the layer shown: ``(fig, image, title, census, what)`` (``what`` is ``""``
+    on the plane)."""
+    first, what = snapshot_map(ensemble.snapshots[movie_epochs(ensemble)[0]]["lattice"][point, run], geo, layer)
     fig = Figure(figsize=(6.4, 7.0), dpi=dpi)
     FigureCanvasAgg(fig)
     ax = fig.add_axes((0.12, 0.14, 0.8, 0.72))
     cmap = ListedColormap([*STATE_COLORS, _INERT_COLOR])
     norm = BoundaryNorm(np.arange(-0.5, 5.5), cmap.N)
-    first = ensemble.snapshots[movie_epochs(ensemble)[0]]["lattice"][point, run]
     image = ax.imshow(first, origin="lower", extent=geo.extent_kpc(), cmap=cmap, norm=norm,
                       interpolation="nearest")
     for r in (geo.r_inner_kpc, geo.r_outer_kpc):
@@ -113,11 +119,11 @@ def _frame_figure(ensemble: Ensemble, point: int, run: int, dpi: float):
                bbox_to_anchor=(0.5, 0.0))
     title = fig.text(0.5, 0.955, "", ha="center", va="center", fontsize="medium")
     census = fig.text(0.5, 0.905, "", ha="center", va="center", fontsize="small")
-    return fig, image, title, census
+    return fig, image, title, census, what
 
 
 def write_movie(ensemble: Ensemble, path: str | os.PathLike, point: int = 0, run: int = 0,
-                fps: float = 4.0, dpi: float = 100.0) -> Path:
+                fps: float = 4.0, dpi: float = 100.0, layer: int | str | None = None) -> Path:
     """Write a movie of one run's lattice over the snapshot epochs (docs/model.md §6).
 
     One frame per snapshot epoch (:func:`movie_epochs`), ascending: the states of the cells
@@ -128,32 +134,37 @@ def write_movie(ensemble: Ensemble, path: str | os.PathLike, point: int = 0, run
     either the complete movie or untouched.
 
     Args:
-        ensemble: the ensemble; its snapshots ``lattice (points, runs, ny, nx)`` are drawn.
+        ensemble: the ensemble; its snapshots ``lattice (points, runs, ny, nx)`` are drawn
+            (``(points, runs, N_z, ny, nx)`` on a slab: one layer of them, see ``layer``).
         path: the movie file: ``.gif`` (Pillow) or ``.mp4`` (ffmpeg).
         point: the tensor point shown (index).
         run: the run shown (index 0..runs-1 in the file, not the run id).
         fps: frames per second (one frame per snapshot epoch).
         dpi: resolution of the frames (the figure is 6.4 × 7 inches).
+        layer: on a slab, the layer shown: None (default, the middle one ``N_z // 2``), an
+            index ``0..N_z-1`` or ``"projection"`` (:func:`~ghz_jax.plots.snapshot_map`); None
+            on the plane.
 
     Returns:
         ``path``, as a :class:`~pathlib.Path`.
 
     Raises:
-        ValueError: no snapshots, ``point``/``run`` out of range, a bad ``fps``, an unknown
-            suffix, or ``.mp4`` without ffmpeg (nothing is written then).
+        ValueError: no snapshots, ``point``/``run`` out of range, a bad ``fps`` or ``layer``,
+            an unknown suffix, or ``.mp4`` without ffmpeg (nothing is written then).
     """
     path = Path(path)
     _check(ensemble, point, run, fps)
     writer, rc = _writer(path, fps)
-    fig, image, title, census = _frame_figure(ensemble, point, run, dpi)
+    geo = geometry_of(ensemble)
+    fig, image, title, census, what = _frame_figure(ensemble, geo, point, run, dpi, layer)
     epochs = movie_epochs(ensemble)
     ages = np.atleast_1d(disk_age_of(ensemble, np.asarray(epochs)))
-    label = f"point {point}, run {run}"
+    label = f"point {point}, run {run}{'; ' + what if what else ''}"
     tmp = path.with_name(f"{path.stem}.tmp{path.suffix}")
     try:
         with rc_context(rc), writer.saving(fig, str(tmp), dpi):
             for epoch, age in zip(epochs, ages):
-                image.set_data(ensemble.snapshots[epoch]["lattice"][point, run])
+                image.set_data(snapshot_map(ensemble.snapshots[epoch]["lattice"][point, run], geo, layer)[0])
                 title.set_text(f"t = {epoch} Myr, thin-disk age {float(age):.2f} Gyr  ({label})")
                 census.set_text(_census_text(ensemble, point, run, epoch))
                 writer.grab_frame()

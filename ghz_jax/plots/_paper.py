@@ -31,6 +31,10 @@ saves beside the figures (:data:`CATALOGUE_FILE`). :func:`write_figures` (export
 file and, when given, a sweep and a sensitivity results file, as PNG and PDF (and small PNGs
 for a repository). The command line is
 ``ghz-jax figures RESULTS --out DIR [--sweep SWEEP] [--sensitivity SENS]``.
+
+On a 3-D slab (``grid.layers`` ≥ 1) the maps (figures 4 and 5) show one layer, by default the
+middle one, or the projection along ``z`` (``layer=``, :func:`~ghz_jax.plots.snapshot_map`),
+named in their titles; clusters are 3-D, their polyhedra drawn as the footprint on the plane.
 """
 
 from __future__ import annotations
@@ -56,6 +60,7 @@ from ..analysis import (
     disk_offset_gyr,
     fiducial_tau_myr,
     geometry_of,
+    hull_footprint,
     label_clusters,
     last_gyr_mask,
     lengthscale_edges_kpc,
@@ -71,6 +76,7 @@ from ..analysis import (
 from ..ensemble import Ensemble
 from ..model import DT_MYR, Geometry
 from ._census import BAND_LABEL, STATE_LABELS, draw_state_bands, ordered_colors
+from ._maps import PROJECTION, snapshot_map
 
 __all__ = [
     "CATALOGUE_FILE",
@@ -113,6 +119,8 @@ def setting_text(ens: Ensemble, extra: str = "") -> str:
     cell_pc = 1000.0 / geo.cells_per_kpc
     text = (f"R = {geo.cells_per_kpc:g} cells/kpc ({cell_pc:.3g}-pc cells), {runs} run"
             f"{'s' if runs != 1 else ''}, t_now = {ens.census.shape[2] - 1}, V0 = {ens.V0:,} cells")
+    if geo.layers:
+        text += f", 3-D slab of {geo.layers} layer{'s' if geo.layers != 1 else ''}"
     if points > 1:
         text += f", {points} tensor points"
     if extra:
@@ -225,27 +233,33 @@ def _kpc_axes(ax, geo: Geometry) -> None:
     ax.set_ylabel("y [kpc]")
 
 
-def fig04_map(ens: Ensemble, an: Analysis, run: int = 0) -> Figure:
+def fig04_map(ens: Ensemble, an: Analysis, run: int = 0, layer: int | str | None = None) -> Figure:
     """Figure 4: the lattice of one run at the analysis epoch (σ = 3 in red).
 
-    With a zoom on the largest cluster.
+    With a zoom on the largest cluster (on a slab: the footprint of its polyhedron).
 
     Args:
         ens: the ensemble of the analysis.
         an: its analysis.
         run: the run shown.
+        layer: on a slab, the layer shown: None (the middle one), an index or
+            ``"projection"`` (:func:`~ghz_jax.plots.snapshot_map`); None on the plane.
 
     Returns:
-        The figure, axes in kpc.
+        The figure, axes in kpc; on a slab its title names the layer.
+
+    Raises:
+        ValueError: a bad ``layer`` (see :func:`~ghz_jax.plots.snapshot_map`).
     """
     title = "Fig. 4: technological civilizations (σ = 3, red) in the GHZ"
     if an.epoch is None:
         fig, (ax,) = _figure(title, ens)
         _empty(ax, "no snapshots in this results file")
         return fig
-    fig, (full, zoom) = _figure(f"{title} at t = {an.epoch} (run {run})", ens, 2, (11, 5.6))
     geo = an.geometry
-    lat = ens.snapshots[an.epoch]["lattice"][an.point, run]
+    lat, what = snapshot_map(ens.snapshots[an.epoch]["lattice"][an.point, run], geo, layer)
+    fig, (full, zoom) = _figure(f"{title} at t = {an.epoch} (run {run}{'; ' + what if what else ''})",
+                                ens, 2, (11, 5.6))
     cmap, norm = _state_image()
     for ax in (full, zoom):
         ax.imshow(lat, origin="lower", extent=geo.extent_kpc(), cmap=cmap, norm=norm, interpolation="nearest")
@@ -253,19 +267,21 @@ def fig04_map(ens: Ensemble, an: Analysis, run: int = 0) -> Figure:
     full.set_title(f"whole GHZ ({geo.r_inner_kpc:g}–{geo.r_outer_kpc:g} kpc, dashed)", fontsize="small")
     n_tc = int(np.count_nonzero(lat == 3))
     handles = [Polygon([[0, 0]], color=c, label=l) for c, l in zip(_MAP_COLORS[:4], STATE_LABELS)]
-    full.legend(handles=handles, fontsize="x-small", loc="center", title=f"{n_tc:,} TC cells",
+    shown = "columns with a TC" if layer == PROJECTION else "TC cells"
+    full.legend(handles=handles, fontsize="x-small", loc="center", title=f"{n_tc:,} {shown}",
                 title_fontsize="x-small")
     if not an.clusters[run]:
         _empty(zoom, f"{NO_CLUSTERS} at t = {an.epoch}")
         zoom.set_title("zoom", fontsize="small")
         return fig
     big = _largest(an, run)
-    lo, hi = big.hull.min(0), big.hull.max(0)
+    footprint = hull_footprint(big.hull)
+    lo, hi = footprint.min(0), footprint.max(0)
     centre = (lo + hi) / 2
     half = min(max(0.4, 0.6 * float((hi - lo).max())), geo.r_outer_kpc)
     zoom.set_xlim(centre[0] - half, centre[0] + half)
     zoom.set_ylim(centre[1] - half, centre[1] + half)
-    zoom.add_patch(Polygon(big.hull, closed=True, fill=False, color="k", lw=0.8))
+    zoom.add_patch(Polygon(footprint, closed=True, fill=False, color="k", lw=0.8))
     zoom.set_title(f"zoom on the largest cluster (S = {big.mass:,} cells, hull in black)",
                    fontsize="small")
     corners = centre + half * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]])
@@ -292,7 +308,8 @@ def _pick_cluster(an: Analysis, run: int, which: str):
     return large[len(large) // 2] if large else _largest(an, run)
 
 
-def _cluster_image(ens: Ensemble, an: Analysis, run: int, label: int) -> np.ndarray:
+def _cluster_image(ens: Ensemble, an: Analysis, run: int, label: int,
+                   layer: int | str | None = None) -> tuple[np.ndarray, str]:
     """The lattice of a run at the analysis epoch, the other TC cells told from the cluster's.
 
     Args:
@@ -300,30 +317,40 @@ def _cluster_image(ens: Ensemble, an: Analysis, run: int, label: int) -> np.ndar
         an: its analysis.
         run: the run.
         label: the cluster's label (:func:`~ghz_jax.analysis.label_clusters`).
+        layer: on a slab, the layer shown (:func:`~ghz_jax.plots.snapshot_map`); None on the
+            plane.
 
     Returns:
-        The states σ as floats, shape ``(ny, nx)``, the TC cells outside the cluster set to 5.
+        ``(image, what)``: the states σ as floats, shape ``(ny, nx)``, the TC cells outside the
+        cluster set to 5 (in a projection a column holding any of the cluster's cells is the
+        cluster's); the words naming the layer (``""`` on the plane).
     """
+    geo = an.geometry
     lat = ens.snapshots[an.epoch]["lattice"][an.point, run]
-    labels, _ = label_clusters((lat == 3) & an.geometry.active, an.connectivity)
-    img = lat.astype(float).copy()
-    img[(lat == 3) & (labels != label)] = 5  # other TC cells
-    img[labels == label] = 3
-    return img
+    labels, _ = label_clusters((lat == 3) & geo.active, an.connectivity)
+    shown, what = snapshot_map(lat, geo, layer)
+    img = shown.astype(float).copy()
+    img[snapshot_map((lat == 3) & (labels != label), geo, layer)[0]] = 5  # other TC cells
+    img[snapshot_map(labels == label, geo, layer)[0]] = 3
+    return img, what
 
 
 def _draw_hull(ax, hull: np.ndarray) -> None:
-    """A cluster's polygon, its vertices and its lengthscale (the hull diameter)."""
-    if len(hull) >= 3:
-        ax.add_patch(Polygon(hull, closed=True, fill=False, color="k", lw=1.2, label="polygon (convex hull)"))
+    """A cluster's polygon, its vertices and its lengthscale (the hull diameter); a slab's
+    polyhedron ``(k, 3)`` as its footprint on the plane, its vertices and diameter projected."""
+    footprint = hull_footprint(hull)
+    if len(footprint) >= 3:
+        what = "polygon (convex hull)" if hull.shape[1] == 2 else "footprint of the convex hull"
+        ax.add_patch(Polygon(footprint, closed=True, fill=False, color="k", lw=1.2, label=what))
     ax.plot(hull[:, 0], hull[:, 1], "k.", ms=4)
     if len(hull) > 1:
-        d = np.hypot(*(hull[:, None, :] - hull[None, :, :]).transpose(2, 0, 1))
+        d = np.hypot.reduce(hull[:, None, :] - hull[None, :, :], axis=-1)
         i, j = np.unravel_index(np.argmax(d), d.shape)
         ax.plot(hull[[i, j], 0], hull[[i, j], 1], "k--", lw=1, label="lengthscale (hull diameter)")
 
 
-def fig05_polygon(ens: Ensemble, an: Analysis, run: int = 0, which: str = "largest") -> Figure:
+def fig05_polygon(ens: Ensemble, an: Analysis, run: int = 0, which: str = "largest",
+                  layer: int | str | None = None) -> Figure:
     """Figure 5: one cluster and its polygon (the convex hull of its cell centres).
 
     Args:
@@ -332,22 +359,30 @@ def fig05_polygon(ens: Ensemble, an: Analysis, run: int = 0, which: str = "large
         run: the run shown.
         which: ``"largest"``, or ``"median-large"``: the median of the clusters of
             ≥ ``an.large_mass`` cells.
+        layer: on a slab, the layer of the map under the cluster: None (the middle one), an
+            index or ``"projection"`` (:func:`~ghz_jax.plots.snapshot_map`); None on the plane.
 
     Returns:
-        The figure: the cluster's cells and polygon, with S, filling factor, lengthscale (kpc)
-        and radial span (kpc).
+        The figure: the cluster's cells and polygon (on a slab the footprint of its
+        polyhedron), with S, filling factor, lengthscale (kpc) and radial span (kpc), and on a
+        slab the heights of its layers and, in the title, the layer shown.
+
+    Raises:
+        ValueError: a bad ``layer`` (see :func:`~ghz_jax.plots.snapshot_map`).
     """
-    fig, (ax,) = _figure("Fig. 5: the polygonal representation of a σ = 3 cluster", ens, 1, (7.2, 6.6))
+    title = "Fig. 5: the polygonal representation of a σ = 3 cluster"
     if an.epoch is None or not an.clusters[run]:
+        fig, (ax,) = _figure(title, ens, 1, (7.2, 6.6))
         _empty(ax, _no_clusters(an))
         return fig
     c, geo = _pick_cluster(an, run, which), an.geometry
+    image, what = _cluster_image(ens, an, run, c.label, layer)
+    fig, (ax,) = _figure(f"{title}\n{what}" if what else title, ens, 1, (7.2, 6.6))
     cmap = ListedColormap(list(_MAP_COLORS) + ["#f5a3a3"])
     norm = BoundaryNorm(np.arange(-0.5, 6.5), cmap.N)
-    ax.imshow(_cluster_image(ens, an, run, c.label), origin="lower", extent=geo.extent_kpc(), cmap=cmap,
-              norm=norm, interpolation="nearest")
+    ax.imshow(image, origin="lower", extent=geo.extent_kpc(), cmap=cmap, norm=norm, interpolation="nearest")
     _draw_hull(ax, c.hull)
-    lo, hi = c.hull.min(0), c.hull.max(0)
+    lo, hi = c.hull[:, :2].min(0), c.hull[:, :2].max(0)
     pad = max(0.15 * float((hi - lo).max()), 4 * geo.cell_kpc)
     ax.set_xlim(lo[0] - pad, hi[0] + pad)
     ax.set_ylim(lo[1] - pad, hi[1] + pad)
@@ -356,6 +391,8 @@ def fig05_polygon(ens: Ensemble, an: Analysis, run: int = 0, which: str = "large
             f"filling factor = {c.filling:.2f}\nlengthscale = {c.lengthscale_kpc:.3g} kpc\n"
             f"radial span = {c.radial_span_kpc:.3g} kpc"
             f" ({'spanning' if c.spanning else 'not spanning'} the {geo.r_outer_kpc - geo.r_inner_kpc:g}-kpc GHZ)")
+    if c.hull.shape[1] == 3:
+        info += f"\ncells at z = {c.hull[:, 2].min():+.3g} to {c.hull[:, 2].max():+.3g} kpc"
     ax.text(0.02, 0.98, info, transform=ax.transAxes, va="top", fontsize="small",
             bbox=dict(fc="white", ec="0.6", alpha=0.85))
     ax.legend(loc="lower right", fontsize="x-small",
@@ -799,11 +836,12 @@ def _save(fig: Figure, name: str, out: Path, small: Path | None, dpi: int, small
     return paths
 
 
-def _main_figures(main: Ensemble, an: Analysis) -> dict[str, Figure]:
-    """Figures 3–10, by name."""
-    drawn = (fig04_map, fig05_polygon, fig06_filling, fig07_mass_function, fig08_lengthscale,
-             fig09_alpha_late_epochs, fig10_alpha_last_gyr)
-    return {"fig03_census": fig03_census(main), **{fn.__name__: fn(main, an) for fn in drawn}}
+def _main_figures(main: Ensemble, an: Analysis, layer: int | str | None = None) -> dict[str, Figure]:
+    """Figures 3–10, by name; the maps (4, 5) of a slab show ``layer``."""
+    drawn = (fig06_filling, fig07_mass_function, fig08_lengthscale, fig09_alpha_late_epochs,
+             fig10_alpha_last_gyr)
+    return {"fig03_census": fig03_census(main), "fig04_map": fig04_map(main, an, layer=layer),
+            "fig05_polygon": fig05_polygon(main, an, layer=layer), **{fn.__name__: fn(main, an) for fn in drawn}}
 
 
 def _sensitivity_figure(sens: Ensemble, sweep: Ensemble | None, pairing, analyses, kw: dict) -> Figure | None:
@@ -834,9 +872,10 @@ def write_figures(main: Ensemble, out_dir: str | os.PathLike, sweep: Ensemble | 
                   sweep_analyses: Sequence[Analysis] | None = None,
                   sensitivity_analyses: tuple[Analysis, Analysis] | None = None,
                   sensitivity_pairing: tuple[Ensemble, int, int] | None = None,
-                  epoch: int = PAPER["epoch"], connectivity: int = 8, large_mass: int = 100,
+                  epoch: int = PAPER["epoch"], connectivity: int | None = None, large_mass: int = 100,
                   n_boot: int = 200, dpi: int = 150, small_dir: str | os.PathLike | None = None,
-                  small_dpi: int = 150, small_max_bytes: int = 400_000) -> list[Path]:
+                  small_dpi: int = 150, small_max_bytes: int = 400_000,
+                  layer: int | str | None = None) -> list[Path]:
     """Draw every figure as PNG and PDF into ``out_dir`` (and small PNGs into ``small_dir``).
 
     Analyses not given are computed with :func:`~ghz_jax.analysis.analyse`.
@@ -852,11 +891,14 @@ def write_figures(main: Ensemble, out_dir: str | os.PathLike, sweep: Ensemble | 
         analysis, sweep_analyses, sensitivity_analyses: the analyses of ``main``, of every
             point of ``sweep``, and of the (baseline, sensitivity) points.
         sensitivity_pairing: see ``sensitivity``.
-        epoch, connectivity, large_mass, n_boot: the settings of the analyses computed here.
+        epoch, connectivity, large_mass, n_boot: the settings of the analyses computed here
+            (``connectivity`` None: the model's, 8 on the plane, 26 on a slab).
         dpi: resolution of the full-size PNGs.
         small_dir: where the small PNGs go (created), or None for none.
         small_dpi, small_max_bytes: their resolution (150 dpi, the least a journal takes for
             line art on screen), lowered by 20 % steps only for a file over the size.
+        layer: on a slab, the layer the maps (figures 4, 5) show: None (the middle one), an
+            index or ``"projection"`` (:func:`~ghz_jax.plots.snapshot_map`); None on the plane.
 
     Returns:
         The files written, figure by figure in the order of :data:`FIGURES`, then the cluster
@@ -870,7 +912,7 @@ def write_figures(main: Ensemble, out_dir: str | os.PathLike, sweep: Ensemble | 
         small.mkdir(parents=True, exist_ok=True)
     kw = dict(epoch=epoch, connectivity=connectivity, large_mass=large_mass, n_boot=n_boot)
     an = analysis if analysis is not None else analyse(main, **kw)
-    figs = _main_figures(main, an)
+    figs = _main_figures(main, an, layer)
     if sweep is not None:
         figs["fig11_v_over_v0_sweep"] = fig11_v_over_v0_sweep(sweep, main)
         if sweep_analyses is None:
