@@ -12,7 +12,13 @@ and in this one process (so that the ratios compare like with like on a shared m
 * ``relaxed`` / ``relaxed_jvp``: ``RelaxedKernel()`` (mode "st", the default), its forward
   pass and the forward pass with one forward-mode tangent (``jax.jvp``, d/d log τ of every
   element at once, as :mod:`benchmarks.worker` times it), from ``--dense-t0``;
-* ``fused`` / ``fused_jvp``: the same with ``RelaxedKernel(fused=True)``.
+* ``fused`` / ``fused_jvp``: the same with ``RelaxedKernel(fused=True)``;
+* ``fused_jvp_col``: the fused step with the tangent of a Newton step of the Fermi boundary
+  (docs/model.md §13): d/d log τ of the colonization elements (``P_134``, ``P_234``) only,
+  with ``sparse_tangent=True``: the relaxed sample's tangent is computed only in the cells
+  whose hazards it has reached (§10.3), so its cost follows the colonization front, none
+  before the first TC (time it from a late ``--dense-t0`` too);
+  ``fused_jvp_col_dense``: the same tangent, every cell evaluated (``sparse_tangent=False``).
 
 Each is compiled ahead of time and run once untimed; then ``--repeats`` (≥ 5) rounds time one
 block of ``--steps`` (≥ 20) steps of every variant in turn (interleaved, so that a shared
@@ -32,7 +38,10 @@ from pathlib import Path
 from .plan import Config
 from .worker import _summary, machine_info, relaxed_block, tensor_points
 
-VARIANTS = ("clock", "exact", "relaxed", "relaxed_jvp", "fused", "fused_jvp")
+VARIANTS = ("clock", "exact", "relaxed", "relaxed_jvp", "fused", "fused_jvp", "fused_jvp_col",
+            "fused_jvp_col_dense")
+#: The elements of the ``_col`` tangent: colonization (the Fermi boundary's τ_col).
+COLONIZATION = ("P_134", "P_234", "P_034")
 
 
 def _load() -> float:
@@ -64,10 +73,11 @@ def _driver_block(kernel, galaxy, tensors, cfg: Config):
     return run_block, states, compile_s
 
 
-def _relaxed_block(kernel, galaxy, tensors, cfg: Config, jvp: bool):
+def _relaxed_block(kernel, galaxy, tensors, cfg: Config, jvp: bool, only=None):
     """The same for a relaxed kernel, as :func:`benchmarks.worker._measure_relaxed` builds it:
-    one run, vmapped, the tangent (with ``jvp``) d/d log τ of every element; from the kernel's
-    own state at ``cfg.t0`` (advanced by its forward pass)."""
+    one run, vmapped, the tangent (with ``jvp``) d/d log τ of every element (of the elements
+    ``only``, if given); from the kernel's own state at ``cfg.t0`` (advanced by its forward
+    pass)."""
     import jax
     import jax.numpy as jnp
 
@@ -80,8 +90,10 @@ def _relaxed_block(kernel, galaxy, tensors, cfg: Config, jvp: bool):
 
     block = relaxed_block(model, template, keys, cfg.steps)
 
+    mask = jnp.asarray([only is None or e in only for e in template.elements], jnp.float32)
+
     def with_tangent(states, tau, t0):
-        return jax.jvp(lambda tt: block(states, tt, t0), (tau,), (tau,))
+        return jax.jvp(lambda tt: block(states, tt, t0), (tau,), (tau * mask,))
 
     states = jax.block_until_ready(jax.jit(jax.vmap(model.init_fn, (0, None)))(keys, template))
     t = time.perf_counter()
@@ -113,9 +125,10 @@ def prepare(name: str, R: int, args) -> dict:
         kernel = ClockKernel() if name == "clock" else ExactKernel()
         run_block, state, compile_s = _driver_block(kernel, galaxy, tensors, cfg)
     else:
-        kernel = RelaxedKernel(fused=name.startswith("fused"))
-        run_block, state, compile_s = _relaxed_block(kernel, galaxy, tensors, cfg,
-                                                     jvp=name.endswith("_jvp"))
+        kernel = RelaxedKernel(fused=name.startswith("fused"), sparse_tangent=name.endswith("_col"))
+        run_block, state, compile_s = _relaxed_block(
+            kernel, galaxy, tensors, cfg, jvp="_jvp" in name,
+            only=COLONIZATION if "_col" in name else None)
     return {"name": name, "cfg": cfg, "V0": galaxy.geometry.V0, "run_block": run_block,
             "state": state, "compile_s": compile_s, "setup_s": time.perf_counter() - t}
 
@@ -149,9 +162,10 @@ def ratios(rows: list[dict]) -> dict:
         entry = {f"{k}_ms_per_step": v for k, v in ms.items()}
         if "clock" in ms:
             entry.update({f"{k}_over_clock": v / ms["clock"] for k, v in ms.items() if k != "clock"})
-        for base in ("relaxed", "fused"):
-            if base in ms and f"{base}_jvp" in ms:
-                entry[f"{base}_jvp_extra"] = ms[f"{base}_jvp"] / ms[base] - 1.0
+        for base, jvp in (("relaxed", "relaxed_jvp"), ("fused", "fused_jvp"), ("fused", "fused_jvp_col"),
+                          ("fused", "fused_jvp_col_dense")):
+            if base in ms and jvp in ms:
+                entry[f"{jvp}_extra"] = ms[jvp] / ms[base] - 1.0
         if "fused_over_clock" in entry and "fused_jvp_extra" in entry:
             entry["target_forward_within_10x_clock"] = bool(entry["fused_over_clock"] <= 10.0)
             entry["target_tangent_adds_at_most_50pct"] = bool(entry["fused_jvp_extra"] <= 0.5)
@@ -168,8 +182,9 @@ def table(rows: list[dict], summary: dict) -> str:
                      f"{1e3 * r['step_s']:>9.2f} {'' if x is None else f'{x:8.2f}':>8} "
                      f"{100 * r['spread']:>5.0f} {r['compile_s']:>9.1f}")
     for R, s in summary.items():
-        extra = [f"{b} tangent +{100 * s[f'{b}_jvp_extra']:.0f} %" for b in ("relaxed", "fused")
-                 if f"{b}_jvp_extra" in s]
+        extra = [f"{j} +{100 * s[f'{j}_extra']:.0f} %"
+                 for j in ("relaxed_jvp", "fused_jvp", "fused_jvp_col", "fused_jvp_col_dense")
+                 if f"{j}_extra" in s]
         lines.append(f"R = {R}: " + ", ".join(extra))
     return "\n".join(lines)
 

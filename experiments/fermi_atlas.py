@@ -93,29 +93,55 @@ def _merge_boundary(ds, trace, newton: bool):
     return ds.drop_vars(list(new)).assign(merged)
 
 
-def boundary(args) -> None:
+def _start_points(args):
+    """``(ds, r, space, tests, along, theta0)`` of a boundary trace: from the atlas file, or,
+    where it is absent (the ``.nc`` files are not committed), from the atlas's TOML with the
+    starting points interpolated from that atlas when it was built (recorded in
+    fermi_atlas_numbers.json); then only ``--safeguard`` or ``--no-newton`` traces, which
+    write nothing to the atlas file, can run."""
     path = ATLAS / f"atlas_R{args.R}.nc"
-    ds = inf.open_atlas(path)
-    r, space, tests = _setting(ds)
-    pick = slice(None, None, args.every) if args.along is None else [int(i) for i in args.along.split(",")]
-    along = np.asarray(ds["log10_tau_310"].to_numpy()[pick], np.float64)
-    # Newton starts where the atlas's mean V/V0 crosses the threshold (interpolated in log10 τ_col).
-    v = ds["v_now_mean"].transpose("tau_134_234", "tau_310").to_numpy()[:, pick]
-    x = ds["log10_tau_134_234"].to_numpy()
-    theta0 = [np.interp(np.log(tests.threshold), np.log(np.maximum(v[::-1, j], 1e-9)), x[::-1])
-              for j in range(v.shape[1])]
+    if path.exists():
+        ds = inf.open_atlas(path)
+        r, space, tests = _setting(ds)
+        pick = slice(None, None, args.every) if args.along is None else [int(i) for i in args.along.split(",")]
+        along = np.asarray(ds["log10_tau_310"].to_numpy()[pick], np.float64)
+        # Newton starts where the atlas's mean V/V0 crosses the threshold (interpolated in log10 τ_col).
+        v = ds["v_now_mean"].transpose("tau_134_234", "tau_310").to_numpy()[:, pick]
+        x = ds["log10_tau_134_234"].to_numpy()
+        theta0 = [np.interp(np.log(tests.threshold), np.log(np.maximum(v[::-1, j], 1e-9)), x[::-1])
+                  for j in range(v.shape[1])]
+        return ds, r, space, tests, along, theta0
+    if not (args.safeguard or args.no_newton) or args.along is None:
+        raise SystemExit(f"{path} is absent: rebuild it (ghz-jax atlas {path.with_suffix('.toml')}), "
+                         "or trace --along given indices with --safeguard or --no-newton")
+    setup = inf.atlas_setup(gj.resolve(gj.io.load_toml(path.with_suffix(".toml"))))
+    a = setup.resolved.config["atlas"]
+    grid = np.linspace(a["lower"][1], a["upper"][1], a["points"][1])
+    along = grid[[int(i) for i in args.along.split(",")]]
+    recorded = {}
+    for key, rec in json.loads(NUMBERS.read_text()).items():
+        if key.startswith(f"boundary_R{args.R}"):
+            recorded.update(zip(np.round(rec["log10_tau_310"], 9), rec["atlas_interpolated"]))
+    theta0 = [recorded[np.round(a, 9)] for a in along]
+    return None, setup.resolved, setup.space, setup.tests, along, theta0
+
+
+def boundary(args) -> None:
+    ds, r, space, tests, along, theta0 = _start_points(args)
+    path = ATLAS / f"atlas_R{args.R}.nc"
     keys = inf.keys_for(args.seed, args.runs)
     t0 = time.perf_counter()
     trace = inf.trace_boundary(r.galaxy, r.resets, space, along, threshold=tests.threshold, keys=keys,
                                theta0=theta0, newton=not args.no_newton, ytol=args.ytol, ftol=args.ftol,
-                               newton_kernel=gj.RelaxedKernel(fused=True), safeguard=args.safeguard)
+                               newton_kernel=gj.RelaxedKernel(fused=True, sparse_tangent=True),
+                               safeguard=args.safeguard)
     wall = time.perf_counter() - t0
     if not args.safeguard:  # a safeguarded trace goes to the numbers only; the maps draw Newton
         ds = _merge_boundary(ds, trace, newton=not args.no_newton)
         inf.save_atlas(ds, path)
         write_atlas_figures(ds, FIGURES / path.stem)
     name = "_bisection" if args.no_newton else "_safeguarded" if args.safeguard else "_newton"
-    _record(f"boundary_R{args.R}" + name, {
+    _record(args.record or f"boundary_R{args.R}" + name, {
         "log10_tau_310": along.tolist(), "newton": trace.newton.tolist(),
         "bisection": trace.bisection.tolist(), "atlas_interpolated": list(map(float, theta0)),
         "newton_steps": [None if r_ is None else r_.steps for r_ in trace.newton_roots],
@@ -124,7 +150,7 @@ def boundary(args) -> None:
         "bisection_steps": [None if r_ is None else r_.steps for r_ in trace.bisection_roots],
         "wall_s_each": trace.wall_s.tolist(), "wall_s": wall, "runs": args.runs, "seed": args.seed,
         "ytol": args.ytol, "ftol": args.ftol, "safeguard": args.safeguard,
-        "newton_kernel": "RelaxedKernel(fused=True)",
+        "newton_kernel": "RelaxedKernel(fused=True, sparse_tangent=True)",
         "bisection_kernel": "ClockKernel()"})
     print(trace.newton, trace.bisection, wall)
 
@@ -187,6 +213,8 @@ def main(argv=None) -> None:
                    help="relative residual tolerance (1: stop on ytol alone; the Monte Carlo "
                    "objective is a staircase)")
     b.add_argument("--along", default=None, help="comma-separated indices of the tau_310 axis")
+    b.add_argument("--record", default=None, help="key of fermi_atlas_numbers.json to write "
+                   "(default boundary_R<R>_<bisection|newton|safeguarded>)")
     b.set_defaults(func=boundary)
     q = sub.add_parser("posterior")
     q.add_argument("--degree", type=int, default=3)

@@ -197,3 +197,49 @@ def test_fused_reverse_mode_with_checkpointed_chunks_equals_forward_mode():
     fwd = jax.jit(jax.jacfwd(f))(theta0)
     rev = jax.jit(jax.grad(mean_v_over_v0_fn(galaxy, NO_RESETS, space, keys, kernel=kernel, chunk=7)))(theta0)
     np.testing.assert_allclose(np.asarray(rev), np.asarray(fwd), rtol=1e-4, atol=1e-6)
+
+
+def _colonization_world():
+    """A 60 × 60 box with resets and fast colonization: the derivative in τ_col reaches only
+    the cells around the TCs for most of the history."""
+    tensor = TransitionTensor.from_timescales(
+        {"P_010": (30, 10), "P_120": (20, 5), "P_230": (15, 5), "P_310": (12, 4),
+         "P_134": (5, 1), "P_234": (5, 1)}, unit="Myr")
+    galaxy = Galaxy(Geometry(3.0), t_now=50)
+    return galaxy, ParameterSpace(tensor, ["P_134=P_234"], [6.0], [8.0])
+
+
+def _col_derivative(kernel, galaxy, space, keys):
+    from ghz_jax import Resets
+
+    f = mean_v_over_v0_fn(galaxy, Resets(2e-3, 2e-3, 0.4), space, keys, kernel=kernel)
+    return np.asarray(jax.jit(jax.jvp, static_argnums=0)(f, (space.from_tensor(),),
+                                                         (jnp.ones(1, jnp.float32),))[1])
+
+
+def test_sparse_tangent_is_the_dense_tangent_whatever_its_rounds(monkeypatch):
+    """RelaxedKernel(fused=True, sparse_tangent=True): the relaxed sample's tangent is computed
+    only where the hazards have one, which changes no value (the dense one is exactly 0
+    elsewhere); and rounds of 8 cells give the rounds of the default size bit for bit."""
+    from ghz_jax.kernels import _relaxed
+
+    galaxy, space = _colonization_world()
+    keys = keys_for(3, 2)
+    dense = _col_derivative(RelaxedKernel(fused=True), galaxy, space, keys)
+    sparse = _col_derivative(RelaxedKernel(fused=True, sparse_tangent=True), galaxy, space, keys)
+    assert np.all(dense != 0)
+    np.testing.assert_allclose(sparse, dense, rtol=1e-5)
+    monkeypatch.setattr(_relaxed, "tangent_capacity", lambda n_cells: 8)
+    jax.clear_caches()
+    tiny = _col_derivative(RelaxedKernel(fused=True, sparse_tangent=True), galaxy, space, keys)
+    np.testing.assert_array_equal(tiny, sparse)
+
+
+def test_sparse_tangent_is_forward_mode_only():
+    galaxy, space = plus_world()
+    f = mean_v_over_v0_fn(galaxy, NO_RESETS, space, keys_for(1, 1),
+                          kernel=RelaxedKernel(fused=True, sparse_tangent=True))
+    with pytest.raises(ValueError, match="Reverse-mode"):
+        jax.grad(f)(space.from_tensor())
+    with pytest.raises(ValueError, match="sparse_tangent=True needs fused=True"):
+        RelaxedKernel(sparse_tangent=True)

@@ -1,0 +1,55 @@
+"""Compaction of flagged cells into fixed-size rounds (docs/model.md §10.2): bit-packed flags,
+the flat indices of a range of their ranks, and a loop over rounds whose trip count follows the
+flags. The clock kernel's event cells and forcing cells, and the relaxed kernel's cells with a
+tangent (§10.3), go through it, so the work follows the flagged cells, not the lattice."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+
+def pack(flags: jax.Array):
+    """Bit-pack flat flags into 32-bit words; returns ``(words, popcounts, cumulative)``."""
+    n = flags.size
+    W = -(-n // 32)
+    bits = jnp.pad(flags.ravel(), (0, W * 32 - n)).reshape(W, 32).astype(jnp.uint32)
+    words = jnp.sum(bits << jnp.arange(32, dtype=jnp.uint32), axis=1, dtype=jnp.uint32)
+    pc = lax.population_count(words).astype(jnp.int32)
+    return words, pc, jnp.cumsum(pc)
+
+
+def select(packed, first, size: int, n: int):
+    """Flat indices of the set flags of rank ``first .. first + size − 1`` from :func:`pack`.
+
+    Ranks are 0-based, in index order; the result is padded with ``n`` (the number of flags).
+
+    A binary search over the cumulative popcount, then over the bits of one word: far cheaper
+    on CPU than ``jnp.nonzero`` over the whole lattice."""
+    words, pc, cum = packed
+    q = first + jnp.arange(1, size + 1, dtype=jnp.int32)  # 1-based ranks wanted
+    w = jnp.minimum(jnp.searchsorted(cum, q, side="left"), words.size - 1)
+    rank = q - (cum[w] - pc[w])
+    word, pos = words[w], jnp.zeros_like(q)
+    for width in (16, 8, 4, 2, 1):
+        low = lax.population_count(word & jnp.uint32((1 << width) - 1)).astype(jnp.int32)
+        up = rank > low
+        rank = jnp.where(up, rank - low, rank)
+        word = jnp.where(up, word >> width, word)
+        pos = jnp.where(up, pos + width, pos)
+    return jnp.where(q <= cum[-1], w * 32 + pos, n)
+
+
+def in_rounds(total, big: int, body, carry):
+    """``body(first, size, carry)`` over the ranks ``[0, max(total))``, in rounds.
+
+    ``total``: (B,) event or forcing cells per member. Rounds of ``big`` while a full one is
+    left, then rounds of ``big / 4``. A round costs in proportion to its buffer, so a step pays
+    for fewer than ``big / 4`` empty slots (one size for every step was up to 1.4x slower, at
+    R = 100)."""
+    most, small = jnp.max(total), max(big // 4, 1)
+    n_big = most // big
+    carry = lax.fori_loop(0, n_big, lambda r, c: body(r * big, big, c), carry)
+    n_small = (most - n_big * big + small - 1) // small
+    return lax.fori_loop(0, n_small, lambda r, c: body(n_big * big + r * small, small, c), carry)
