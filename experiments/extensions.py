@@ -17,10 +17,14 @@ V/V0 and its rise, the cluster statistics (α, filling, lengthscales, spanning).
 - ``disk``: the same on the colonizable disk of 2–15 kpc (``grid.beyond_ghz``), no life
   arising by itself outside the GHZ (``weights.outside_ghz = 0``);
 - ``disk-fertile``: the same disk with biogenesis outside the GHZ as inside
-  (``weights.outside_ghz = 1``).
+  (``weights.outside_ghz = 1``);
+- ``slab``: the 3-D disk of docs/model.md §17, 45 layers (±0.9 kpc, three scale heights, at
+  R = 25) with the exponential vertical profile: habitability and resets weighted by
+  ``exp(−|z|/0.3 kpc)``, the 26-cell neighbourhood, GRB balls.
 
 Besides the claims it writes the disk table: V/V0 over the GHZ, the TCs outside it per outer
-cell and V over the whole disk, per variant.
+cell and V over the whole disk, per variant; and for a slab the shares of live cells and TCs
+by height.
 
 It writes one table, claim × variant, to ``OUT/extensions_table.md`` and, with ``--update-md``,
 into experiments/extensions.md between its markers. Each variant's files go to
@@ -57,7 +61,10 @@ VARIANTS = {
     "p034": [P034],
     "disk": [P034, "grid.beyond_ghz=true"],
     "disk-fertile": [P034, "grid.beyond_ghz=true", "weights.outside_ghz=1.0"],
+    "slab": ["grid.layers=45"],
 }
+#: Height bands of the slab table, kpc (|z| of the layer centres).
+BANDS = ((0.0, 0.1), (0.1, 0.3), (0.3, 0.6), (0.6, 0.9))
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -122,6 +129,71 @@ def disk_table(out: Path, names: list[str]) -> str:
                      f"{_mean_se(ens.v_over_v_disk[0, :, -1])} | {_mean_se((ghz + outer) / ens.V0)} | "
                      f"{ens.V0:,}, {ens.V_outer:,} |")
     return "\n".join(lines)
+
+
+def slab_table(out: Path, names: list[str]) -> str:
+    """Markdown: per slab variant, at t_now (all runs pooled), the share of cells alive
+    (σ ≥ 1) and holding a TC (σ = 3) in each band of height :data:`BANDS`, and the TCs of the
+    mid-plane's two layers per cell against the whole slab's V/V0 (docs/model.md §17)."""
+    import numpy as np
+
+    from ghz_jax import load_results
+    from ghz_jax.analysis import geometry_of
+
+    head = " | ".join(f"alive, TC at {a:g}–{b:g} kpc" for a, b in BANDS)
+    lines = [f"| variant | V/V0 (whole slab) | mid-plane V/V0 | {head} | layers, V0 |",
+             "|---|---|---|" + "---|" * len(BANDS) + "---|"]
+    for name in names:
+        ens = load_results(out / name / "main.h5")
+        geo = geometry_of(ens)
+        if not geo.layers:
+            continue
+        lat = ens.snapshots[max(ens.snapshots)]["lattice"][0]  # (runs, N_z, n, n)
+        act, z = geo.plane_active, np.abs(geo.height_kpc)
+        mid = np.argsort(z)[:2]
+        cells = []
+        for a, b in BANDS:
+            sel = lat[:, (z >= a) & (z < b)][..., act]
+            cells.append(f"{(sel >= 1).mean():.3f}, {(sel == 3).mean():.4f}" if sel.size else "—")
+        mid_v = (lat[:, mid][..., act] == 3).mean()
+        lines.append(f"| {name} | {_mean_se(ens.v_over_v0[0, :, -1])} | {mid_v:.4f} | "
+                     f"{' | '.join(cells)} | {geo.layers}, {ens.V0:,} |")
+    return "\n".join(lines)
+
+
+def _slab_figure(ens: dict, fig_dir: Path) -> Path | None:
+    """The slab variants' shares of live cells and TCs against height at t_now, and a vertical
+    cut (x–z, through the box's centre row) of run 0 at t_now."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from matplotlib.colors import ListedColormap
+
+    from ghz_jax.analysis import geometry_of
+
+    slabs = [n for n, e in ens.items() if geometry_of(e).layers]
+    if not slabs:
+        return None
+    cmap = ListedColormap(["#f2efe6", "#9ccf8a", "#3f8f5a", "#d62728", "white"])
+    fig, axes = plt.subplots(1 + len(slabs), 1, figsize=(11, 3.2 * (1 + len(slabs))), squeeze=False)
+    prof = axes[0, 0]
+    for i, name in enumerate(slabs):
+        e, geo = ens[name], geometry_of(ens[name])
+        t = max(e.snapshots)
+        lat = e.snapshots[t]["lattice"][0][..., geo.plane_active]  # (runs, N_z, V0 per layer)
+        prof.plot(geo.height_kpc, (lat >= 1).mean((0, 2)), f"C{i}-", label=f"{name}: alive (σ ≥ 1)")
+        prof.plot(geo.height_kpc, (lat == 3).mean((0, 2)), f"C{i}--", label=f"{name}: TC (σ = 3)")
+        cut = e.snapshots[t]["lattice"][0, 0][:, geo.n // 2, :]  # (N_z, n): z against x
+        h = geo.n_layers / 2 * geo.cell_kpc
+        ax = axes[1 + i, 0]
+        ax.imshow(cut, cmap=cmap, vmin=-0.5, vmax=4.5, origin="lower", aspect="auto",
+                  extent=(*geo.extent_kpc()[:2], -h, h), interpolation="nearest")
+        ax.set(xlabel="x [kpc]", ylabel="z [kpc]",
+               title=f"{name}, run 0, t = {t}: the cut y ≈ 0 (σ = 0/1/2/3 light/green/dark green/red)")
+        ax.title.set_fontsize("small")
+    prof.set(xlabel="height z [kpc]", ylabel="share at t_now (GHZ cells)", yscale="log", ylim=(1e-4, 1.05),
+             title="Live cells and TCs against height, all runs pooled")
+    prof.legend(fontsize="small")
+    return _save(fig, fig_dir / "extensions_slab.png")
 
 
 def figures(out: Path, names: list[str], fig_dir: Path) -> list[Path]:
@@ -192,7 +264,8 @@ def figures(out: Path, names: list[str], fig_dir: Path) -> list[Path]:
                    xlabel="x [kpc]", ylabel="y [kpc]")
             ax.title.set_fontsize("small")
         paths.append(_save(fig, fig_dir / "extensions_disk_map.png"))
-    return paths
+    slab = _slab_figure(ens, fig_dir)
+    return paths + ([slab] if slab else [])
 
 
 def _save(fig, path: Path) -> Path:
@@ -213,6 +286,8 @@ def main(argv: list[str] | None = None) -> int:
     results = {v: wr.run_variant(v, VARIANTS[v], args, out / v) for v in names}
     table = (wr.readings_table(results, SCRIPT) + "\n\n" + radial_table(out, names) + "\n\n"
              + disk_table(out, names))
+    if any("grid.layers=" in o for v in names for o in VARIANTS[v]):
+        table += "\n\n" + slab_table(out, names)
     (out / "extensions_table.md").write_text(table + "\n")
     if args.figures_dir:
         for path in figures(out, names, Path(args.figures_dir)):

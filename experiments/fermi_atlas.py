@@ -114,7 +114,9 @@ def _start_points(args):
     if not (args.safeguard or args.no_newton) or args.along is None:
         raise SystemExit(f"{path} is absent: rebuild it (ghz-jax atlas {path.with_suffix('.toml')}), "
                          "or trace --along given indices with --safeguard or --no-newton")
-    setup = inf.atlas_setup(gj.resolve(gj.io.load_toml(path.with_suffix(".toml"))))
+    # As `ghz-jax atlas` reads it: the quick preset, then the file.
+    cfg = gj.io.merge(gj.io.preset_config("quick"), gj.io.load_toml(path.with_suffix(".toml")))
+    setup = inf.atlas_setup(gj.resolve(cfg))
     a = setup.resolved.config["atlas"]
     grid = np.linspace(a["lower"][1], a["upper"][1], a["points"][1])
     along = grid[[int(i) for i in args.along.split(",")]]

@@ -236,14 +236,18 @@ def run_stage(name: str, cfg: dict, path: Path, checkpoint: Path | None = None):
     t0 = time.perf_counter()
     if checkpoint is not None and checkpoint.exists():
         log(f"stage {name}: resuming from the checkpoint {checkpoint}")
+    # The checkpoint outlives the run until the results are saved: a failed save loses nothing.
     ens = simulate(resolved.galaxy, resolved.tensor, resolved.resets, spec,
-                   checkpoint=checkpoint, progress=resolved.output["progress"],
+                   checkpoint=checkpoint, keep_checkpoint=checkpoint is not None,
+                   progress=resolved.output["progress"],
                    memory_limit_bytes=resolved.memory_limit_bytes, config=resolved.result_config)
     wall = time.perf_counter() - t0
     ens.config = resolved.config
     ens.metadata["stage"] = name
     ens.metadata["stage_wall_s"] = wall
     gio.save_results(ens, path, gio.to_toml(resolved.config, header=f"reproduce_paper.py stage {name}"))
+    if checkpoint is not None:
+        checkpoint.unlink(missing_ok=True)
     v = ens.v_over_v0[:, :, -1]
     log(f"stage {name}: done in {wall:.0f} s ({wall / 60:.1f} min); final V/V0 per point "
         + ", ".join(f"{m:.4g}" for m in v.mean(1)) + f"; saved {path}")

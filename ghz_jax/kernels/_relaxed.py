@@ -448,6 +448,11 @@ def _soft_delta_jvp(power, sparse, primals, tangents):
     return _soft_delta(t, h, k, key, inv_t, power, sparse), ds
 
 
+#: :func:`_live_soft_tangent` evaluates every cell when more than ``1/DENSE_ABOVE`` of the box
+#: is live (at R = 25 late in the history the rounds cost more than the dense pass).
+DENSE_ABOVE = 4
+
+
 def tangent_capacity(n_cells: int) -> int:
     """Cells per round of :func:`_live_soft_tangent`: an eighth of the box, a power of two
     ≥ 512 (results do not depend on it)."""
@@ -459,9 +464,9 @@ def _live_soft_tangent(h, dh, k, key, inv_t, power):
     in the cells where some slot's hazard has a non-zero tangent ``dh`` (elsewhere ``dℓ = 0``,
     so the tangent is exactly 0), compacted into rounds (:func:`~ghz_jax.kernels._compact.
     in_rounds`): its cost follows the cells the derivative has reached (none before the
-    first TC for a colonization timescale, a few % of the GHZ later), not the lattice. Each
-    cell's uniforms are Threefry of its own counters, so the values are those of the dense
-    evaluation, whatever the rounds."""
+    first TC for a colonization timescale, a few % of the GHZ later), not the lattice; above
+    ``1/DENSE_ABOVE`` of the box live, every cell at once. Each cell's uniforms are Threefry of
+    its own counters, so the values are those of the dense evaluation, whatever the rounds."""
     S, shape = h.shape[0], h.shape[1:]
     N, m = int(np.prod(shape)), -(-(S + 1) // 2)
     hf, dhf, kf = h.reshape(S, N), dh.reshape(S, N), k.reshape(N)
@@ -477,7 +482,14 @@ def _live_soft_tangent(h, dh, k, key, inv_t, power):
         out = _soft_tangent(hf[:, i], dhf[:, i], kf[i], v, inv_t, power)
         return ds.at[:, idx].set(jnp.stack(out), mode="drop")
 
-    ds = in_rounds(packed[2][-1:], tangent_capacity(N), body, jnp.zeros((S + 1, N), h.dtype))
+    def sparse():
+        return in_rounds(packed[2][-1:], tangent_capacity(N), body, jnp.zeros((S + 1, N), h.dtype))
+
+    def dense():  # most cells live: rounds would cost more than the dense evaluation
+        v = uniform_planes(key, S + 1, shape, 1e-12).reshape(S + 1, N)
+        return jnp.stack(_soft_tangent(hf, dhf, kf, v, inv_t, power))
+
+    ds = jax.lax.cond(packed[2][-1] > N // DENSE_ABOVE, dense, sparse)
     return tuple(ds.reshape((S + 1,) + shape))
 
 

@@ -1,0 +1,99 @@
+"""What one Newton step of the Fermi boundary costs (docs/model.md §10.3, §13): the whole
+10-Gyr history of the R = 10 atlas's runs, forward only and with one forward-mode tangent
+along the colonization timescale, the relaxed sample's tangent dense or sparse.
+
+    python -m benchmarks.newton_cost                         # R = 10, 4 runs, one point
+    python -m benchmarks.newton_cost --json benchmarks/newton_cost.json
+
+The setting is experiments/atlas/atlas_R10.toml's (Table 2, resets, planet-formation onset),
+at the point (log10 τ_col, log10 τ_310) of ``--theta`` (default on the boundary at
+τ_310 = 10^6.91 yr); ⟨V/V0⟩(t_now) over the runs of the atlas's seed, as
+``inference.trace_boundary`` evaluates it. Each variant is compiled first (the compile time is
+reported apart), then timed ``--repeats`` times in turn, in one process; the median is
+reported."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _timed(fn, repeats: int) -> tuple[float, list[float]]:
+    import jax
+
+    t = time.perf_counter()
+    jax.block_until_ready(fn())
+    compile_s = time.perf_counter() - t
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t)
+    return compile_s, times
+
+
+def measure(args) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    import ghz_jax as gj
+    from ghz_jax import inference as inf
+
+    cfg = gj.io.merge(gj.io.preset_config("quick"), gj.io.load_toml(ROOT / "experiments/atlas/atlas_R10.toml"))
+    setup = inf.atlas_setup(gj.resolve(cfg))  # as `ghz-jax atlas` reads it
+    r, space = setup.resolved, setup.space  # θ = (log10 τ_col, log10 τ_310), yr
+    keys = inf.keys_for(args.seed, args.runs)
+    theta = jnp.asarray(args.theta, jnp.float32)
+    one = jnp.asarray([1.0, 0.0], jnp.float32)  # d/d log10 τ_col at fixed τ_310
+    out = {}
+    for name, kernel, tangent in (
+            ("forward", gj.RelaxedKernel(fused=True), False),
+            ("tangent_dense", gj.RelaxedKernel(fused=True), True),
+            ("tangent_sparse", gj.RelaxedKernel(fused=True, sparse_tangent=True), True)):
+        f = inf.mean_v_over_v0_fn(r.galaxy, r.resets, space, keys, kernel=kernel, batching="map")
+        g = jax.jit((lambda th: jax.jvp(f, (th,), (one,))) if tangent else f)
+        compile_s, times = _timed(lambda: g(theta), args.repeats)
+        value = g(theta)
+        out[name] = {"compile_and_first_s": compile_s, "times_s": times,
+                     "median_s": statistics.median(times),
+                     "v_over_v0": float(value[0] if tangent else value),
+                     "derivative": float(value[1][0]) if tangent else None}
+        print(f"{name}: {out[name]['median_s']:.1f} s", flush=True)
+    for name in ("tangent_dense", "tangent_sparse"):
+        out[f"{name}_extra"] = out[name]["median_s"] / out["forward"]["median_s"] - 1.0
+    return out
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.newton_cost", description=__doc__.splitlines()[0])
+    p.add_argument("--theta", type=lambda s: [float(x) for x in s.split(",")], default=[7.65, 6.909],
+                   help="log10 tau_col, log10 tau_310 in yr (default %(default)s)")
+    p.add_argument("--runs", type=int, default=4)
+    p.add_argument("--seed", type=int, default=2012, help="the atlas's seed (default %(default)s)")
+    p.add_argument("--repeats", type=int, default=3, help="timed evaluations, median reported")
+    p.add_argument("--json", help="write the numbers here")
+    args = p.parse_args(argv)
+    if len(args.theta) != 2 or args.runs < 1 or args.repeats < 1:
+        p.error("--theta needs two values; --runs and --repeats >= 1")
+    return args
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    load = os.getloadavg()
+    out = {"settings": vars(args), "load_before": load, **measure(args), "load_after": os.getloadavg()}
+    print(f"one tangent adds: dense +{100 * out['tangent_dense_extra']:.0f} %, "
+          f"sparse +{100 * out['tangent_sparse_extra']:.0f} %")
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
+    return out
+
+
+if __name__ == "__main__":
+    main()
