@@ -652,8 +652,8 @@ class RelaxedKernel(Kernel):
             compacted into rounds (:func:`_live_soft_tangent`; elsewhere it is exactly 0, so
             the tangent is that of ``False``): a forward-mode tangent then costs in
             proportion to the cells the derivative has reached, e.g. for a colonization
-            timescale the TCs' neighbourhoods. Reverse mode (``jax.grad``) is refused, as
-            the cells are chosen by the tangent itself. Default False.
+            timescale the TCs' neighbourhoods. Reverse mode (``jax.grad``) fails inside JAX,
+            which cannot transpose rounds chosen by the tangent itself. Default False.
     """
 
     mode: str = eqx.field(static=True, default="st")
