@@ -1,6 +1,6 @@
 """What one Newton step of the Fermi boundary costs (docs/model.md §10.3, §13): the whole
-10-Gyr history of the R = 10 atlas's runs, forward only and with one forward-mode tangent
-along the colonization timescale, the relaxed sample's tangent dense or sparse.
+10-Gyr history of the R = 10 atlas's runs on the fused relaxed kernel, forward only and with
+one forward-mode tangent along the colonization timescale.
 
     python -m benchmarks.newton_cost                         # R = 10, 4 runs, one point
     python -m benchmarks.newton_cost --json benchmarks/newton_cost.json
@@ -52,21 +52,18 @@ def measure(args) -> dict:
     theta = jnp.asarray(args.theta, jnp.float32)
     one = jnp.asarray([1.0, 0.0], jnp.float32)  # d/d log10 τ_col at fixed τ_310
     out = {}
-    for name, kernel, tangent in (
-            ("forward", gj.RelaxedKernel(fused=True), False),
-            ("tangent_dense", gj.RelaxedKernel(fused=True), True),
-            ("tangent_sparse", gj.RelaxedKernel(fused=True, sparse_tangent=True), True)):
-        f = inf.mean_v_over_v0_fn(r.galaxy, r.resets, space, keys, kernel=kernel, batching="map")
+    kernel = gj.RelaxedKernel(fused=True)
+    f = inf.mean_v_over_v0_fn(r.galaxy, r.resets, space, keys, kernel=kernel)
+    for name, tangent in (("forward", False), ("tangent", True)):
         g = jax.jit((lambda th: jax.jvp(f, (th,), (one,))) if tangent else f)
         compile_s, times = _timed(lambda: g(theta), args.repeats)
         value = g(theta)
         out[name] = {"compile_and_first_s": compile_s, "times_s": times,
                      "median_s": statistics.median(times),
                      "v_over_v0": float(value[0] if tangent else value),
-                     "derivative": float(value[1][0]) if tangent else None}
+                     "derivative": float(value[1]) if tangent else None}
         print(f"{name}: {out[name]['median_s']:.1f} s", flush=True)
-    for name in ("tangent_dense", "tangent_sparse"):
-        out[f"{name}_extra"] = out[name]["median_s"] / out["forward"]["median_s"] - 1.0
+    out["tangent_extra"] = out["tangent"]["median_s"] / out["forward"]["median_s"] - 1.0
     return out
 
 
@@ -88,8 +85,7 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     load = os.getloadavg()
     out = {"settings": vars(args), "load_before": load, **measure(args), "load_after": os.getloadavg()}
-    print(f"one tangent adds: dense +{100 * out['tangent_dense_extra']:.0f} %, "
-          f"sparse +{100 * out['tangent_sparse_extra']:.0f} %")
+    print(f"one tangent adds +{100 * out['tangent_extra']:.0f} %")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
     return out

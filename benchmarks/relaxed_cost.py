@@ -14,11 +14,7 @@ and in this one process (so that the ratios compare like with like on a shared m
   element at once, as :mod:`benchmarks.worker` times it), from ``--dense-t0``;
 * ``fused`` / ``fused_jvp``: the same with ``RelaxedKernel(fused=True)``;
 * ``fused_jvp_col``: the fused step with the tangent of a Newton step of the Fermi boundary
-  (docs/model.md §13): d/d log τ of the colonization elements (``P_134``, ``P_234``) only,
-  with ``sparse_tangent=True``: the relaxed sample's tangent is computed only in the cells
-  whose hazards it has reached (§10.3), so its cost follows the colonization front, none
-  before the first TC (time it from a late ``--dense-t0`` too);
-  ``fused_jvp_col_dense``: the same tangent, every cell evaluated (``sparse_tangent=False``).
+  (docs/model.md §13): d/d log τ of the colonization elements (``P_134``, ``P_234``) only.
 
 Each is compiled ahead of time and run once untimed; then ``--repeats`` (≥ 5) rounds time one
 block of ``--steps`` (≥ 20) steps of every variant in turn (interleaved, so that a shared
@@ -38,8 +34,7 @@ from pathlib import Path
 from .plan import Config
 from .worker import _summary, machine_info, relaxed_block, tensor_points
 
-VARIANTS = ("clock", "exact", "relaxed", "relaxed_jvp", "fused", "fused_jvp", "fused_jvp_col",
-            "fused_jvp_col_dense")
+VARIANTS = ("clock", "exact", "relaxed", "relaxed_jvp", "fused", "fused_jvp", "fused_jvp_col")
 #: The elements of the ``_col`` tangent: colonization (the Fermi boundary's τ_col).
 COLONIZATION = ("P_134", "P_234", "P_034")
 
@@ -125,7 +120,7 @@ def prepare(name: str, R: int, args) -> dict:
         kernel = ClockKernel() if name == "clock" else ExactKernel()
         run_block, state, compile_s = _driver_block(kernel, galaxy, tensors, cfg)
     else:
-        kernel = RelaxedKernel(fused=name.startswith("fused"), sparse_tangent=name.endswith("_col"))
+        kernel = RelaxedKernel(fused=name.startswith("fused"))
         run_block, state, compile_s = _relaxed_block(
             kernel, galaxy, tensors, cfg, jvp="_jvp" in name,
             only=COLONIZATION if "_col" in name else None)
@@ -162,8 +157,7 @@ def ratios(rows: list[dict]) -> dict:
         entry = {f"{k}_ms_per_step": v for k, v in ms.items()}
         if "clock" in ms:
             entry.update({f"{k}_over_clock": v / ms["clock"] for k, v in ms.items() if k != "clock"})
-        for base, jvp in (("relaxed", "relaxed_jvp"), ("fused", "fused_jvp"), ("fused", "fused_jvp_col"),
-                          ("fused", "fused_jvp_col_dense")):
+        for base, jvp in (("relaxed", "relaxed_jvp"), ("fused", "fused_jvp"), ("fused", "fused_jvp_col")):
             if base in ms and jvp in ms:
                 entry[f"{jvp}_extra"] = ms[jvp] / ms[base] - 1.0
         if "fused_over_clock" in entry and "fused_jvp_extra" in entry:
@@ -182,8 +176,7 @@ def table(rows: list[dict], summary: dict) -> str:
                      f"{1e3 * r['step_s']:>9.2f} {'' if x is None else f'{x:8.2f}':>8} "
                      f"{100 * r['spread']:>5.0f} {r['compile_s']:>9.1f}")
     for R, s in summary.items():
-        extra = [f"{j} +{100 * s[f'{j}_extra']:.0f} %"
-                 for j in ("relaxed_jvp", "fused_jvp", "fused_jvp_col", "fused_jvp_col_dense")
+        extra = [f"{j} +{100 * s[f'{j}_extra']:.0f} %" for j in ("relaxed_jvp", "fused_jvp", "fused_jvp_col")
                  if f"{j}_extra" in s]
         lines.append(f"R = {R}: " + ", ".join(extra))
     return "\n".join(lines)

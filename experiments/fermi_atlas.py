@@ -135,8 +135,7 @@ def boundary(args) -> None:
     t0 = time.perf_counter()
     trace = inf.trace_boundary(r.galaxy, r.resets, space, along, threshold=tests.threshold, keys=keys,
                                theta0=theta0, newton=not args.no_newton, ytol=args.ytol, ftol=args.ftol,
-                               newton_kernel=gj.RelaxedKernel(fused=True, sparse_tangent=True),
-                               safeguard=args.safeguard)
+                               newton_kernel=gj.RelaxedKernel(fused=True), safeguard=args.safeguard)
     wall = time.perf_counter() - t0
     if not args.safeguard:  # a safeguarded trace goes to the numbers only; the maps draw Newton
         ds = _merge_boundary(ds, trace, newton=not args.no_newton)
@@ -152,7 +151,7 @@ def boundary(args) -> None:
         "bisection_steps": [None if r_ is None else r_.steps for r_ in trace.bisection_roots],
         "wall_s_each": trace.wall_s.tolist(), "wall_s": wall, "runs": args.runs, "seed": args.seed,
         "ytol": args.ytol, "ftol": args.ftol, "safeguard": args.safeguard,
-        "newton_kernel": "RelaxedKernel(fused=True, sparse_tangent=True)",
+        "newton_kernel": "RelaxedKernel(fused=True)",
         "bisection_kernel": "ClockKernel()"})
     print(trace.newton, trace.bisection, wall)
 

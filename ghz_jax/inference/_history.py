@@ -49,7 +49,7 @@ def history_fn(galaxy: Galaxy, resets: Resets, space: ParameterSpace, *,
             program), ``"map"`` (one after another, so each run costs what it needs: the
             clock kernel's event loops under ``vmap`` run to the busiest run's trip count)
             or ``"auto"`` (default: ``"vmap"`` for the relaxed kernel, whose step is dense,
-            ``"map"`` otherwise, and for ``RelaxedKernel(sparse_tangent=True)``). The results are the same either way.
+            ``"map"`` otherwise). The results are the same either way.
 
     Returns:
         ``f``; its ``temperature``, if given, replaces a relaxed kernel's (it may be traced)
@@ -61,12 +61,12 @@ def history_fn(galaxy: Galaxy, resets: Resets, space: ParameterSpace, *,
     def one(theta, key, temp):
         k = kernel
         if temp is not None and isinstance(k, RelaxedKernel):
-            k = RelaxedKernel(k.mode, temp, k.fused, k.sparse_tangent)
+            k = RelaxedKernel(k.mode, temp, k.fused)
         model = k.model(galaxy, resets, space.base)
         return rollout(model, space.to_tensor(theta), key, galaxy.t_now, chunk=chunk)
 
-    if batching == "auto":  # a sparse tangent loops over rounds, which vmap would pad to the busiest run
-        batching = "vmap" if isinstance(kernel, RelaxedKernel) and not kernel.sparse_tangent else "map"
+    if batching == "auto":
+        batching = "vmap" if isinstance(kernel, RelaxedKernel) else "map"
     if batching not in ("vmap", "map"):
         raise ValueError(f"batching = {batching!r}: allowed 'auto', 'vmap', 'map'")
 

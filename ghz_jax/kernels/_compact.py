@@ -1,7 +1,7 @@
 """Compaction of flagged cells into fixed-size rounds (docs/model.md §10.2): bit-packed flags,
 the flat indices of a range of their ranks, and a loop over rounds whose trip count follows the
-flags. The clock kernel's event cells and forcing cells, and the relaxed kernel's cells with a
-tangent (§10.3), go through it, so the work follows the flagged cells, not the lattice."""
+flags. The clock kernel's event cells and forcing cells go through it, so its work follows the
+events, not the lattice."""
 
 from __future__ import annotations
 

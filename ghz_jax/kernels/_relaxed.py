@@ -93,7 +93,6 @@ from ..model import (
     stream,
 )
 from ._base import Kernel, Model
-from ._compact import in_rounds, pack, select
 from ._exact import CellState, ExactKernel, init_cells, unit_hazards
 
 #: Default Gumbel-softmax temperature; see experiments/inference_results.md for the bias and
@@ -422,75 +421,24 @@ def _soft_tangent(h, dh, k, v, inv_t, power):
     return tuple(sc * (dc - mean) * inv_t for sc, dc in zip(soft, dl))
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(5, 6))
-def _soft_delta(t, h, k, key, inv_t, power, sparse):
+@functools.partial(jax.custom_jvp, nondiff_argnums=(5,))
+def _soft_delta(t, h, k, v, inv_t, power):
     """``S + 1`` planes of zeros (stay, slots) whose tangent is the straight-through
     estimator's (:func:`_soft_tangent`; the default ``"st"`` mode's
     ``soft − stop_gradient(soft)``). The relaxed sample is computed only under
-    differentiation (and :func:`_materialized`, by the step ``t``); with ``sparse`` only in
-    the cells whose hazards have a tangent (:func:`_live_soft_tangent`). ``key`` is the
-    Gumbel stream; ``k`` and the temperature get no derivative. (Sums over the categories are
-    written out: XLA's reductions over a short leading axis are slow on a CPU.)"""
-    del t, key, inv_t, power, sparse
+    differentiation (and :func:`_materialized`, by the step ``t``); ``v``, ``k`` and the
+    temperature get no derivative. (Sums over the categories are written out: XLA's
+    reductions over a short leading axis are slow on a CPU.)"""
+    del t, v, inv_t, power
     zero = jnp.where(k >= 0, 0.0, 0.0).astype(h.dtype)  # batched as k is, under vmap
     return (zero,) * (h.shape[0] + 1)
 
 
 @_soft_delta.defjvp
-def _soft_delta_jvp(power, sparse, primals, tangents):
-    t, h, k, key, inv_t = primals
-    S, shape = h.shape[0], h.shape[1:]
-    if sparse and _fast_uniform_applies(key, (-(-(S + 1) // 2),) + shape):
-        ds = _live_soft_tangent(h, tangents[1], k, key, inv_t, power)
-    else:  # every cell at once (the only way with another PRNG)
-        v = _materialized(t, lambda: uniform_planes(key, S + 1, shape, 1e-12))
-        ds = _materialized(t, lambda: _soft_tangent(h, tangents[1], k, v, inv_t, power))
-    return _soft_delta(t, h, k, key, inv_t, power, sparse), ds
-
-
-#: :func:`_live_soft_tangent` evaluates every cell when more than ``1/DENSE_ABOVE`` of the box
-#: is live (at R = 25 late in the history the rounds cost more than the dense pass).
-DENSE_ABOVE = 4
-
-
-def tangent_capacity(n_cells: int) -> int:
-    """Cells per round of :func:`_live_soft_tangent`: an eighth of the box, a power of two
-    ≥ 512 (results do not depend on it)."""
-    return int(max(512, 2 ** int(np.ceil(np.log2(max(n_cells, 1) / 8)))))
-
-
-def _live_soft_tangent(h, dh, k, key, inv_t, power):
-    """:func:`_soft_tangent` with the Gumbel uniforms of :func:`uniform_planes`, evaluated only
-    in the cells where some slot's hazard has a non-zero tangent ``dh`` (elsewhere ``dℓ = 0``,
-    so the tangent is exactly 0), compacted into rounds (:func:`~ghz_jax.kernels._compact.
-    in_rounds`): its cost follows the cells the derivative has reached (none before the
-    first TC for a colonization timescale, a few % of the GHZ later), not the lattice; above
-    ``1/DENSE_ABOVE`` of the box live, every cell at once. Each cell's uniforms are Threefry of
-    its own counters, so the values are those of the dense evaluation, whatever the rounds."""
-    S, shape = h.shape[0], h.shape[1:]
-    N, m = int(np.prod(shape)), -(-(S + 1) // 2)
-    hf, dhf, kf = h.reshape(S, N), dh.reshape(S, N), k.reshape(N)
-    packed = pack(functools.reduce(jnp.logical_or, [dhf[s] != 0 for s in range(S)]))
-
-    def body(first, size, ds):
-        idx = select(packed, first, size, N)
-        i = jnp.minimum(idx, N - 1)
-        c = i.astype(jnp.uint32)
-        words = [_threefry2x32(key[0], key[1], jnp.zeros_like(c), c + np.uint32(p * N)) for p in range(m)]
-        bits = [w[0] for w in words] + [w[1] for w in words]
-        v = jnp.stack([_to_unit(b, 1e-12) for b in bits[: S + 1]])
-        out = _soft_tangent(hf[:, i], dhf[:, i], kf[i], v, inv_t, power)
-        return ds.at[:, idx].set(jnp.stack(out), mode="drop")
-
-    def sparse():
-        return in_rounds(packed[2][-1:], tangent_capacity(N), body, jnp.zeros((S + 1, N), h.dtype))
-
-    def dense():  # most cells live: rounds would cost more than the dense evaluation
-        v = uniform_planes(key, S + 1, shape, 1e-12).reshape(S + 1, N)
-        return jnp.stack(_soft_tangent(hf, dhf, kf, v, inv_t, power))
-
-    ds = jax.lax.cond(packed[2][-1] > N // DENSE_ABOVE, dense, sparse)
-    return tuple(ds.reshape((S + 1,) + shape))
+def _soft_delta_jvp(power, primals, tangents):
+    t, h, k, v, inv_t = primals
+    ds = _materialized(t, lambda: _soft_tangent(h, tangents[1], k, v, inv_t, power))
+    return _soft_delta(t, h, k, v, inv_t, power), ds
 
 
 def _inverse_power(temperature) -> int | None:
@@ -549,8 +497,7 @@ def _occupied_step(cell: CellState, h, u, hit, tensor, lay: Layout):
         tuple(a.astype(jnp.int8) for a in group) for group in (to, resets))
 
 
-def _fused_step(cell: CellState, x, t, key, tensor, lay: Layout, hit_fn, temperature, weights,
-                sparse: bool = False):
+def _fused_step(cell: CellState, x, t, key, tensor, lay: Layout, hit_fn, temperature, weights):
     """One step of :class:`RelaxedKernel` ``(mode="st", fused=True)``: ``(cell, x)``.
 
     The forward lattice is the exact step's (bit for bit, as in the default ``"st"`` mode);
@@ -579,8 +526,8 @@ def _fused_step(cell: CellState, x, t, key, tensor, lay: Layout, hit_fn, tempera
                       resets[i], weights).astype(jnp.int8) for i in range(N_STATES)))
     lat = cell.lattice.astype(jnp.int8)
     hards = [jnp.where(lat == i, new, hards[i]) for i in range(N_STATES)]
-    ds = _soft_delta(t, h, k, stream(key, STEP_GUMBEL), 1.0 / temperature,
-                     _inverse_power(temperature), sparse)
+    v = _materialized(t, lambda: uniform_planes(stream(key, STEP_GUMBEL), S + 1, shape, 1e-12))
+    ds = _soft_delta(t, h, k, v, 1.0 / temperature, _inverse_power(temperature))
     ds = [jnp.where(hit, 0.0, d) for d in ds]
     x_new = []
     for j in range(N_STATES):
@@ -647,19 +594,11 @@ class RelaxedKernel(Kernel):
             its own Gumbel draws (about 7× cheaper forward, 4× cheaper with one tangent, on a
             CPU at R = 25: benchmarks/relaxed_cost.py). No derivative with respect to the
             temperature.
-        sparse_tangent: ``fused=True`` only, forward mode only. True: the relaxed sample's
-            tangent is evaluated only in the cells whose hazards have a non-zero tangent,
-            compacted into rounds (:func:`_live_soft_tangent`; elsewhere it is exactly 0, so
-            the tangent is that of ``False``): a forward-mode tangent then costs in
-            proportion to the cells the derivative has reached, e.g. for a colonization
-            timescale the TCs' neighbourhoods. Reverse mode (``jax.grad``) fails inside JAX,
-            which cannot transpose rounds chosen by the tangent itself. Default False.
     """
 
     mode: str = eqx.field(static=True, default="st")
     temperature: float | jax.Array = DEFAULT_TEMPERATURE
     fused: bool = eqx.field(static=True, default=False)
-    sparse_tangent: bool = eqx.field(static=True, default=False)
 
     name: ClassVar[str] = "relaxed"
     state_type: ClassVar[type] = RelaxedState
@@ -669,8 +608,6 @@ class RelaxedKernel(Kernel):
             raise ValueError(f"mode={self.mode!r}: allowed {MODES}")
         if self.fused and self.mode != "st":
             raise ValueError(f"fused=True needs mode='st' (got mode={self.mode!r})")
-        if self.sparse_tangent and not self.fused:
-            raise ValueError("sparse_tangent=True needs fused=True")
 
     def model(self, galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
         if structure.waiting != "memoryless":
@@ -701,7 +638,7 @@ class RelaxedKernel(Kernel):
             cell, x = state
             if fused:
                 return RelaxedState(*_fused_step(cell, x, t, key, tensor, lay, hit_fn, temperature,
-                                                 slot_w, self.sparse_tangent))
+                                                 slot_w))
             counts = perceive_onehot(x, lay.counted)
             u_cf = None
             if tensor.spread == "entry":
