@@ -11,10 +11,22 @@ from __future__ import annotations
 import numpy as np
 from scipy import stats
 
-from ghz_jax import Resets
+from ghz_jax import Galaxy, Habitability, RelaxedKernel, Resets, RunSpec, Weights, simulate
 
 #: No reset events at all (docs/model.md §5): SN II and GRB rates zero.
 NO_RESETS = Resets(sn_rate=0.0, grb_rate=0.0)
+#: Every sampler of the one rule (docs/model.md §10), for tests that must hold in all of them.
+SAMPLERS = ["exact", "clock", "relaxed", RelaxedKernel(fused=True)]
+
+
+def run_ensemble(geometry, tensor, kernel="clock", t_now=60, runs=2, seed=0, resets=NO_RESETS,
+                 weights=Weights(), epochs=None, **hab):
+    """``(galaxy, ensemble)``: ``runs`` runs of one chunk on ``geometry`` (snapshots at
+    ``epochs``, default t_now), the habitability options ``hab``."""
+    galaxy = Galaxy(geometry, t_now=t_now, habitability=Habitability(**hab), weights=weights)
+    spec = RunSpec(runs=runs, seed=seed, chunk_steps=t_now, kernel=kernel,
+                   snapshot_epochs=tuple(epochs or (t_now,)))
+    return galaxy, simulate(galaxy, tensor, resets, spec, progress=False)
 
 #: Tolerance of every statistical comparison, in standard errors. For a correct implementation
 #: a deviation beyond 5 SE has two-sided probability 2·Φ(−5) ≈ 5.7e-7 per comparison (normal

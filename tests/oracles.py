@@ -4,7 +4,7 @@ read only through its public fields (``elements``, ``tau_myr``, ``conversion``).
 
 * :func:`moore_counts` — brute-force Moore neighbour counts, 2-D or 3-D (docs/model.md §1, §17).
 * :func:`chebyshev_bfs` — graph distance through 8-connected cells.
-* :func:`bfs_labels` — cluster labels by breadth-first flood fill.
+* :func:`bfs_labels` — cluster labels by breadth-first flood fill, 2-D or 3-D.
 * :func:`cell_distances_kpc` — distances between cell centres.
 * :func:`competing_hazards` — one cell's category law for given slot hazards (§3 step 3).
 * :func:`intrinsic_hazards`, :func:`cell_markov_matrix`, :func:`distribution_after`,
@@ -58,13 +58,12 @@ def chebyshev_bfs(active: np.ndarray, start: tuple[int, int]) -> np.ndarray:
 
 
 def bfs_labels(mask: np.ndarray, connectivity: int) -> tuple[np.ndarray, int]:
-    """Cluster labels (1..n, 0 outside ``mask``) by breadth-first flood fill, 4- or
-    8-connected; returns ``(labels, n)``."""
-    steps = [(-1, 0), (1, 0), (0, -1), (0, 1)]
-    if connectivity == 8:
-        steps += [(-1, -1), (-1, 1), (1, -1), (1, 1)]
-    labels = np.zeros(mask.shape, dtype=int)
-    n = 0
+    """Cluster labels (1..n, 0 outside ``mask``) by breadth-first flood fill: 4- or 8-connected
+    on a 2-D mask, 6- or 26-connected on a 3-D one; returns ``(labels, n)``."""
+    full = connectivity in (8, 26)  # the Moore neighbourhood, else face neighbours only
+    steps = [d for d in itertools.product((-1, 0, 1), repeat=mask.ndim)
+             if any(d) and (full or sum(map(abs, d)) == 1)]
+    labels, n = np.zeros(mask.shape, dtype=int), 0
     for start in zip(*np.nonzero(mask)):
         if labels[start]:
             continue
@@ -72,13 +71,12 @@ def bfs_labels(mask: np.ndarray, connectivity: int) -> tuple[np.ndarray, int]:
         labels[start] = n
         queue = deque([start])
         while queue:
-            y, x = queue.popleft()
-            for dy, dx in steps:
-                v = (y + dy, x + dx)
-                if 0 <= v[0] < mask.shape[0] and 0 <= v[1] < mask.shape[1]:
-                    if mask[v] and not labels[v]:
-                        labels[v] = n
-                        queue.append(v)
+            cell = queue.popleft()
+            for d in steps:
+                v = tuple(c + o for c, o in zip(cell, d))
+                if all(0 <= c < m for c, m in zip(v, mask.shape)) and mask[v] and not labels[v]:
+                    labels[v] = n
+                    queue.append(v)
     return labels, n
 
 

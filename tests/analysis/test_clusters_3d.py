@@ -3,10 +3,10 @@ against a flood fill, polyhedral hulls, filling factors against brute-force hull
 cylindrical spans, one layer against the plane, the catalogue and the analysis of a slab."""
 
 import itertools
-from collections import deque
 
 import numpy as np
 import pytest
+from oracles import bfs_labels
 from scipy.spatial import ConvexHull
 
 from ghz_jax import analysis
@@ -22,27 +22,6 @@ from ghz_jax.ensemble import Ensemble
 from ghz_jax.model import INERT, Geometry
 
 CELL = 0.01  # kpc
-
-
-def _bfs_labels_3d(mask, connectivity):
-    """Cluster labels (1..n) of a 3-D mask by breadth-first flood fill, 6- or 26-connected."""
-    steps = [d for d in itertools.product((-1, 0, 1), repeat=3)
-             if any(d) and (connectivity == 26 or sum(map(abs, d)) == 1)]
-    labels, n = np.zeros(mask.shape, dtype=int), 0
-    for start in zip(*np.nonzero(mask)):
-        if labels[start]:
-            continue
-        n += 1
-        labels[start] = n
-        queue = deque([start])
-        while queue:
-            cell = queue.popleft()
-            for d in steps:
-                v = tuple(c + s for c, s in zip(cell, d))
-                if all(0 <= c < m for c, m in zip(v, mask.shape)) and mask[v] and not labels[v]:
-                    labels[v] = n
-                    queue.append(v)
-    return labels, n
 
 
 def _one_cluster(mask, active=None, cell=CELL, r_inner=0.0, r_outer=1e3, **kw):
@@ -75,7 +54,7 @@ def test_labels_match_a_3d_flood_fill(connectivity):
         rng = np.random.default_rng(seed)
         mask = rng.random((3 + seed % 3, 11, 13)) < (0.25 if connectivity == 26 else 0.4)
         labels, n = label_clusters(mask, connectivity)
-        ref, n_ref = _bfs_labels_3d(mask, connectivity)
+        ref, n_ref = bfs_labels(mask, connectivity)
         assert labels.dtype == np.int32 and labels.shape == mask.shape
         assert n == n_ref and np.array_equal(labels > 0, mask)
         # Same partition up to a permutation: the label pairs form a bijection.

@@ -9,14 +9,19 @@ seeds and 5 binomial or two-sample standard errors (helpers.N_SE)."""
 import jax
 import numpy as np
 import pytest
-from helpers import NO_RESETS, assert_binomial_counts, assert_same_ensemble, assert_two_sample_close
+from helpers import (
+    NO_RESETS,
+    SAMPLERS,
+    assert_binomial_counts,
+    assert_same_ensemble,
+    assert_two_sample_close,
+    run_ensemble,
+)
 
 from ghz_jax import (
     Galaxy,
     Geometry,
-    Habitability,
     ParameterError,
-    RelaxedKernel,
     Resets,
     RunSpec,
     TransitionTensor,
@@ -29,7 +34,6 @@ from ghz_jax.ensemble import memory_estimate
 from ghz_jax.kernels import make_model
 from ghz_jax.model import make_hit_fn
 
-KERNELS = ["exact", "clock", "relaxed", RelaxedKernel(fused=True)]
 #: Fast Table-2-like dynamics with colonization of lifeless systems (P_034), in Myr.
 FAST = {"P_010": (40, 20), "P_120": (30, 10), "P_230": (20, 5), "P_310": (15, 5),
         "P_134": (4, 1), "P_234": (4, 1), "P_034": (4, 1)}
@@ -38,13 +42,6 @@ FAST = {"P_010": (40, 20), "P_120": (30, 10), "P_230": (20, 5), "P_310": (15, 5)
 def _disk(R=2.0, inner=2.0, outer=15.0):
     return Geometry(R, beyond_ghz=True, disk_inner_kpc=inner, disk_outer_kpc=outer)
 
-
-def _run(geometry, tensor, kernel="clock", t_now=60, runs=2, seed=0, resets=NO_RESETS,
-         weights=Weights(), epochs=None, **hab):
-    galaxy = Galaxy(geometry, t_now=t_now, habitability=Habitability(**hab), weights=weights)
-    spec = RunSpec(runs=runs, seed=seed, chunk_steps=t_now, kernel=kernel,
-                   snapshot_epochs=tuple(epochs or (t_now,)))
-    return galaxy, simulate(galaxy, tensor, resets, spec, progress=False)
 
 
 # --------------------------------------------------------------------------- geometry
@@ -74,14 +71,14 @@ def test_the_disk_widens_the_box_and_keeps_the_ghz_cells():
 
 
 # --------------------------------------------------------------------------- bit for bit
-@pytest.mark.parametrize("kernel", KERNELS, ids=str)
+@pytest.mark.parametrize("kernel", SAMPLERS, ids=str)
 def test_a_disk_of_the_ghzs_own_radii_is_the_ghz_bit_for_bit(kernel):
     """beyond_ghz with the disk = the annulus: the same cells, keys and draws, the same results;
     the outer census is empty (and the biogenesis weight outside acts on no cell)."""
     tensor = TransitionTensor.from_timescales(FAST, unit="Myr")
     args = dict(kernel=kernel, t_now=50, runs=2, seed=4, resets=Resets(2e-3, 2e-3, 0.3), epochs=(0, 50))
-    _, plain = _run(Geometry(3.0), tensor, **args)
-    _, same = _run(_disk(3.0, 6.0, 10.0), tensor, **args)
+    _, plain = run_ensemble(Geometry(3.0), tensor, **args)
+    _, same = run_ensemble(_disk(3.0, 6.0, 10.0), tensor, **args)
     assert same.census_outer is not None and not same.census_outer.any() and same.V_outer == 0
     same.census_outer = None
     assert_same_ensemble(plain, same)
@@ -98,12 +95,12 @@ def test_no_life_arises_beyond_the_ghz_by_itself(kernel, waiting):
     tensor = TransitionTensor.from_timescales({"P_010": (tau, 0.0), "P_120": (20.0, 0.0)},
                                               unit="Myr", spread="none", waiting=waiting)
     geo = _disk()
-    _, off = _run(geo, tensor, kernel, t_now=60, onset="immediate")
+    _, off = run_ensemble(geo, tensor, kernel, t_now=60, onset="immediate")
     assert np.all(off.census_outer[..., 0] == geo.V_outer)  # every outer cell, every step
     assert off.census[0, :, -1, 0].max() < 0.5 * geo.V0  # while the GHZ has come alive
     if waiting != "memoryless":
         return
-    _, on = _run(geo, tensor, kernel, t_now=60, weights=Weights(outside_ghz=1.0), onset="immediate")
+    _, on = run_ensemble(geo, tensor, kernel, t_now=60, weights=Weights(outside_ghz=1.0), onset="immediate")
     n = 2 * geo.V_outer
     for t in (10, 30, 60):
         lifeless = int(on.census_outer[0, :, t, 0].sum())
@@ -116,7 +113,7 @@ def test_a_biogenesis_weight_outside_the_ghz_scales_its_law():
     tau = 20.0
     tensor = TransitionTensor.from_timescales({"P_010": (tau, 0.0)}, unit="Myr", spread="none")
     geo = _disk()
-    _, ens = _run(geo, tensor, "exact", t_now=60, weights=Weights(outside_ghz=0.25), onset="immediate")
+    _, ens = run_ensemble(geo, tensor, "exact", t_now=60, weights=Weights(outside_ghz=0.25), onset="immediate")
     n = 2 * geo.V_outer
     for t in (20, 60):
         lifeless = int(ens.census_outer[0, :, t, 0].sum())
@@ -156,8 +153,8 @@ def test_tcs_colonize_the_disk_and_the_samplers_agree_there():
     resets = Resets(2e-3, 2e-3, 0.4)
     runs, t_now = 16, 100
     geo = _disk()
-    _, c = _run(geo, tensor, "clock", t_now, runs, seed=1, resets=resets)
-    _, e = _run(geo, tensor, "exact", t_now, runs, seed=2, resets=resets)
+    _, c = run_ensemble(geo, tensor, "clock", t_now, runs, seed=1, resets=resets)
+    _, e = run_ensemble(geo, tensor, "exact", t_now, runs, seed=2, resets=resets)
     assert c.census_outer[0, :, -1, 3].min() > 0.05 * geo.V_outer  # TCs well beyond the GHZ
     for t in (40, 70, 100):
         for which in ("census", "census_outer"):

@@ -14,40 +14,36 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import NO_RESETS, assert_binomial_counts, assert_two_sample_close, assert_within_se
+from helpers import (
+    NO_RESETS,
+    SAMPLERS,
+    assert_binomial_counts,
+    assert_two_sample_close,
+    assert_within_se,
+    run_ensemble,
+)
 from oracles import cell_markov_matrix, distribution_after, moore_counts
 
 from ghz_jax import (
     ClockKernel,
     Galaxy,
     Geometry,
-    Habitability,
     ParameterError,
-    RelaxedKernel,
     Resets,
     RunSpec,
     TransitionTensor,
     Weights,
     io,
-    simulate,
 )
 from ghz_jax.ensemble import memory_estimate
 from ghz_jax.kernels import _clock as clock
 from ghz_jax.model import make_hit_fn, perceive
 from ghz_jax.model._resets import footprint_offsets, footprint_size
 
-KERNELS = ["exact", "clock", "relaxed", RelaxedKernel(fused=True)]
 #: Fast Table-2-like dynamics with colonization, in Myr.
 FAST = {"P_010": (40, 20), "P_120": (30, 10), "P_230": (20, 5), "P_310": (15, 5),
         "P_134": (4, 1), "P_234": (4, 1)}
 
-
-def _run(geometry, tensor, kernel="clock", t_now=60, runs=2, seed=0, resets=NO_RESETS,
-         weights=Weights(), epochs=None, **hab):
-    galaxy = Galaxy(geometry, t_now=t_now, habitability=Habitability(**hab), weights=weights)
-    spec = RunSpec(runs=runs, seed=seed, chunk_steps=t_now, kernel=kernel,
-                   snapshot_epochs=tuple(epochs or (t_now,)))
-    return galaxy, simulate(galaxy, tensor, resets, spec, progress=False)
 
 
 # --------------------------------------------------------------------------- geometry
@@ -97,7 +93,7 @@ def _squeezed(ens):
                            for e in sorted(ens.snapshots) for k in ("lattice", "tc_age")]
 
 
-@pytest.mark.parametrize("kernel", KERNELS, ids=str)
+@pytest.mark.parametrize("kernel", SAMPLERS, ids=str)
 @pytest.mark.parametrize("correlated", [True, False])
 def test_one_layer_is_the_plane_bit_for_bit(kernel, correlated):
     """``layers = 1``: the same cells, keys and draws as the plane (its one layer sits at
@@ -105,8 +101,8 @@ def test_one_layer_is_the_plane_bit_for_bit(kernel, correlated):
     tensor = TransitionTensor.from_timescales({**FAST, "P_012": (50, 10)}, unit="Myr")
     args = dict(kernel=kernel, t_now=40, runs=2, seed=3, epochs=(0, 40),
                 resets=Resets(3e-3, 3e-3, 0.7, correlated=correlated))
-    _, plane = _run(Geometry(3.0), tensor, **args)
-    _, one = _run(Geometry(3.0, layers=1), tensor, **args)
+    _, plane = run_ensemble(Geometry(3.0), tensor, **args)
+    _, one = run_ensemble(Geometry(3.0, layers=1), tensor, **args)
     assert one.snapshots[40]["lattice"].shape[2:] == (1, 60, 60)
     for a, b in zip(_squeezed(plane), _squeezed(one)):
         np.testing.assert_array_equal(a, b)
@@ -210,7 +206,7 @@ def test_forcing_off_every_cell_follows_the_markov_chain_weighted_by_height(kern
         {"P_010": (20.0, 0.0), "P_120": (15.0, 0.0), "P_230": (10.0, 0.0), "P_310": (8.0, 0.0)},
         unit="Myr", spread="none")
     geo = Geometry(2.0, layers=5, scale_height_kpc=0.6)
-    _, ens = _run(geo, tensor, kernel, t_now=40, runs=4, seed=5, onset="immediate")
+    _, ens = run_ensemble(geo, tensor, kernel, t_now=40, runs=4, seed=5, onset="immediate")
     Q, N_plane = cell_markov_matrix(tensor), int(geo.plane_active.sum())
     for t in (10, 25, 40):
         p = distribution_after(Q, t)
@@ -228,8 +224,8 @@ def test_the_samplers_agree_on_a_slab_with_colonization_and_resets():
     tensor = TransitionTensor.from_timescales(FAST, unit="Myr")
     resets = Resets(2e-3, 2e-3, 0.5)
     geo = Geometry(2.0, layers=4, scale_height_kpc=0.8)
-    _, c = _run(geo, tensor, "clock", 80, 12, seed=1, resets=resets)
-    _, e = _run(geo, tensor, "exact", 80, 12, seed=2, resets=resets)
+    _, c = run_ensemble(geo, tensor, "clock", 80, 12, seed=1, resets=resets)
+    _, e = run_ensemble(geo, tensor, "exact", 80, 12, seed=2, resets=resets)
     assert c.census[0, :, -1, 3].mean() > 0.02 * geo.V0  # TCs, and colonies, in 3-D
     for t in (30, 55, 80):
         assert_two_sample_close(c.census[0, :, t].astype(float), e.census[0, :, t].astype(float),

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import NO_RESETS, assert_binomial_counts, assert_same_ensemble, assert_two_sample_close
+from helpers import NO_RESETS, SAMPLERS, assert_binomial_counts, assert_same_ensemble, assert_two_sample_close
 from oracles import moore_counts
 
 import ghz_jax.kernels._clock as clock
@@ -18,7 +18,6 @@ from ghz_jax import (
     Geometry,
     Habitability,
     ParameterError,
-    RelaxedKernel,
     Resets,
     RunSpec,
     TransitionTensor,
@@ -29,7 +28,6 @@ from ghz_jax import (
 from ghz_jax.kernels import CellState, RelaxedState, make_model, make_relaxed_model
 from ghz_jax.model import INERT, PANSPERMIA, table_hazards
 
-KERNELS = ["exact", "clock", "relaxed", RelaxedKernel(fused=True)]
 #: A radial step: w = 2 inside 7.5 kpc, 1 to 9 kpc, 0 beyond (cell centres never fall in the
 #: 1e-6-kpc ramps at R = 10).
 STEP = [[6.0, 2.0], [7.5, 2.0], [7.500001, 1.0], [9.0, 1.0], [9.000001, 0.0], [10.0, 0.0]]
@@ -87,7 +85,7 @@ def test_a_weight_needs_its_element_and_a_timer_takes_only_zero_or_one():
 
 
 # --------------------------------------------------------------------------- bit for bit
-@pytest.mark.parametrize("kernel", KERNELS + ["clock-uniform"], ids=str)
+@pytest.mark.parametrize("kernel", SAMPLERS + ["clock-uniform"], ids=str)
 def test_weights_of_one_change_no_bit(kernel):
     waiting = "memoryless"
     if kernel == "clock-uniform":
