@@ -29,7 +29,7 @@ import os
 from pathlib import Path
 
 from ..model import Galaxy, Resets, TransitionTensor, layout
-from ..model._resets import hit_buffer_sizes
+from ..model._resets import footprint_reach, hit_buffer_sizes
 from ._devices import resolve_batching, run_mesh
 from ._spec import RunSpec, n_points
 
@@ -161,7 +161,7 @@ def memory_estimate(galaxy: Galaxy, tensor: TransitionTensor, spec: RunSpec,
     if resets.correlated:
         cap_sn, cap_grb, footprint = hit_buffer_sizes(resets, galaxy)
         m = int(resets.grb_radius_kpc * geo.cells_per_kpc)
-        ball = (2 * min(m, geo.layers - 1) + 1) if geo.layers else 1  # the ball's layers (§17)
+        ball = 2 * footprint_reach(resets.grb_radius_kpc * geo.cells_per_kpc, geo.layers) + 1
         discs = ball * (2 * m + 1) ** 2 + GRB_OFFSET * footprint
         events = SN_SLOT * cap_sn + GRB_SLOT * cap_grb * footprint
     else:

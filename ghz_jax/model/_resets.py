@@ -88,6 +88,12 @@ def disc_offsets(radius_cells: float) -> np.ndarray:
     return (d[None, :] ** 2 + d[:, None] ** 2) <= radius_cells**2 + 1e-9
 
 
+def footprint_reach(radius_cells: float, layers: int = 0) -> int:
+    """Largest ``|dz|`` of a GRB footprint's offsets: 0 on the plane, else the ball's radius in
+    whole cells capped at ``layers − 1`` (no centre in the slab reaches further)."""
+    return min(int(np.floor(radius_cells)), layers - 1) if layers else 0
+
+
 def footprint_offsets(radius_cells: float, layers: int = 0) -> np.ndarray:
     """``(3, A)`` int64 ``(dz, dy, dx)`` offsets of a GRB's footprint (docs/model.md §5, §17):
     the disc of :func:`disc_offsets` on the plane (``dz = 0``); on a slab of ``layers`` layers
@@ -98,7 +104,7 @@ def footprint_offsets(radius_cells: float, layers: int = 0) -> np.ndarray:
     if not layers:
         dy, dx = np.nonzero(disc)
         return np.stack([np.zeros_like(dy), dy - m, dx - m])
-    top = min(m, layers - 1)
+    top = footprint_reach(radius_cells, layers)
     d = np.arange(-m, m + 1)
     dz = np.arange(-top, top + 1)
     ball = (dz[:, None, None] ** 2 + d[None, :, None] ** 2 + d[None, None, :] ** 2
@@ -136,7 +142,7 @@ def footprint_size(radius_cells: float, layers: int = 0) -> int:
     """Cells of :func:`footprint_offsets` in ``O(radius)`` memory."""
     if not layers:
         return disc_size(radius_cells)
-    top = min(int(np.floor(radius_cells)), layers - 1)
+    top = footprint_reach(radius_cells, layers)
     return sum(disc_size(radius_cells, dz) for dz in range(-top, top + 1))
 
 
