@@ -301,8 +301,8 @@ def _run(args) -> int:
                  resolved.memory_limit_bytes)
     out, geo = resolved.output, resolved.galaxy.geometry  # geo.V0 is counted row by row
     points = n_points(resolved.tensor) or 1
-    print(f"ghz-jax: {points} tensor point(s) x {resolved.spec.runs} runs, {resolved.galaxy.t_now} "
-          f"steps, {_box(geo)} lattice (V0 = {geo.V0} cells{_outer(geo)}) -> {out['path']}",
+    print(f"ghz-jax: {points} tensor point(s) x {resolved.spec.runs} runs, {_steps(resolved.galaxy)}, "
+          f"{_box(geo)} lattice (V0 = {geo.V0} cells{_outer(geo)}) -> {out['path']}",
           file=sys.stderr)
     checkpoint = Path(out["checkpoint"]) if out["checkpoint"] else None
 
@@ -345,6 +345,12 @@ def _run(args) -> int:
             print(f"final {name} (t = {resolved.galaxy.t_now}, {label}): {v.mean():.4g} ± "
                   f"{v.std():.2g} (mean ± std over {v.size} runs)")
     return 0
+
+
+def _steps(galaxy) -> str:
+    if galaxy.substeps == 1:
+        return f"{galaxy.t_now} steps"
+    return f"{galaxy.t_now} Myr in {galaxy.n_steps} steps of {galaxy.dt_myr:g} Myr"
 
 
 def _box(geo) -> str:

@@ -11,7 +11,10 @@ read only through its public fields (``elements``, ``tau_myr``, ``conversion``).
   :func:`stationary` — the per-step Markov chain of one isolated cell (intrinsic channels only,
   no neighbours) and its t-step and stationary distributions.
 * :func:`joint_chain_census` — the exact expected census of a tiny lattice from the joint
-  Markov chain of all its cells (forced colonization included), in float64.
+  Markov chain of all its cells (forced colonization included), in float64, for a step of
+  ``dt`` Myr (docs/model.md §18).
+* :func:`joint_generator_census` — the same lattice's continuous-time chain (rates ``1/τ``),
+  the limit ``dt → 0``.
 """
 
 from __future__ import annotations
@@ -102,24 +105,26 @@ def competing_hazards(h) -> np.ndarray:
     return np.concatenate([[np.exp(-H)], -np.expm1(-H) * h / H])
 
 
-def _hazard(tau_myr: float, conversion: str) -> float:
-    """Per-step hazard ``−ln(1 − p)`` of a timescale (docs/model.md §2–3)."""
+def _hazard(tau_myr: float, conversion: str, dt: float = DT_MYR) -> float:
+    """Per-step hazard ``−ln(1 − p)`` of a timescale for a step of ``dt`` Myr (docs/model.md
+    §2–3, §18)."""
     if conversion == "exp":
-        p = -np.expm1(-DT_MYR / tau_myr)
+        p = -np.expm1(-dt / tau_myr)
     elif conversion == "linear":
-        p = min(DT_MYR / tau_myr, 1.0)
+        p = min(dt / tau_myr, 1.0)
     else:
         raise ValueError(conversion)
     return np.inf if p >= 1.0 else -np.log1p(-p)
 
 
-def element_hazards(tensor) -> np.ndarray:
+def element_hazards(tensor, dt: float = DT_MYR) -> np.ndarray:
     """``(4, 4, 5)`` per-step hazards ``h[i, j, k]`` of the tensor's mean timescales (k = 0
-    intrinsic, k = 1..4 per neighbour in state k − 1); 0 where the element is absent."""
+    intrinsic, k = 1..4 per neighbour in state k − 1) for a step of ``dt`` Myr; 0 where the
+    element is absent."""
     h = np.zeros((4, 4, 5))
     for name, tau in zip(tensor.elements, np.asarray(tensor.tau_myr, dtype=np.float64)):
         i, j, k = (int(c) for c in _ELEMENT.match(name).groups())
-        h[i, j, k] = _hazard(float(tau), tensor.conversion)
+        h[i, j, k] = _hazard(float(tau), tensor.conversion, dt)
     return h
 
 
@@ -158,15 +163,10 @@ def stationary(Q: np.ndarray) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- tiny lattice
-def joint_chain_census(active: np.ndarray, tensor, n_steps: int) -> np.ndarray:
-    """``(n_steps + 1, 4)`` exact expected census ``E[M_σ(t)]`` of the active cells of a tiny
-    box, every cell starting in σ = 0, from the joint chain of all ``4^V0`` configurations.
-
-    Each step every cell moves independently given the configuration, by
-    :func:`competing_hazards` with hazards ``h[i, j, 0] + Σ_k n_{k−1} h[i, j, k]``, ``n_s`` the
-    number of active Moore neighbours in state ``s`` (docs/model.md §3 step 2; 2-D or 3-D
-    ``active``). Valid without
-    resets, with mean timescales (spread "none") and every cell habitable from t = 0."""
+def _joint_configurations(active: np.ndarray):
+    """``(configs, neighbours, counts)`` of the joint chain of a tiny box's active cells:
+    every configuration (index = base-4 number, cell 0 first), each cell's active Moore
+    neighbours (2-D or 3-D) and each configuration's census."""
     cells = list(zip(*np.nonzero(active)))
     V = len(cells)
     if 4**V > 4096:
@@ -174,19 +174,37 @@ def joint_chain_census(active: np.ndarray, tensor, n_steps: int) -> np.ndarray:
     neighbours = [[b for b, cb in enumerate(cells)
                    if b != a and max(abs(int(p) - int(q)) for p, q in zip(cb, ca)) == 1]
                   for a, ca in enumerate(cells)]
-    h = element_hazards(tensor)
-    configs = list(itertools.product(range(4), repeat=V))  # index = base-4 number, cell 0 first
+    configs = list(itertools.product(range(4), repeat=V))
+    counts = np.array([np.bincount(c, minlength=4) for c in configs], dtype=np.float64)
+    return configs, neighbours, counts
+
+
+def _cell_rates(h: np.ndarray, config, neighbours, a: int) -> np.ndarray:
+    """``(4,)`` hazards ``h[i, j, 0] + Σ_k n_{k−1} h[i, j, k]`` of cell ``a`` in ``config``."""
+    i = config[a]
+    n = np.bincount([config[b] for b in neighbours[a]], minlength=4)
+    forced = [n[k] * h[i, :, k + 1] for k in range(4) if n[k]]  # (no 0 · inf)
+    return h[i, :, 0] + np.sum(forced, axis=0) if forced else h[i, :, 0]
+
+
+def joint_chain_census(active: np.ndarray, tensor, n_steps: int, dt: float = DT_MYR) -> np.ndarray:
+    """``(n_steps + 1, 4)`` exact expected census ``E[M_σ(t)]`` of the active cells of a tiny
+    box, every cell starting in σ = 0, from the joint chain of all ``4^V0`` configurations,
+    with steps of ``dt`` Myr (docs/model.md §18).
+
+    Each step every cell moves independently given the configuration, by
+    :func:`competing_hazards` with hazards ``h[i, j, 0] + Σ_k n_{k−1} h[i, j, k]``, ``n_s`` the
+    number of active Moore neighbours in state ``s`` (docs/model.md §3 step 2; 2-D or 3-D
+    ``active``). Valid without
+    resets, with mean timescales (spread "none") and every cell habitable from t = 0."""
+    configs, neighbours, counts = _joint_configurations(active)
+    h = element_hazards(tensor, dt)
     Q = np.zeros((len(configs), len(configs)))
     for s, config in enumerate(configs):
         joint = np.ones(1)
-        for a in range(V):
-            i = config[a]
-            n = np.bincount([config[b] for b in neighbours[a]], minlength=4)
-            forced = [n[k] * h[i, :, k + 1] for k in range(4) if n[k]]  # (no 0 · inf)
-            rate = h[i, :, 0] + np.sum(forced, axis=0) if forced else h[i, :, 0]
-            joint = np.outer(joint, _next_state_law(i, rate)).ravel()
+        for a in range(len(config)):
+            joint = np.outer(joint, _next_state_law(config[a], _cell_rates(h, config, neighbours, a))).ravel()
         Q[s] = joint
-    counts = np.array([np.bincount(c, minlength=4) for c in configs], dtype=np.float64)
     p = np.zeros(len(configs))
     p[0] = 1.0
     census = [p @ counts]
@@ -194,3 +212,28 @@ def joint_chain_census(active: np.ndarray, tensor, n_steps: int) -> np.ndarray:
         p = p @ Q
         census.append(p @ counts)
     return np.array(census)
+
+
+def joint_generator_census(active: np.ndarray, tensor, times_myr) -> np.ndarray:
+    """``(len(times_myr), 4)`` expected census of the same tiny box in continuous time: the
+    limit ``dt → 0`` of :func:`joint_chain_census`, in which each cell leaves ``i`` for ``j``
+    at the rate ``1/τ_ij0 + Σ_k n_{k−1}/τ_ijk`` per Myr (both conversions of §2 tend to it) and
+    no two cells move at once. ``p(t) = p(0)·exp(G t)`` by ``scipy.linalg.expm``."""
+    from scipy.linalg import expm
+
+    configs, neighbours, counts = _joint_configurations(active)
+    index = {c: s for s, c in enumerate(configs)}
+    rate = np.zeros((4, 4, 5))
+    for name, tau in zip(tensor.elements, np.asarray(tensor.tau_myr, dtype=np.float64)):
+        i, j, k = (int(c) for c in _ELEMENT.match(name).groups())
+        rate[i, j, k] = 1.0 / float(tau)
+    G = np.zeros((len(configs), len(configs)))
+    for s, config in enumerate(configs):
+        for a in range(len(config)):
+            for j, r in enumerate(_cell_rates(rate, config, neighbours, a)):
+                if j != config[a] and r > 0:
+                    G[s, index[config[:a] + (j,) + config[a + 1:]]] += r
+        G[s, s] = -G[s].sum()
+    p0 = np.zeros(len(configs))
+    p0[0] = 1.0
+    return np.array([p0 @ expm(G * t) @ counts for t in times_myr])

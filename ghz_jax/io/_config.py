@@ -184,8 +184,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "time": {
         "t_now": Key(Galaxy.__dataclass_fields__["t_now"].default, "int",
-            "Steps from the start to the present (t = 0..t_now; lookback age a = (t_now - t)*dt). "
-            "Unit: steps of dt = 1 Myr. Allowed: integer in [1, 1000000]. docs/model.md §1."),
+            "Myr from the start to the present (t = 0..t_now; lookback age a = (t_now - t) Myr). "
+            "Unit: Myr. Allowed: integer in [1, 1000000]. docs/model.md §1."),
+        "dt_myr": Key(Galaxy.__dataclass_fields__["dt_myr"].default, "float",
+            "The automaton's step: 1 (the paper's) or 1/k for an integer k in [1, 100] (0.5, "
+            "0.25, 0.1, ...); every probability and reset rate is then per step of dt_myr, and "
+            "every output stays on the Myr axis. Unit: Myr. Allowed: 1/k, k integer in "
+            "[1, 100], with t_now/dt_myr <= 1000000. docs/model.md §18."),
         "t_offset_gyr": Key(T_OFFSET_GYR, "float",
             "Added to t*dt on plot axes: thin-disk age = t*dt/1000 + t_offset_gyr (the first "
             "3.1 Gyr lack the metallicity for planets). Labels only, no effect on the dynamics. "
@@ -409,6 +414,7 @@ PARAMETER_KEYS: dict[tuple[str, str], str] = {
                                                 "beyond_ghz", "disk_inner_kpc", "disk_outer_kpc",
                                                 "layers", "vertical", "scale_height_kpc")},
     ("Galaxy", "t_now"): "time.t_now",
+    ("Galaxy", "dt_myr"): "time.dt_myr",
     ("Galaxy", "sfr"): "habitability.sfr_csv",
     ("Galaxy", "amr"): "habitability.amr_csv",
     ("InputCurve", "sfr"): "habitability.sfr_csv",
@@ -729,7 +735,7 @@ def resolve(cfg: Mapping) -> Resolved:
         w = cfg["weights"]
         weights = Weights(w["elements"], w["scale_length_kpc"], w["r_sun_kpc"], w["outside_ghz"])
     with _building("time"):  # also refuses a planet formation rate that vanishes on [0, t_now]
-        galaxy = Galaxy(geometry, tm["t_now"], sfr, amr, habitability, weights)
+        galaxy = Galaxy(geometry, tm["t_now"], sfr, amr, habitability, weights, tm["dt_myr"])
     with _building("resets"):
         resets = Resets(**cfg["resets"])
 

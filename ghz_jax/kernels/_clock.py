@@ -650,7 +650,7 @@ class ClockKernel(Kernel):
         if not isinstance(self.record, bool):
             raise TypeError(f"ClockKernel.record = {self.record!r}: must be True or False")
 
-    def model(self, galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
+    def step_model(self, galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
         tb = clock_tables(galaxy, resets, structure, self.capacity)
 
         def step_fn(st: ClockState, t, run_key, tensor: TransitionTensor) -> ClockState:

@@ -144,7 +144,7 @@ class ExactKernel(Kernel):
     name: ClassVar[str] = "exact"
     state_type: ClassVar[type] = CellState
 
-    def model(self, galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
+    def step_model(self, galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
         lay = layout(structure)
         geo = galaxy.geometry
         hit_fn = make_hit_fn(resets, galaxy)

@@ -609,7 +609,7 @@ class RelaxedKernel(Kernel):
         if self.fused and self.mode != "st":
             raise ValueError(f"fused=True needs mode='st' (got mode={self.mode!r})")
 
-    def model(self, galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
+    def step_model(self, galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
         if structure.waiting != "memoryless":
             # The relaxation is of the competing-hazards step with per-entry hazards; a timer's
             # hazard depends on the cell's age, which the relaxed state does not carry.
@@ -668,7 +668,8 @@ class RelaxedKernel(Kernel):
     def reattach(self, state: RelaxedState, tensor: TransitionTensor) -> RelaxedState:
         """The ``reattach`` of :func:`~ghz_jax.kernels.rollout` (``grad_from``): ``state``
         unchanged in value, its sojourn hazards differentiable in ``tensor`` again
-        (:func:`reattach_hazards`); ``x`` keeps the (zero) derivative it had."""
+        (:func:`reattach_hazards`); ``x`` keeps the (zero) derivative it had. With steps of
+        ``dt = 1/k`` Myr (docs/model.md §18) pass ``tensor.in_steps(k)``, as the state reads it."""
         return RelaxedState(reattach_hazards(state.cell, tensor), state.x)
 
     def result_key(self) -> str:

@@ -2,13 +2,14 @@
 
 docs/model.md §1 (lattice and annulus), §4 (habitability onset from the planet formation rate
 ``PFR(t) ∝ SFR(a) · P_HE([Fe/H](a))``). Ages ``a`` are lookback ages in Gyr; times ``t`` are
-automaton steps of ``dt = 1 Myr`` with ``a = (t_now − t)·dt``.
+automaton steps of ``dt`` (1 Myr, or ``1/k`` Myr with ``Galaxy.dt_myr``) with
+``a = (t_now·k − t)·dt``.
 """
 
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 
@@ -17,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import ParameterError, Problem, _shown
-from ._time import DT_MYR, F32_MAX
+from ._time import F32_MAX, MAX_STEPS, MAX_SUBSTEPS
 from ._weights import Weights, _is_number
 
 RADIAL_MODES = ("uniform", "exponential")
@@ -521,6 +522,12 @@ class Galaxy:
         weights: per-cell weights of elements' hazards (:class:`~ghz_jax.model.Weights`,
             docs/model.md §15); by default only panspermia elements, if the tensor has any,
             are weighted (by the stellar density).
+        dt_myr: the automaton's step, Myr: 1 (default, the paper's) or ``1/k`` for an integer
+            ``k`` in ``[1, 100]`` (0.5, 0.25, 0.1, ...; docs/model.md §18). The kernels then take
+            ``k`` steps per Myr; every output stays on the Myr axis (``t_now`` is in Myr).
+
+    Per-step arrays (:meth:`sfr_ratio`, :meth:`pfr`, the onsets) are over the
+    :attr:`n_steps` ``+ 1`` steps of ``dt``.
     """
 
     geometry: Geometry = field(default_factory=Geometry)
@@ -529,14 +536,27 @@ class Galaxy:
     amr: InputCurve = field(default_factory=default_amr)
     habitability: Habitability = field(default_factory=Habitability)
     weights: Weights = field(default_factory=Weights)
+    dt_myr: float = 1.0
 
     def __post_init__(self):
         problems = []
         t_ok = (isinstance(self.t_now, (int, np.integer)) and not isinstance(self.t_now, bool)
                 and 1 <= self.t_now <= 1_000_000)
         if not t_ok:
-            problems.append(Problem("t_now", "must be an integer number of steps in [1, 10^6]",
+            problems.append(Problem("t_now", "must be an integer number of Myr in [1, 10^6]",
                                     self.t_now, "integer in [1, 1000000]"))
+        k = _substeps(self.dt_myr)
+        if k is None:
+            problems.append(Problem(
+                "dt_myr", f"must be 1/k Myr for an integer k in [1, {MAX_SUBSTEPS}] (e.g. 1, 0.5, "
+                "0.25, 0.1) so that every Myr is a whole number of steps", self.dt_myr,
+                f"1/k, k integer in [1, {MAX_SUBSTEPS}]"))
+        elif t_ok and self.t_now * k > MAX_STEPS:
+            problems.append(Problem(
+                "dt_myr", f"t_now / dt_myr = {self.t_now * k} steps exceeds {MAX_STEPS} (the "
+                "bound on t_now at 1 Myr: float32 event times); use a larger dt_myr or a smaller t_now",
+                self.dt_myr, f"t_now / dt_myr <= {MAX_STEPS}"))
+        t_ok = t_ok and k is not None and self.t_now * k <= MAX_STEPS
         sfr_today = float(self.sfr(0.0))
         if not sfr_today > 0:
             problems.append(Problem(
@@ -545,7 +565,7 @@ class Galaxy:
         elif t_ok:
             # The onset of habitability is drawn from the PFR, so it must not vanish (§4), and
             # its sum must be finite: an inf sum would normalize it to all zeros.
-            a = self.lookback_gyr(np.arange(self.t_now + 1))
+            a = self.lookback_gyr(np.arange(self.n_steps + 1))
             sfr = self.sfr(a)
             with np.errstate(over="ignore"):
                 total = (sfr * p_habitable_earth(self.amr(a))).sum()
@@ -553,7 +573,7 @@ class Galaxy:
             if not np.isfinite(total):
                 problems.append(Problem(
                     "sfr", f"the planet formation rate SFR * P_HE([Fe/H]) sums to {total} over the "
-                    f"{self.t_now + 1} steps of [0, t_now]: the SFR values (largest "
+                    f"{self.n_steps + 1} steps of [0, t_now]: the SFR values (largest "
                     f"{float(sfr.max()):.3g}) are too large; rescale the table (its unit is "
                     "arbitrary)", total, "a finite sum", self.sfr.source, show_value=False))
             elif not ratio <= F32_MAX:
@@ -572,22 +592,38 @@ class Galaxy:
         if problems:
             raise ParameterError("Galaxy", problems)
 
+    def __repr__(self) -> str:
+        # dt_myr only when it is not the paper's 1 Myr, so a 1-Myr setting keeps the
+        # fingerprint of its checkpoints and stored compiled programs.
+        names = [f.name for f in fields(self) if f.name != "dt_myr" or self.dt_myr != 1]
+        return f"Galaxy({', '.join(f'{n}={getattr(self, n)!r}' for n in names)})"
+
+    @property
+    def substeps(self) -> int:
+        """``k = 1/dt``: steps per Myr (docs/model.md §18)."""
+        return _substeps(self.dt_myr)
+
+    @property
+    def n_steps(self) -> int:
+        """Steps of ``dt`` from the start to the present, ``t_now·k``."""
+        return self.t_now * self.substeps
+
     def lookback_gyr(self, t):
-        """Lookback age ``a = (t_now − t)·dt`` in Gyr of step ``t``."""
-        return (self.t_now - np.asarray(t, float)) * DT_MYR / 1000.0
+        """Lookback age ``a = (t_now·k − t)·dt`` in Gyr of step ``t`` (a step of ``dt``)."""
+        return (self.n_steps - np.asarray(t, float)) / self.substeps / 1000.0
 
     def sfr_ratio(self) -> np.ndarray:
-        """``(t_now + 1,)`` float64 ``SFR(a(t)) / SFR(0)`` at every step.
+        """``(n_steps + 1,)`` float64 ``SFR(a(t)) / SFR(0)`` at every step.
 
         It scales the reset rates (docs/model.md §5)."""
-        return self.sfr(self.lookback_gyr(np.arange(self.t_now + 1))) / self.sfr(0.0)
+        return self.sfr(self.lookback_gyr(np.arange(self.n_steps + 1))) / self.sfr(0.0)
 
     def pfr(self) -> np.ndarray:
-        """``(t_now + 1,)`` float64 planet formation pmf over onset steps ``t = 0..t_now``.
+        """``(n_steps + 1,)`` float64 planet formation pmf over onset steps ``t = 0..n_steps``.
 
         It sums to 1 (docs/model.md §4); ``ValueError`` if it vanishes everywhere or its sum is
         not finite."""
-        a = self.lookback_gyr(np.arange(self.t_now + 1))
+        a = self.lookback_gyr(np.arange(self.n_steps + 1))
         w = self.sfr(a) * p_habitable_earth(self.amr(a))
         if not (0 < w.sum() < np.inf):
             raise ValueError(f"planet formation rate sums to {w.sum()} over [0, t_now], need a "
@@ -611,19 +647,27 @@ class Galaxy:
         onset step.
 
         The step is drawn from the PFR by inverse CDF (or is 0 with ``onset = "immediate"``);
-        cells that never become habitable get ``t_now + 1`` (docs/model.md §4)."""
+        cells that never become habitable get ``n_steps + 1`` (docs/model.md §4)."""
         cdf = jnp.asarray(np.cumsum(self.pfr()), jnp.float32)
         p_ever = jnp.asarray(self.p_ever_habitable(), jnp.float32)
-        never = self.t_now + 1
+        never = self.n_steps + 1
         shape = self.geometry.shape
 
         immediate = self.habitability.onset == "immediate"
 
         def sample(key):
             u_time, u_ever = jax.random.uniform(key, (2,) + shape)
-            t_hab = jnp.minimum(jnp.searchsorted(cdf, u_time * cdf[-1], side="right"), self.t_now)
+            t_hab = jnp.minimum(jnp.searchsorted(cdf, u_time * cdf[-1], side="right"), self.n_steps)
             if immediate:
                 t_hab = jnp.zeros_like(t_hab)
             return jnp.where(u_ever < p_ever, t_hab, never).astype(jnp.int32)
 
         return sample
+
+
+def _substeps(dt_myr) -> int | None:
+    """``k`` with ``dt_myr = 1/k`` (to 1e-9), ``1 <= k <= MAX_SUBSTEPS``; ``None`` otherwise."""
+    if not _is_number(dt_myr) or not 0 < dt_myr <= 1:
+        return None
+    k = round(1.0 / dt_myr)
+    return k if k <= MAX_SUBSTEPS and abs(k * dt_myr - 1.0) < 1e-9 else None

@@ -157,8 +157,9 @@ def hit_buffer_sizes(resets: Resets, galaxy: Galaxy) -> tuple[int, int, int]:
     # Events fall on every active cell (docs/model.md §16), at the slab's density (§17).
     V = geo.weighted_active
     footprint = footprint_size(resets.grb_radius_kpc * geo.cells_per_kpc, geo.layers)
-    lam_sn = resets.sn_rate * V  # expected SN per step today
-    lam_grb = resets.grb_rate * V / footprint
+    # Expected events per step today; a step is dt_myr Myr (docs/model.md §18).
+    lam_sn = resets.sn_rate * galaxy.dt_myr * V
+    lam_grb = resets.grb_rate * galaxy.dt_myr * V / footprint
     top = float(galaxy.sfr_ratio().max())
     cap_sn = _capacity(lam_sn * top) if lam_sn > 0 else 0
     cap_grb = _capacity(lam_grb * top) if lam_grb > 0 else 0
@@ -184,8 +185,8 @@ def make_hit_indices(resets: Resets, galaxy: Galaxy):
     ratio = jax.device_put(np.asarray(galaxy.sfr_ratio(), np.float32))
     offsets = footprint_offsets(resets.grb_radius_kpc * geo.cells_per_kpc, geo.layers)
     dz, dy, dx = (jax.device_put(a) for a in offsets)
-    lam_sn = resets.sn_rate * V  # expected SN per step today
-    lam_grb = resets.grb_rate * V / offsets.shape[1]
+    lam_sn = resets.sn_rate * galaxy.dt_myr * V  # expected SN per step today (§18)
+    lam_grb = resets.grb_rate * galaxy.dt_myr * V / offsets.shape[1]
     cap_sn, cap_grb, _ = hit_buffer_sizes(resets, galaxy)
     plane_index = jax.device_put(geo.plane_active_index)
     n_plane = geo.plane_active_index.size
@@ -237,7 +238,7 @@ def make_hit_fn(resets: Resets, galaxy: Galaxy):
         density = jax.device_put(geo.layer_weight.astype(np.float32)[:, None, None]) if geo.layers else 1.0
 
         def independent_hits(key, t):
-            p = -jnp.expm1(-(resets.sn_rate + resets.grb_rate) * ratio[t] * density)
+            p = -jnp.expm1(-(resets.sn_rate + resets.grb_rate) * galaxy.dt_myr * ratio[t] * density)
             return (jax.random.uniform(key, shape) < p) & active
 
         return independent_hits

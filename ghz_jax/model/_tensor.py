@@ -383,6 +383,16 @@ class TransitionTensor(eqx.Module):
         off = self.reset * (1.0 - jnp.eye(N_STATES))
         return off + jnp.eye(N_STATES) * (1.0 - off.sum(-1, keepdims=True))
 
+    def in_steps(self, substeps: int) -> TransitionTensor:
+        """The tensor as a kernel stepping ``dt = 1/substeps`` Myr reads it (docs/model.md
+        §18): every ``τ`` and ``δτ`` in steps (``× substeps``; unchanged for 1), so that each
+        per-step probability, clip and timer duration of §2–§3 is the one for ``dt``. The
+        reset response is per hit and does not change. Traceable."""
+        if substeps == 1:
+            return self
+        return eqx.tree_at(lambda t: (t.tau_myr, t.dtau_myr), self,
+                           (self.tau_myr * substeps, self.dtau_myr * substeps))
+
     def replace(
         self, *, unit: str | None = None, allow_sub_step: bool = False,
         **timescales: float | tuple[float, float],

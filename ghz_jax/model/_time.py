@@ -7,8 +7,16 @@ from __future__ import annotations
 
 import numpy as np
 
-#: Time step of the automaton, Myr (docs/model.md §1; the paper's §2: "the time step is 1 Myr").
+#: Time step of the automaton, Myr (docs/model.md §1; the paper's §2: "the time step is 1 Myr"),
+#: and the spacing of every output's time axis. ``Galaxy.dt_myr`` may refine the kernels' step
+#: to ``1/k`` Myr (§18); they then read timescales in steps (``TransitionTensor.in_steps``), so
+#: within a kernel this constant is one step.
 DT_MYR = 1.0
+#: Most steps per Myr (``1/Galaxy.dt_myr``), and most steps of a history (``t_now/dt_myr``:
+#: the bound on ``t_now`` at 1 Myr, which keeps the clock kernel's float32 event times within
+#: 1/16 of a step).
+MAX_SUBSTEPS = 100
+MAX_STEPS = 1_000_000
 #: The float32 range (largest finite, smallest normal) of the model's arrays: timescales in Myr
 #: and the reset rates' SFR scaling are held in float32 (docs/model.md §2, §5).
 F32_MAX = float(np.finfo(np.float32).max)
