@@ -21,6 +21,18 @@ V/V0 and its rise, the cluster statistics (α, filling, lengthscales, spanning).
 - ``slab``: the 3-D disk of docs/model.md §17, 45 layers (±0.9 kpc, three scale heights, at
   R = 25) with the exponential vertical profile: habitability and resets weighted by
   ``exp(−|z|/0.3 kpc)``, the 26-cell neighbourhood, GRB balls.
+- ``dt-0.5``, ``dt-0.25``: finer time steps (docs/model.md §18), ``time.dt_myr`` = 0.5 and
+  0.25 Myr, everything else as ``off``;
+- ``fast``, ``fast-dt-0.5``, ``fast-dt-0.25``: the fast-colonization point where clusters are
+  large, P_134 = P_234 = 20 ± 10 Myr (the reproduction's shortest sweep value), at the three
+  steps.
+
+The default runs the variants up to ``slab``; the time-step variants are asked for by name
+(experiments/rotation.md, "The time step")::
+
+    python experiments/extensions.py --out results/time_steps_R25 --set grid.cells_per_kpc=25 \
+        --set run.runs=4 --variants off,dt-0.5,dt-0.25,fast,fast-dt-0.5,fast-dt-0.25 \
+        --figures-dir '' --update-md experiments/rotation.md
 
 Besides the claims it writes the disk table: V/V0 over the GHZ, the TCs outside it per outer
 cell and V over the whole disk, per variant; and for a slab the shares of live cells and TCs
@@ -54,6 +66,7 @@ from ghz_jax.model import PANSPERMIA  # noqa: E402
 BEGIN, END = "<!-- BEGIN EXTENSIONS TABLE", "<!-- END EXTENSIONS TABLE -->"
 SCRIPT = "experiments/extensions.py"
 P034 = "tensor.timescales.P_034=[1.1e8, 1.0e7]"  # the paper's suggestion P_034 = P_134 = P_234
+FAST_COL = ("tensor.timescales.P_134=[2.0e7, 1.0e7]", "tensor.timescales.P_234=[2.0e7, 1.0e7]")
 VARIANTS = {
     "off": [],
     "panspermia": ["tensor.panspermia=true"],
@@ -62,14 +75,21 @@ VARIANTS = {
     "disk": [P034, "grid.beyond_ghz=true"],
     "disk-fertile": [P034, "grid.beyond_ghz=true", "weights.outside_ghz=1.0"],
     "slab": ["grid.layers=45"],
+    "dt-0.5": ["time.dt_myr=0.5"],
+    "dt-0.25": ["time.dt_myr=0.25"],
+    "fast": [*FAST_COL],
+    "fast-dt-0.5": [*FAST_COL, "time.dt_myr=0.5"],
+    "fast-dt-0.25": [*FAST_COL, "time.dt_myr=0.25"],
 }
+#: What runs without ``--variants``: the extensions of docs/model.md §15–§17.
+DEFAULT = ("off", "panspermia", "panspermia-flat", "p034", "disk", "disk-fertile", "slab")
 #: Height bands of the slab table, kpc (|z| of the layer centres).
 BANDS = ((0.0, 0.1), (0.1, 0.3), (0.3, 0.6), (0.6, 0.9))
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--variants", default=",".join(VARIANTS),
+    p.add_argument("--variants", default=",".join(DEFAULT),
                    help="comma-separated variants (default: %(default)s)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="a configuration override of every run, e.g. grid.cells_per_kpc=25")
