@@ -5,6 +5,7 @@
     ghz-jax atlas experiments/atlas/atlas_R25.toml
     python experiments/fermi_atlas.py figures            # maps of every atlas
     python experiments/fermi_atlas.py boundary --R 10    # optimistix boundary over the R = 10 atlas
+    python experiments/fermi_atlas.py root-spread --R 10 --along 2,3,5,6   # its Monte Carlo spread
     python experiments/fermi_atlas.py posterior          # emulator, emcee, predictive check
 
 Each step writes its numbers into experiments/atlas/fermi_atlas_numbers.json (a key per step)
@@ -156,6 +157,35 @@ def boundary(args) -> None:
     print(trace.newton, trace.bisection, wall)
 
 
+def root_spread(args) -> None:
+    """The Monte Carlo spread of a 4-run boundary root: at each recorded bisection root, the
+    clock kernel's ⟨V/V0⟩(t_now) over ``--seeds`` sets of ``--runs`` runs (seeds 0, 1, …), and
+    its slope in log10 τ_col from seed ``--seed`` at the root ± ``--delta`` dex; the root's
+    standard deviation is the objective's over the slope's magnitude."""
+    _, r, space, tests, along, _ = _start_points(argparse.Namespace(**{**vars(args), "no_newton": True}))
+    roots = {}
+    for key, rec in json.loads(NUMBERS.read_text()).items():
+        if key.startswith(f"boundary_R{args.R}"):
+            roots.update((round(a, 9), b) for a, b in zip(rec["log10_tau_310"], rec["bisection"])
+                         if b is not None and np.isfinite(b))
+    out, t0 = [], time.perf_counter()
+    for value in along:
+        root = roots[round(float(value), 9)]
+        f = inf.mean_v_over_v0_fn(r.galaxy, r.resets, inf.slice_space(space, float(value)),
+                                  inf.keys_for(args.seed, args.runs), kernel="clock")
+        sims = [float(inf.mean_v_over_v0_fn(r.galaxy, r.resets, inf.slice_space(space, float(value)),
+                                            inf.keys_for(s, args.runs), kernel="clock")(np.array([root])))
+                for s in range(args.seeds)]
+        ends = [float(f(np.array([root + d]))) for d in (-args.delta, args.delta)]
+        slope = (ends[1] - ends[0]) / (2 * args.delta)
+        out.append({"log10_tau_310": float(value), "root": root, "v_by_seed": sims,
+                    "v_sd": float(np.std(sims, ddof=1)), "slope_per_dex": slope,
+                    "root_sd_dex": float(np.std(sims, ddof=1) / abs(slope))})
+        print(out[-1], flush=True)
+    _record(args.record or f"root_spread_R{args.R}", {"points": out, "runs": args.runs, "seeds": args.seeds,
+                                                       "delta_dex": args.delta, "wall_s": time.perf_counter() - t0})
+
+
 def posterior(args) -> None:
     ds = inf.open_atlas(ATLAS / "atlas_R10_3d.nc")
     r, space, tests = _setting(ds)
@@ -217,6 +247,15 @@ def main(argv=None) -> None:
     b.add_argument("--record", default=None, help="key of fermi_atlas_numbers.json to write "
                    "(default boundary_R<R>_<bisection|newton|safeguarded>)")
     b.set_defaults(func=boundary)
+    m = sub.add_parser("root-spread")
+    m.add_argument("--R", type=int, default=10)
+    m.add_argument("--along", required=True, help="comma-separated indices of the tau_310 axis")
+    m.add_argument("--runs", type=int, default=4)
+    m.add_argument("--seeds", type=int, default=8, help="independent sets of --runs runs")
+    m.add_argument("--seed", type=int, default=2012, help="the seed of the slope (the atlas's)")
+    m.add_argument("--delta", type=float, default=0.05, help="half-width of the slope, dex")
+    m.add_argument("--record", default=None, help="key of fermi_atlas_numbers.json (default root_spread_R<R>)")
+    m.set_defaults(func=root_spread, safeguard=False, every=None)
     q = sub.add_parser("posterior")
     q.add_argument("--degree", type=int, default=3)
     q.add_argument("--steps", type=int, default=4000)
