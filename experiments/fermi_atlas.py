@@ -62,36 +62,43 @@ def _consistent(ds) -> dict:
 
 
 def figures(args) -> None:
+    """Maps of every atlas file, with the boundary traces recorded for its R (an R = 10
+    atlas rebuilt by ``ghz-jax atlas`` gets them back from fermi_atlas_numbers.json)."""
     for path in sorted(ATLAS.glob("atlas_R*.nc")):
         ds = inf.open_atlas(path)
+        if path.stem.removeprefix("atlas_R").isdigit() and any(
+                key.startswith(f"boundary_{path.stem.removeprefix('atlas_')}")
+                for key in json.loads(NUMBERS.read_text())):
+            ds = _with_boundaries(ds, int(path.stem.removeprefix("atlas_R")))
+            inf.save_atlas(ds, path)
         written = write_atlas_figures(ds, FIGURES / path.stem)
         _record(f"consistent_{path.stem}", _consistent(ds))
         _record(f"wall_{path.stem}", {"sum_of_process_wall_s": float(ds.attrs["wall_s"])})
         print(path.name, len(written), "files")
 
 
-def _merge_boundary(ds, trace, newton: bool):
-    """``ds`` with the trace's roots merged into its boundary variables: τ_310 values not there
-    yet are added (sorted), a value traced again takes the new bisection root, and the new
-    Newton root where this trace ran Newton (a bisection-only trace keeps earlier Newton roots)."""
-    new = trace.to_dataset_vars("tau_310")
-    if "boundary_bisection" not in ds:
-        return ds.assign(new)
-    old_along = ds["boundary_log10_tau_310"].to_numpy()
-    along = np.union1d(np.round(old_along, 9), np.round(trace.along, 9))
-    merged = {}
-    for name, (dims, values) in new.items():
-        shape = (len(along),) + np.shape(values)[1:]
-        out = np.full(shape, np.nan)
-        out[np.searchsorted(along, np.round(old_along, 9))] = ds[name].to_numpy()
-        at = np.searchsorted(along, np.round(trace.along, 9))
-        if name == "boundary_wall_s" and not newton:  # columns (Newton, bisection)
-            out[at, 1] = np.asarray(values)[:, 1]
-        elif name != "boundary_newton" or newton:
-            out[at] = values
-        merged[name] = (dims, out)
-    merged["boundary_log10_tau_310"] = ("boundary", along)
-    return ds.drop_vars(list(new)).assign(merged)
+def _with_boundaries(ds, R: int):
+    """``ds`` with every boundary trace recorded for ``R`` in fermi_atlas_numbers.json as its
+    boundary variables (the records are the source; a later record of a τ_310 overrides an
+    earlier one): bisection's roots, plain Newton's (``boundary_newton``) and the safeguarded
+    Newton's (``boundary_safeguarded``); NaN where a method found no root or was not run."""
+    records = [rec for key, rec in json.loads(NUMBERS.read_text()).items()
+               if key.startswith(f"boundary_R{R}")]
+    along = np.unique(np.round(np.concatenate([rec["log10_tau_310"] for rec in records]), 9))
+    roots = {name: np.full(along.size, np.nan) for name in ("bisection", "newton", "safeguarded")}
+    for rec in records:
+        at = np.searchsorted(along, np.round(rec["log10_tau_310"], 9))
+        ok = rec.get("newton_ok") or [None] * len(at)
+        found = {"bisection": rec["bisection"],
+                 "safeguarded" if rec.get("safeguard") else "newton":
+                     [v if good else None for v, good in zip(rec["newton"], ok)]}
+        for name, values in found.items():
+            values = np.array([np.nan if v is None else v for v in values], float)
+            keep = np.isfinite(values) | (name == "bisection")  # a bisection rerun may find none
+            roots[name][at[keep]] = values[keep]
+    ds = ds.drop_vars([v for v in ds.data_vars if v.startswith("boundary_")])
+    return ds.assign({f"boundary_{name}": ("boundary", v) for name, v in roots.items()}
+                     | {"boundary_log10_tau_310": ("boundary", along)})
 
 
 def _start_points(args):
@@ -138,10 +145,6 @@ def boundary(args) -> None:
                                theta0=theta0, newton=not args.no_newton, ytol=args.ytol, ftol=args.ftol,
                                newton_kernel=gj.RelaxedKernel(fused=True), safeguard=args.safeguard)
     wall = time.perf_counter() - t0
-    if not args.safeguard:  # a safeguarded trace goes to the numbers only; the maps draw Newton
-        ds = _merge_boundary(ds, trace, newton=not args.no_newton)
-        inf.save_atlas(ds, path)
-        write_atlas_figures(ds, FIGURES / path.stem)
     name = "_bisection" if args.no_newton else "_safeguarded" if args.safeguard else "_newton"
     _record(args.record or f"boundary_R{args.R}" + name, {
         "log10_tau_310": along.tolist(), "newton": trace.newton.tolist(),
@@ -154,6 +157,10 @@ def boundary(args) -> None:
         "ytol": args.ytol, "ftol": args.ftol, "safeguard": args.safeguard,
         "newton_kernel": "RelaxedKernel(fused=True)",
         "bisection_kernel": "ClockKernel()"})
+    if ds is not None:  # the maps draw every recorded trace
+        ds = _with_boundaries(ds, args.R)
+        inf.save_atlas(ds, path)
+        write_atlas_figures(ds, FIGURES / path.stem)
     print(trace.newton, trace.bisection, wall)
 
 

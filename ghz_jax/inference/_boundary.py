@@ -216,13 +216,6 @@ class BoundaryTrace:
     def bisection(self) -> np.ndarray:
         return self._theta(self.bisection_roots)
 
-    def to_dataset_vars(self, along_dim: str) -> dict:
-        """The atlas variables of the trace (:func:`ghz_jax.plots.plot_atlas_map` draws them)."""
-        return {"boundary_newton": ("boundary", self.newton),
-                "boundary_bisection": ("boundary", self.bisection),
-                "boundary_log10_" + along_dim: ("boundary", self.along),
-                "boundary_wall_s": (("boundary", "solver"), self.wall_s)}
-
 
 def slice_space(space: ParameterSpace, value: float) -> ParameterSpace:
     """The 1-D space of the first parameter of a 2-D ``space`` with the second fixed at

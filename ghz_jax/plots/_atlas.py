@@ -33,6 +33,9 @@ MAPS = {
     "alpha_mean": "⟨α⟩ of TC clusters at t_now",
 }
 _PROBABILITIES = {k for k in MAPS if k.startswith("p_")}
+#: The boundary traces an atlas may hold (docs/model.md §14.3), as drawn: (marker style, colour).
+BOUNDARIES = {"boundary_bisection": ("o-", "tab:orange"), "boundary_newton": ("s--", "tab:red"),
+              "boundary_safeguarded": ("^:", "tab:pink")}
 
 
 def _axes_names(ds: xr.Dataset) -> list[str]:
@@ -54,8 +57,8 @@ def plot_atlas_map(ds: xr.Dataset, variable: str, ax, sel: dict | None = None):
 
     Probabilities are drawn on [0, 1] with the contour ``p = level`` (the edge of the
     consistent region, solid) and ``p = 0.5`` (dashed); a boundary stored in the atlas
-    (``boundary_newton``, ``boundary_bisection``: log10 τ of the first axis for each value of
-    the second) is drawn over it. Returns the mappable for a colour bar."""
+    (:data:`BOUNDARIES`: log10 τ of the first axis for each value of the second, NaN where
+    there is no root) is drawn over it. Returns the mappable for a colour bar."""
     da = ds[variable].isel(sel or {})
     dims = _axes_names(ds)[:2]
     if len(dims) == 1:
@@ -70,11 +73,10 @@ def plot_atlas_map(ds: xr.Dataset, variable: str, ax, sel: dict | None = None):
         ax.contour(x, y, np.nan_to_num(z, nan=0.0), levels=[level], colors="white", linewidths=1.5)
         ax.contour(x, y, np.nan_to_num(z, nan=0.0), levels=[0.5], colors="white",
                    linewidths=1.0, linestyles="--")
-    for name, style in (("boundary_bisection", "o-"), ("boundary_newton", "s--")):
-        if name in ds and not sel:
+    for name, (style, colour) in BOUNDARIES.items():
+        if name in ds and not sel and np.isfinite(ds[name].to_numpy()).any():
             ax.plot(ds[name].to_numpy(), ds["boundary_log10_" + dims[1]].to_numpy(), style,
-                    color="tab:red" if "newton" in name else "tab:orange", ms=3, lw=1,
-                    label=name.removeprefix("boundary_"))
+                    color=colour, ms=3, lw=1, label=name.removeprefix("boundary_"))
     ax.set_xlabel(f"log10 {ds[dims[0]].attrs.get('long_name', dims[0])} / yr")
     ax.set_ylabel(f"log10 {ds[dims[1]].attrs.get('long_name', dims[1])} / yr")
     return mesh
@@ -94,7 +96,7 @@ def atlas_figure(ds: xr.Dataset, variable: str) -> Figure:
     for ax, (suffix, sel) in zip(axes, panels):
         mesh = plot_atlas_map(ds, variable, ax, sel)
         ax.set_title(MAPS.get(variable, variable) + suffix, fontsize=10)
-        if any(name in ds for name in ("boundary_newton", "boundary_bisection")) and not sel:
+        if any(name in ds for name in BOUNDARIES) and not sel:
             ax.legend(fontsize=8, loc="lower right")
     fig.colorbar(mesh, ax=list(axes), shrink=0.9)
     fig.suptitle(_caption(ds), fontsize=8)

@@ -151,6 +151,24 @@ def test_figures_of_an_atlas(flat, tmp_path):
     assert sorted(p.name for p in paths) == ["atlas_lines.pdf", "atlas_lines.png"]
 
 
+def test_the_map_draws_every_boundary_trace_it_holds(flat):
+    """Bisection, plain and safeguarded Newton are drawn where they have a root; a trace with
+    none (NaN everywhere) is left out of the map and its legend."""
+    from matplotlib.figure import Figure
+
+    from ghz_jax.plots import plot_atlas_map
+
+    ds = inf.assemble_atlas(flat).assign(
+        boundary_bisection=("boundary", [np.nan, 7.4]), boundary_newton=("boundary", [np.nan, np.nan]),
+        boundary_safeguarded=("boundary", [7.2, 7.39]), boundary_log10_tau_310=("boundary", [6.5, 7.0]))
+    ax = Figure().subplots()
+    plot_atlas_map(ds, "p_global", ax)
+    lines = {line.get_label(): line for line in ax.get_lines()}
+    assert set(lines) == {"bisection", "safeguarded"}
+    np.testing.assert_array_equal(lines["safeguarded"].get_xdata(), [7.2, 7.39])
+    np.testing.assert_array_equal(lines["safeguarded"].get_ydata(), [6.5, 7.0])
+
+
 @pytest.mark.parametrize("key, value, match", [
     ("atlas.lower", "[7.0]", "needs 2 entries"),
     ("atlas.points", "[0, 3]", "in \\[1, 1000\\]"),
