@@ -65,11 +65,9 @@ def figures(args) -> None:
     """Maps of every atlas file, with the boundary traces recorded for its R (an R = 10
     atlas rebuilt by ``ghz-jax atlas`` gets them back from fermi_atlas_numbers.json)."""
     for path in sorted(ATLAS.glob("atlas_R*.nc")):
-        ds = inf.open_atlas(path)
-        if path.stem.removeprefix("atlas_R").isdigit() and any(
-                key.startswith(f"boundary_{path.stem.removeprefix('atlas_')}")
-                for key in json.loads(NUMBERS.read_text())):
-            ds = _with_boundaries(ds, int(path.stem.removeprefix("atlas_R")))
+        ds, R = inf.open_atlas(path), path.stem.removeprefix("atlas_R")
+        if R.isdigit() and any(key.startswith(f"boundary_R{R}_") for key in json.loads(NUMBERS.read_text())):
+            ds = _with_boundaries(ds, int(R))
             inf.save_atlas(ds, path)
         written = write_atlas_figures(ds, FIGURES / path.stem)
         _record(f"consistent_{path.stem}", _consistent(ds))
@@ -83,7 +81,7 @@ def _with_boundaries(ds, R: int):
     earlier one): bisection's roots, plain Newton's (``boundary_newton``) and the safeguarded
     Newton's (``boundary_safeguarded``); NaN where a method found no root or was not run."""
     records = [rec for key, rec in json.loads(NUMBERS.read_text()).items()
-               if key.startswith(f"boundary_R{R}")]
+               if key.startswith(f"boundary_R{R}_")]
     along = np.unique(np.round(np.concatenate([rec["log10_tau_310"] for rec in records]), 9))
     roots = {name: np.full(along.size, np.nan) for name in ("bisection", "newton", "safeguarded")}
     for rec in records:
@@ -130,7 +128,7 @@ def _start_points(args):
     along = grid[[int(i) for i in args.along.split(",")]]
     recorded = {}
     for key, rec in json.loads(NUMBERS.read_text()).items():
-        if key.startswith(f"boundary_R{args.R}"):
+        if key.startswith(f"boundary_R{args.R}_"):
             recorded.update(zip(np.round(rec["log10_tau_310"], 9), rec["atlas_interpolated"]))
     theta0 = [recorded[np.round(a, 9)] for a in along]
     return None, setup.resolved, setup.space, setup.tests, along, theta0
@@ -172,7 +170,7 @@ def root_spread(args) -> None:
     _, r, space, tests, along, _ = _start_points(argparse.Namespace(**{**vars(args), "no_newton": True}))
     roots = {}
     for key, rec in json.loads(NUMBERS.read_text()).items():
-        if key.startswith(f"boundary_R{args.R}"):
+        if key.startswith(f"boundary_R{args.R}_"):
             roots.update((round(a, 9), b) for a, b in zip(rec["log10_tau_310"], rec["bisection"])
                          if b is not None and np.isfinite(b))
     out, t0 = [], time.perf_counter()
