@@ -176,12 +176,14 @@ def root_spread(args) -> None:
     out, t0 = [], time.perf_counter()
     for value in along:
         root = roots[round(float(value), 9)]
-        f = inf.mean_v_over_v0_fn(r.galaxy, r.resets, inf.slice_space(space, float(value)),
-                                  inf.keys_for(args.seed, args.runs), kernel="clock")
-        sims = [float(inf.mean_v_over_v0_fn(r.galaxy, r.resets, inf.slice_space(space, float(value)),
-                                            inf.keys_for(s, args.runs), kernel="clock")(np.array([root])))
-                for s in range(args.seeds)]
-        ends = [float(f(np.array([root + d]))) for d in (-args.delta, args.delta)]
+        hist = inf.history_fn(r.galaxy, r.resets, inf.slice_space(space, float(value)), kernel="clock")
+
+        def v(theta, seed):  # ⟨V/V0⟩(t_now) over the runs of a seed
+            return float(np.mean(hist(np.array([theta]), inf.keys_for(seed, args.runs))[1][:, -1, 3])
+                         / r.galaxy.geometry.V0)
+
+        sims = [v(root, s) for s in range(args.seeds)]
+        ends = [v(root + d, args.seed) for d in (-args.delta, args.delta)]
         slope = (ends[1] - ends[0]) / (2 * args.delta)
         out.append({"log10_tau_310": float(value), "root": root, "v_by_seed": sims,
                     "v_sd": float(np.std(sims, ddof=1)), "slope_per_dex": slope,

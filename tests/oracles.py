@@ -121,11 +121,16 @@ def element_hazards(tensor, dt: float = DT_MYR) -> np.ndarray:
     """``(4, 4, 5)`` per-step hazards ``h[i, j, k]`` of the tensor's mean timescales (k = 0
     intrinsic, k = 1..4 per neighbour in state k − 1) for a step of ``dt`` Myr; 0 where the
     element is absent."""
-    h = np.zeros((4, 4, 5))
+    return _per_element(tensor, lambda tau: _hazard(tau, tensor.conversion, dt))
+
+
+def _per_element(tensor, value) -> np.ndarray:
+    """``(4, 4, 5)`` ``value(τ)`` of each element ``P_ijk`` in use at ``[i, j, k]``; 0 elsewhere."""
+    out = np.zeros((4, 4, 5))
     for name, tau in zip(tensor.elements, np.asarray(tensor.tau_myr, dtype=np.float64)):
         i, j, k = (int(c) for c in _ELEMENT.match(name).groups())
-        h[i, j, k] = _hazard(float(tau), tensor.conversion, dt)
-    return h
+        out[i, j, k] = value(float(tau))
+    return out
 
 
 def intrinsic_hazards(tensor) -> np.ndarray:
@@ -223,10 +228,7 @@ def joint_generator_census(active: np.ndarray, tensor, times_myr) -> np.ndarray:
 
     configs, neighbours, counts = _joint_configurations(active)
     index = {c: s for s, c in enumerate(configs)}
-    rate = np.zeros((4, 4, 5))
-    for name, tau in zip(tensor.elements, np.asarray(tensor.tau_myr, dtype=np.float64)):
-        i, j, k = (int(c) for c in _ELEMENT.match(name).groups())
-        rate[i, j, k] = 1.0 / float(tau)
+    rate = _per_element(tensor, lambda tau: 1.0 / tau)
     G = np.zeros((len(configs), len(configs)))
     for s, config in enumerate(configs):
         for a in range(len(config)):
