@@ -25,24 +25,28 @@ from .__main__ import isolated
 from .worker import machine_info, proc_status_mib
 
 
-def _galaxy(R: float, layers: int, t_now: int):
+def _galaxy(R: float, layers: int, t_now: int, curve: str | None = None):
+    """The paper's Galaxy at ``R``: the box (with ``layers``), or with a rotation ``curve``
+    the polar lattice (docs/model.md §19)."""
     import ghz_jax as gj
+    from ghz_jax.model import PolarGeometry, RotationCurve
 
-    return gj.Galaxy(gj.Geometry(R, layers=layers), t_now=t_now)
+    geometry = gj.Geometry(R, layers=layers) if curve is None else PolarGeometry(R, rotation=RotationCurve(curve))
+    return gj.Galaxy(geometry, t_now=t_now)
 
 
-def history(R: float, layers: int, t_now: int) -> dict:
+def history(R: float, layers: int, t_now: int, curve: str | None = None) -> dict:
     """The clock kernel's whole history of one run: wall time (compilation included), V/V0 and
     the census at t_now, the memory estimate and the peak RSS."""
     import ghz_jax as gj
     from ghz_jax.ensemble import memory_estimate
 
-    galaxy, tensor = _galaxy(R, layers, t_now), gj.fiducial()
+    galaxy, tensor = _galaxy(R, layers, t_now, curve), gj.fiducial()
     spec = gj.RunSpec(runs=1, seed=0, chunk_steps=500, snapshot_epochs=(t_now,))
     t0 = time.perf_counter()
     ens = gj.simulate(galaxy, tensor, gj.Resets(), spec, progress=False)
     wall = time.perf_counter() - t0
-    return {"kernel": "clock", "R": R, "layers": layers, "V0": galaxy.geometry.V0,
+    return {"kernel": "clock", "R": R, "layers": layers, "rotation": curve, "V0": galaxy.geometry.V0,
             "t_now": t_now, "wall_s": wall, "ms_per_step": 1e3 * wall / t_now,
             "v_over_v0_now": float(ens.v_over_v0[0, 0, -1]),
             "census_now": ens.census[0, 0, -1].tolist(),
@@ -50,7 +54,7 @@ def history(R: float, layers: int, t_now: int) -> dict:
             "peak_rss_mib": proc_status_mib("VmHWM")}
 
 
-def dense_steps(R: float, layers: int, block: int, repeats: int) -> dict:
+def dense_steps(R: float, layers: int, block: int, repeats: int, curve: str | None = None) -> dict:
     """The reference step's time per step, median of ``repeats`` blocks of ``block`` steps."""
     import jax
     import jax.numpy as jnp
@@ -58,7 +62,7 @@ def dense_steps(R: float, layers: int, block: int, repeats: int) -> dict:
     import ghz_jax as gj
     from ghz_jax.kernels import make_model
 
-    galaxy, tensor = _galaxy(R, layers, 10_000), gj.fiducial()
+    galaxy, tensor = _galaxy(R, layers, 10_000, curve), gj.fiducial()
     model = make_model(galaxy, gj.Resets(), tensor)  # the reference step
     key = jax.random.PRNGKey(0)
 
@@ -72,7 +76,7 @@ def dense_steps(R: float, layers: int, block: int, repeats: int) -> dict:
         t0 = time.perf_counter()
         state = jax.block_until_ready(run(state, jnp.int32((rep + 1) * block)))
         times.append(time.perf_counter() - t0)
-    return {"kernel": "exact", "R": R, "layers": layers, "V0": galaxy.geometry.V0,
+    return {"kernel": "exact", "R": R, "layers": layers, "rotation": curve, "V0": galaxy.geometry.V0,
             "ms_per_step": 1e3 * statistics.median(times) / block, "blocks_s": times,
             "peak_rss_mib": proc_status_mib("VmHWM")}
 
@@ -104,10 +108,17 @@ def main(argv=None) -> dict:
                   f"peak {row['peak_rss_mib']:.0f} MiB", flush=True)
     plane, slab = {r["kernel"]: r for r in rows[:2]}, {r["kernel"]: r for r in rows[2:]}
     ratios = {k: slab[k]["ms_per_step"] / plane[k]["ms_per_step"] for k in plane}
-    out = {"machine": {**machine, "load_before": load_before, "load_after": os.getloadavg()},
-           "settings": vars(args), "rows": rows, "slab_over_plane": ratios,
-           "cells_ratio": slab["clock"]["V0"] / plane["clock"]["V0"]}
+    out = report(args, machine, load_before, rows, slab_over_plane=ratios,
+                 cells_ratio=slab["clock"]["V0"] / plane["clock"]["V0"])
     print(f"slab / plane per step: {ratios} (cells x{out['cells_ratio']:.0f})")
+    return out
+
+
+def report(args, machine: dict, load_before, rows: list[dict], **extra) -> dict:
+    """The benchmark's record (machine and load, settings, rows, ``extra``), written to
+    ``args.json`` when given."""
+    out = {"machine": {**machine, "load_before": load_before, "load_after": os.getloadavg()},
+           "settings": vars(args), "rows": rows, **extra}
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)

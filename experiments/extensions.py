@@ -67,6 +67,7 @@ BEGIN, END = "<!-- BEGIN EXTENSIONS TABLE", "<!-- END EXTENSIONS TABLE -->"
 SCRIPT = "experiments/extensions.py"
 P034 = "tensor.timescales.P_034=[1.1e8, 1.0e7]"  # the paper's suggestion P_034 = P_134 = P_234
 FAST_COL = ("tensor.timescales.P_134=[2.0e7, 1.0e7]", "tensor.timescales.P_234=[2.0e7, 1.0e7]")
+POLAR = ('grid.lattice="polar"',)  # docs/model.md §19: a flat 220 km/s rotation curve by default
 VARIANTS = {
     "off": [],
     "panspermia": ["tensor.panspermia=true"],
@@ -80,6 +81,10 @@ VARIANTS = {
     "fast": [*FAST_COL],
     "fast-dt-0.5": [*FAST_COL, "time.dt_myr=0.5"],
     "fast-dt-0.25": [*FAST_COL, "time.dt_myr=0.25"],
+    "polar-fixed": [*POLAR, 'rotation.curve="none"'],
+    "polar": [*POLAR],
+    "fast-polar-fixed": [*FAST_COL, *POLAR, 'rotation.curve="none"'],
+    "fast-polar": [*FAST_COL, *POLAR],
 }
 #: What runs without ``--variants``: the extensions of docs/model.md §15–§17.
 DEFAULT = ("off", "panspermia", "panspermia-flat", "p034", "disk", "disk-fertile", "slab")

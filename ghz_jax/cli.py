@@ -354,7 +354,10 @@ def _steps(galaxy) -> str:
 
 
 def _box(geo) -> str:
-    """The box's cells per axis, e.g. ``500 x 500`` or a slab's ``45 x 500 x 500``."""
+    """The box's cells per axis, e.g. ``500 x 500`` or a slab's ``45 x 500 x 500``; on the
+    polar lattice its rings and cells, e.g. ``40-ring polar (20106 cells)``."""
+    if getattr(geo, "lattice", "cartesian") == "polar":
+        return f"{geo.n_rings}-ring polar ({geo.n_cells} cells)"
     return " x ".join(map(str, geo.shape))
 
 

@@ -60,27 +60,51 @@ def chebyshev_bfs(active: np.ndarray, start: tuple[int, int]) -> np.ndarray:
     return dist
 
 
-def bfs_labels(mask: np.ndarray, connectivity: int) -> tuple[np.ndarray, int]:
-    """Cluster labels (1..n, 0 outside ``mask``) by breadth-first flood fill: 4- or 8-connected
-    on a 2-D mask, 6- or 26-connected on a 3-D one; returns ``(labels, n)``."""
-    full = connectivity in (8, 26)  # the Moore neighbourhood, else face neighbours only
-    steps = [d for d in itertools.product((-1, 0, 1), repeat=mask.ndim)
-             if any(d) and (full or sum(map(abs, d)) == 1)]
-    labels, n = np.zeros(mask.shape, dtype=int), 0
-    for start in zip(*np.nonzero(mask)):
+def _flood(cells, neighbours_of, labels) -> int:
+    """Breadth-first flood fill of ``labels`` (0: unlabelled) from every cell of ``cells``
+    in order, over ``neighbours_of(cell)`` (the occupied, unlabelled-or-not neighbours);
+    returns the number of clusters."""
+    n = 0
+    for start in cells:
         if labels[start]:
             continue
         n += 1
         labels[start] = n
         queue = deque([start])
         while queue:
-            cell = queue.popleft()
-            for d in steps:
-                v = tuple(c + o for c, o in zip(cell, d))
-                if all(0 <= c < m for c, m in zip(v, mask.shape)) and mask[v] and not labels[v]:
+            for v in neighbours_of(queue.popleft()):
+                if not labels[v]:
                     labels[v] = n
                     queue.append(v)
-    return labels, n
+    return n
+
+
+def bfs_labels(mask: np.ndarray, connectivity: int) -> tuple[np.ndarray, int]:
+    """Cluster labels (1..n, 0 outside ``mask``) by breadth-first flood fill: 4- or 8-connected
+    on a 2-D mask, 6- or 26-connected on a 3-D one; returns ``(labels, n)``."""
+    full = connectivity in (8, 26)  # the Moore neighbourhood, else face neighbours only
+    steps = [d for d in itertools.product((-1, 0, 1), repeat=mask.ndim)
+             if any(d) and (full or sum(map(abs, d)) == 1)]
+
+    def neighbours_of(cell):
+        for d in steps:
+            v = tuple(c + o for c, o in zip(cell, d))
+            if all(0 <= c < m for c, m in zip(v, mask.shape)) and mask[v]:
+                yield v
+
+    labels = np.zeros(mask.shape, dtype=int)
+    return labels, _flood(zip(*np.nonzero(mask)), neighbours_of, labels)
+
+
+def graph_bfs_labels(mask: np.ndarray, near) -> tuple[np.ndarray, int]:
+    """:func:`bfs_labels` of a flat ``(N,)`` mask over the neighbour pairs ``near`` (a set of
+    ``(a, b)``, e.g. :func:`polar_brute_neighbours`'), clusters numbered by their first cell."""
+    adjacent = {}
+    for a, b in near:
+        if mask[a] and mask[b]:
+            adjacent.setdefault(a, []).append(b)
+    labels = np.zeros(mask.size, dtype=int)
+    return labels, _flood(np.flatnonzero(mask), lambda c: adjacent.get(c, ()), labels)
 
 
 def cell_distances_kpc(n: int, cell_kpc: float, cell: tuple[int, int]) -> np.ndarray:
@@ -167,18 +191,37 @@ def stationary(Q: np.ndarray) -> np.ndarray:
     return pi / pi.sum()
 
 
+def polar_brute_neighbours(geometry, step: int, dt_myr: float = 1.0, radius: float = np.sqrt(3.25)):
+    """``(near, ambiguous)``: the pairs ``{(a, b)}`` of cells of a polar lattice whose true
+    centres (float64) lie within ``radius`` ring widths at ``step`` (docs/model.md §19.1:
+    neighbours at ``√3.25``; a GRB footprint at its radius, inclusive), and the pairs within
+    ``1e-6`` of the threshold (where float64 rounding may decide). Candidates from a k-d tree
+    of all centres, distances computed directly."""
+    from scipy.spatial import cKDTree
+
+    xy = geometry.positions_kpc(step, dt_myr) / geometry.cell_kpc
+    pairs = cKDTree(xy).query_pairs(radius + 1e-3, output_type="ndarray")
+    d2 = ((xy[pairs[:, 0]] - xy[pairs[:, 1]]) ** 2).sum(-1)
+    both = np.concatenate([pairs, pairs[:, ::-1]])
+    d2 = np.concatenate([d2, d2])
+    near = {tuple(p) for p in both[d2 < radius**2]}
+    return near, {tuple(p) for p in both[np.abs(d2 - radius**2) < 1e-6]}
+
+
 # --------------------------------------------------------------------------- tiny lattice
-def _joint_configurations(active: np.ndarray):
+def _joint_configurations(active: np.ndarray, neighbours=None):
     """``(configs, neighbours, counts)`` of the joint chain of a tiny box's active cells:
     every configuration (index = base-4 number, cell 0 first), each cell's active Moore
-    neighbours (2-D or 3-D) and each configuration's census."""
+    neighbours (2-D or 3-D; or the lists ``neighbours`` given, e.g. a polar lattice's) and
+    each configuration's census."""
     cells = list(zip(*np.nonzero(active)))
     V = len(cells)
     if 4**V > 4096:
         raise ValueError(f"4^{V} configurations is too many for the oracle")
-    neighbours = [[b for b, cb in enumerate(cells)
-                   if b != a and max(abs(int(p) - int(q)) for p, q in zip(cb, ca)) == 1]
-                  for a, ca in enumerate(cells)]
+    if neighbours is None:
+        neighbours = [[b for b, cb in enumerate(cells)
+                       if b != a and max(abs(int(p) - int(q)) for p, q in zip(cb, ca)) == 1]
+                      for a, ca in enumerate(cells)]
     configs = list(itertools.product(range(4), repeat=V))
     counts = np.array([np.bincount(c, minlength=4) for c in configs], dtype=np.float64)
     return configs, neighbours, counts
@@ -192,7 +235,8 @@ def _cell_rates(h: np.ndarray, config, neighbours, a: int) -> np.ndarray:
     return h[i, :, 0] + np.sum(forced, axis=0) if forced else h[i, :, 0]
 
 
-def joint_chain_census(active: np.ndarray, tensor, n_steps: int, dt: float = DT_MYR) -> np.ndarray:
+def joint_chain_census(active: np.ndarray, tensor, n_steps: int, dt: float = DT_MYR,
+                       neighbours=None) -> np.ndarray:
     """``(n_steps + 1, 4)`` exact expected census ``E[M_σ(t)]`` of the active cells of a tiny
     box, every cell starting in σ = 0, from the joint chain of all ``4^V0`` configurations,
     with steps of ``dt`` Myr (docs/model.md §18).
@@ -200,9 +244,9 @@ def joint_chain_census(active: np.ndarray, tensor, n_steps: int, dt: float = DT_
     Each step every cell moves independently given the configuration, by
     :func:`competing_hazards` with hazards ``h[i, j, 0] + Σ_k n_{k−1} h[i, j, k]``, ``n_s`` the
     number of active Moore neighbours in state ``s`` (docs/model.md §3 step 2; 2-D or 3-D
-    ``active``). Valid without
+    ``active``; or the fixed lists ``neighbours``). Valid without
     resets, with mean timescales (spread "none") and every cell habitable from t = 0."""
-    configs, neighbours, counts = _joint_configurations(active)
+    configs, neighbours, counts = _joint_configurations(active, neighbours)
     h = element_hazards(tensor, dt)
     Q = np.zeros((len(configs), len(configs)))
     for s, config in enumerate(configs):
@@ -219,14 +263,14 @@ def joint_chain_census(active: np.ndarray, tensor, n_steps: int, dt: float = DT_
     return np.array(census)
 
 
-def joint_generator_census(active: np.ndarray, tensor, times_myr) -> np.ndarray:
+def joint_generator_census(active: np.ndarray, tensor, times_myr, neighbours=None) -> np.ndarray:
     """``(len(times_myr), 4)`` expected census of the same tiny box in continuous time: the
     limit ``dt → 0`` of :func:`joint_chain_census`, in which each cell leaves ``i`` for ``j``
     at the rate ``1/τ_ij0 + Σ_k n_{k−1}/τ_ijk`` per Myr (both conversions of §2 tend to it) and
     no two cells move at once. ``p(t) = p(0)·exp(G t)`` by ``scipy.linalg.expm``."""
     from scipy.linalg import expm
 
-    configs, neighbours, counts = _joint_configurations(active)
+    configs, neighbours, counts = _joint_configurations(active, neighbours)
     index = {c: s for s, c in enumerate(configs)}
     rate = _per_element(tensor, lambda tau: 1.0 / tau)
     G = np.zeros((len(configs), len(configs)))

@@ -49,7 +49,15 @@ from ._fermi import (
     sun_cell,
     tc_within,
 )
-from ._readers import disk_age_of, disk_offset_gyr, geometry_of, last_gyr_mask
+from ._polar_clusters import (
+    POLAR_CONNECTIVITY,
+    analyse_polar_clusters,
+    label_polar_clusters,
+    polar_masses,
+    snapshot_clusters,
+    snapshot_connectivity,
+)
+from ._readers import disk_age_of, disk_offset_gyr, geometry_of, last_gyr_mask, step_myr_of, step_of
 from ._paper import (
     LITERAL_SPAN_TOL_KPC,
     MLE_ALPHA_MAX,

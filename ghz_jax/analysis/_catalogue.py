@@ -22,13 +22,12 @@ import xarray as xr
 from ..ensemble import Ensemble, write_atomically
 from ._clusters import (
     Cluster,
-    analyse_clusters,
     cluster_table,
     hull_footprint,
     label_clusters,
-    resolve_connectivity,
 )
-from ._readers import disk_age_of, geometry_of
+from ._polar_clusters import label_polar_clusters, snapshot_clusters, snapshot_connectivity
+from ._readers import disk_age_of, geometry_of, step_myr_of, step_of
 
 __all__ = ["CATALOGUE_FORMAT", "cluster_catalogue", "hull_area_kpc2", "point_catalogue", "write_catalogue"]
 
@@ -103,13 +102,25 @@ def _centroids(lattice: np.ndarray, active: np.ndarray, cell_kpc: float, state: 
         for i, size in zip(np.indices(labels.shape)[::-1], labels.shape[::-1]))
 
 
-def _snapshot_rows(clusters, lattice: np.ndarray, geo, state: int,
-                   connectivity: int) -> dict[str, np.ndarray]:
+def _polar_centroids(lattice: np.ndarray, geo, step: int, dt_myr: float, state: int) -> tuple[np.ndarray, ...]:
+    """:func:`_centroids` on the polar lattice: of the cells' true centres at ``step``."""
+    labels, n = label_polar_clusters(lattice == state, geo, step, dt_myr)
+    mass = np.bincount(labels, minlength=n + 1).astype(float)
+    mass[0] = 1.0
+    xy = geo.positions_kpc(step, dt_myr)
+    return tuple(np.bincount(labels, weights=xy[:, k], minlength=n + 1) / mass for k in range(2))
+
+
+def _snapshot_rows(clusters, lattice: np.ndarray, geo, state: int, connectivity: int,
+                   step: int = 0, dt_myr: float = 1.0) -> dict[str, np.ndarray]:
     """The catalogue columns, plus ``label``, of the ``clusters`` of one ``(ny, nx)`` lattice
-    (or ``(N_z, ny, nx)`` slab: with ``z_kpc``)."""
+    (or ``(N_z, ny, nx)`` slab: with ``z_kpc``; or ``(N,)`` polar one at ``step``)."""
     table = cluster_table(clusters)
     labels = np.array([c.label for c in clusters], dtype=np.int64)
-    centroids = _centroids(lattice, geo.active, geo.cell_kpc, state, connectivity)
+    if lattice.ndim == 1:
+        centroids = _polar_centroids(lattice, geo, step, dt_myr, state)
+    else:
+        centroids = _centroids(lattice, geo.active, geo.cell_kpc, state, connectivity)
     table.update(
         label=labels,
         hull_area_kpc2=np.array([hull_area_kpc2(c) for c in clusters], dtype=float),
@@ -179,10 +190,12 @@ def point_catalogue(ensemble: Ensemble, point: int, epoch: int, clusters: list[l
         ``epoch`` (its ``n_points`` attribute is 1).
     """
     geo = geometry_of(ensemble)
-    connectivity = resolve_connectivity(connectivity, len(geo.shape))
+    connectivity = snapshot_connectivity(connectivity, geo)
     lattice = ensemble.snapshots[epoch]["lattice"][point]
     first = _first_run(ensemble)
-    parts = [_snapshot_rows(cl, lattice[r], geo, state, connectivity) for r, cl in enumerate(clusters)]
+    where = (step_of(ensemble, epoch), step_myr_of(ensemble))
+    parts = [_snapshot_rows(cl, lattice[r], geo, state, connectivity, *where)
+             for r, cl in enumerate(clusters)]
     keys = [np.full((3, part["mass"].size), [[point], [first + r], [epoch]]) for r, part in enumerate(parts)]
     return _dataset(ensemble, geo, parts, keys, state=state, connectivity=connectivity, min_mass=min_mass,
                     span_tol_kpc=span_tol_kpc, epochs=[epoch], n_points=1)
@@ -225,18 +238,18 @@ def cluster_catalogue(ensemble: Ensemble, connectivity: int | None = None, state
     if not ensemble.snapshots:
         raise ValueError("no snapshots in this ensemble: record some with run.snapshot_epochs")
     geo = geometry_of(ensemble)
-    connectivity = resolve_connectivity(connectivity, len(geo.shape))
+    connectivity = snapshot_connectivity(connectivity, geo)
     points, runs = ensemble.census.shape[:2]
     first = _first_run(ensemble)
     parts, keys = [], []
     for epoch in sorted(ensemble.snapshots):
         lattice = ensemble.snapshots[epoch]["lattice"]
+        where = (step_of(ensemble, epoch), step_myr_of(ensemble))
         for p in range(points):
             for r in range(runs):
-                clusters = analyse_clusters(lattice[p, r], geo.active, geo.cell_kpc, geo.r_inner_kpc,
-                                            geo.r_outer_kpc, state=state, connectivity=connectivity,
-                                            min_mass=min_mass, span_tol_kpc=span_tol_kpc)
-                rows = _snapshot_rows(clusters, lattice[p, r], geo, state, connectivity)
+                clusters = snapshot_clusters(lattice[p, r], geo, *where, connectivity, state=state,
+                                             min_mass=min_mass, span_tol_kpc=span_tol_kpc)
+                rows = _snapshot_rows(clusters, lattice[p, r], geo, state, connectivity, *where)
                 parts.append(rows)
                 keys.append(np.full((3, rows["mass"].size), [[p], [first + r], [epoch]]))
     return _dataset(ensemble, geo, parts, keys, state=state, connectivity=connectivity, min_mass=min_mass,

@@ -766,6 +766,7 @@ def alpha_over_epochs(
     n_boot: int = 200,
     seed: int = 0,
     on_error: str = "raise",
+    masses_fn=None,
 ) -> list[tuple[int, PowerLawFit | None]]:
     """Mass exponent ``α`` of the ``state`` clusters at each epoch (docs/model.md §6).
 
@@ -792,6 +793,9 @@ def alpha_over_epochs(
         seed: seed of the MLE's bootstrap (ignored by ``"lsq"``).
         on_error: what an epoch with too few clusters in range gives: ``"raise"`` a
             ``ValueError`` (default), or ``"none"`` ``None`` in place of its fit.
+        masses_fn: ``(epoch, lattice) → masses`` in place of the labelling on ``active``'s
+            box (the polar lattice's, whose neighbours turn with the epoch: docs/model.md
+            §19.3); ``None`` (default) for the box.
 
     Returns:
         list of ``(epoch, PowerLawFit or None)``, ascending in epoch.
@@ -808,7 +812,10 @@ def alpha_over_epochs(
     active = np.asarray(active, dtype=bool)
     fits = []
     for epoch, lattice in sorted(items, key=lambda item: item[0]):
-        masses = _stack_masses(np.asarray(lattice), active, state, connectivity)
+        if masses_fn is None:
+            masses = _stack_masses(np.asarray(lattice), active, state, connectivity)
+        else:
+            masses = masses_fn(epoch, np.asarray(lattice))
         try:
             if method == "mle":
                 fit = fit_alpha_mle(masses, s_min, s_max, n_boot=n_boot, seed=seed)

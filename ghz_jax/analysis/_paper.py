@@ -30,19 +30,18 @@ import numpy as np
 import xarray as xr
 
 from ..ensemble import Ensemble
-from ..model import UNITS, Geometry
+from ..model import UNITS, Geometry, PolarGeometry
 from ._catalogue import point_catalogue
-from ._readers import geometry_of
+from ._polar_clusters import polar_masses, snapshot_clusters, snapshot_connectivity
+from ._readers import geometry_of, step_myr_of, step_of
 from ._clusters import (
     _GAMMA_BOUNDS,
     Cluster,
     PowerLawFit,
     alpha_over_epochs,
-    analyse_clusters,
     choose_s_min_ks,
     fit_alpha_lsq,
     fit_alpha_mle,
-    resolve_connectivity,
 )
 
 __all__ = [
@@ -307,16 +306,13 @@ def analyse(ens: Ensemble, point: int = 0, epoch: int = PAPER["epoch"], connecti
     """
     geo = geometry_of(ens)
     runs = ens.census.shape[1]
-    connectivity = resolve_connectivity(connectivity, len(geo.shape))
+    connectivity = snapshot_connectivity(connectivity, geo)
     an = Analysis(point, geo, runs, _nearest_epoch(ens, epoch), connectivity, large_mass)
     if an.epoch is None:
         return an
     lattice = ens.snapshots[an.epoch]["lattice"][point]
-    an.clusters = [
-        analyse_clusters(lattice[r], geo.active, geo.cell_kpc, geo.r_inner_kpc, geo.r_outer_kpc,
-                         connectivity=connectivity)
-        for r in range(runs)
-    ]
+    step, dt = step_of(ens, an.epoch), step_myr_of(ens)
+    an.clusters = [snapshot_clusters(lattice[r], geo, step, dt, connectivity) for r in range(runs)]
     an.catalogue = point_catalogue(ens, point, an.epoch, an.clusters, connectivity)
     pooled = an.column("mass")
     an.s_min = _s_min_ks(pooled)
@@ -393,11 +389,16 @@ def _alpha_over_epochs(ens: Ensemble, an: Analysis, n_boot: int, seed: int) -> N
     an.alpha_epochs = sorted(ens.snapshots)
     lattices = {ep: ens.snapshots[ep]["lattice"][an.point] for ep in an.alpha_epochs}  # (runs, [N_z,] ny, nx)
 
+    masses_fn = None
+    if isinstance(an.geometry, PolarGeometry):  # neighbours turn with the epoch (§19.3)
+        def masses_fn(epoch, lattices):
+            return polar_masses(lattices, an.geometry, step_of(ens, epoch), step_myr_of(ens))
+
     def series(snapshots: dict, method: str, s_min: int) -> tuple[np.ndarray, np.ndarray]:
         """``(α, α error)`` at every epoch, each ``(epochs,)``, of ``{epoch: lattice or stack}``."""
         fits = [f for _, f in alpha_over_epochs(
             snapshots, an.geometry.active, connectivity=an.connectivity, method=method, s_min=s_min,
-            n_boot=n_boot, seed=seed, on_error="none")]
+            n_boot=n_boot, seed=seed, on_error="none", masses_fn=masses_fn)]
         return (np.array([np.nan if f is None else f.alpha for f in fits], float),
                 np.array([np.nan if f is None else f.alpha_err for f in fits], float))
 

@@ -7,17 +7,18 @@ from __future__ import annotations
 import numpy as np
 
 from ..ensemble import Ensemble
-from ..model import DT_MYR, T_OFFSET_GYR, Geometry, disk_age_gyr
+from ..model import DT_MYR, T_OFFSET_GYR, Geometry, PolarGeometry, disk_age_gyr, make_geometry
 
-__all__ = ["disk_age_of", "disk_offset_gyr", "geometry_of", "last_gyr_mask"]
+__all__ = ["disk_age_of", "disk_offset_gyr", "geometry_of", "last_gyr_mask", "step_of", "step_myr_of"]
 
 
-def geometry_of(ens: Ensemble) -> Geometry:
-    """The lattice geometry of an ensemble (from its configuration's ``[grid]``; its ``layers``
-    from :attr:`~ghz_jax.ensemble.Ensemble.layers` where ``[grid]`` lacks the key)."""
+def geometry_of(ens: Ensemble) -> Geometry | PolarGeometry:
+    """The lattice geometry of an ensemble (from its configuration's ``[grid]`` and
+    ``[rotation]``; its ``layers`` from :attr:`~ghz_jax.ensemble.Ensemble.layers` where
+    ``[grid]`` lacks the key)."""
     grid = ens.config.get("grid")
     if grid:
-        return Geometry(**{**grid, "layers": ens.layers})
+        return make_geometry({**grid, "layers": ens.layers}, ens.config.get("rotation"))
     if ens.snapshots:  # no configuration: the default radii, the box (and layers) from a snapshot
         n = next(iter(ens.snapshots.values()))["lattice"].shape[-1]
         return Geometry(n / (2 * Geometry().r_outer_kpc), layers=ens.layers)
@@ -39,3 +40,14 @@ def disk_age_of(ens: Ensemble, t) -> np.ndarray:
 def last_gyr_mask(ens: Ensemble, last_gyr: float) -> np.ndarray:
     """Bool mask over ``ens.t``, shape ``(t_now + 1,)``: the steps of the last ``last_gyr`` Gyr."""
     return ens.t >= ens.t[-1] - last_gyr * 1000.0 / DT_MYR
+
+
+def step_myr_of(ens: Ensemble) -> float:
+    """The automaton's step of an ensemble, Myr (``time.dt_myr``, default 1; docs/model.md §18)."""
+    return float(ens.config.get("time", {}).get("dt_myr", 1.0))
+
+
+def step_of(ens: Ensemble, epoch: int) -> int:
+    """The step index of a snapshot epoch (Myr): ``epoch / dt_myr`` (the rotation of a polar
+    lattice's neighbour rule at that epoch, docs/model.md §19)."""
+    return int(round(epoch / step_myr_of(ens)))

@@ -177,16 +177,20 @@ def _axis_coords(ens: Ensemble, labels: Sequence[str] | None) -> dict:
     return coords
 
 
-def _box(ens: Ensemble) -> tuple[dict, int, np.ndarray, np.ndarray | None] | None:
-    """``(coords, n, active, disk)`` of the box: the ``x``/``y`` coordinates in kpc (and ``z``
-    on a slab; none without ``[grid]``), its side ``n`` and the ``(n, n)`` masks of one layer
-    (``disk`` None without a colonizable disk), from ``[grid]`` or else the first snapshot;
-    None where neither gives the box."""
-    from ..model import INERT, Geometry
+def _box(ens: Ensemble) -> tuple[dict, tuple, np.ndarray, np.ndarray | None] | None:
+    """``(coords, dims, active, disk)`` of the lattice: the ``x``/``y`` coordinates in kpc (and
+    ``z`` on a slab; none without ``[grid]``), the spatial dims of a snapshot (``("y", "x")``,
+    or ``("cell",)`` on the polar lattice) and the masks of one layer (``disk`` None without a
+    colonizable disk), from ``[grid]`` or else the first snapshot; None where neither gives the
+    lattice."""
+    from ..model import INERT, PolarGeometry, make_geometry
 
     epochs = sorted(ens.snapshots)
     if "grid" in ens.config:
-        geometry = Geometry(**{**ens.config["grid"], "layers": ens.layers})
+        geometry = make_geometry({**ens.config["grid"], "layers": ens.layers},
+                                 ens.config.get("rotation"))
+        if isinstance(geometry, PolarGeometry):
+            return _rings(geometry), ("cell",), geometry.active, None
         n = geometry.n
         disk = geometry.plane_active if geometry.beyond_ghz else None
         coords = {}
@@ -199,39 +203,52 @@ def _box(ens: Ensemble) -> tuple[dict, int, np.ndarray, np.ndarray | None] | Non
         for axis in "yx":
             coords[axis] = (axis, centres, {
                 **_cf(f"Galactocentric {axis} of the cell centre", "kpc"), "axis": axis.upper()})
-        return coords, n, geometry.plane_ghz, disk
+        return coords, ("y", "x"), geometry.plane_ghz, disk
     if epochs:
         first = ens.snapshots[epochs[0]]["lattice"]
         plane = first[0, 0, 0] if first.ndim == 5 else first[0, 0]  # the layers are all alike
-        return {}, first.shape[-1], plane != INERT, None
+        return {}, ("y", "x") if plane.ndim == 2 else ("cell",), plane != INERT, None
     return None
+
+
+def _rings(geometry) -> dict:
+    """The ``cell`` coordinates of a polar lattice (docs/model.md §19): ring, radius and
+    azimuth at t = 0 (each ring turns by its own ``Ω`` since)."""
+    return {
+        "cell": ("cell", np.arange(geometry.n_cells, dtype=np.int32),
+                 _cf("flat index of the cell on the polar lattice, ring by ring", "1")),
+        "ring": ("cell", geometry.cell_ring, _cf("ring of the cell, from the inside out", "1")),
+        "r_kpc": ("cell", geometry.radius_kpc, _cf("Galactocentric radius of the cell centre", "kpc")),
+        "azimuth0_turns": ("cell", geometry.cell_centre / 2.0**32, _cf(
+            "azimuth of the cell centre at t = 0; ring i has turned by Omega(r_i) t since", "1")),
+    }
 
 
 def _spatial(ens: Ensemble) -> tuple[dict, dict]:
     """``(coords, data)``: ``x``/``y`` (``z`` on a slab) in kpc (from ``[grid]``), ``active``
-    (and ``disk``) on ``(y, x)`` and the snapshot arrays ``lattice``/``tc_age`` stacked over
-    ``epoch``; nothing where the box is unknown."""
+    (and ``disk``) on ``(y, x)`` (``(cell,)`` on the polar lattice) and the snapshot arrays
+    ``lattice``/``tc_age`` stacked over ``epoch``; nothing where the lattice is unknown."""
     from ._driver import _age_dtype
 
     box = _box(ens)
     if box is None:
         return {}, {}
-    coords, n, active, disk = box
+    coords, plane, active, disk = box
     P, R, T1, _ = ens.census.shape
     epochs, layers = sorted(ens.snapshots), ens.layers
     if epochs:
         lattice = np.stack([ens.snapshots[e]["lattice"] for e in epochs], axis=2)
         tc_age = np.stack([ens.snapshots[e]["tc_age"] for e in epochs], axis=2)
     else:
-        empty = (P, R, 0, *((layers,) if layers else ()), n, n)
+        empty = (P, R, 0, *((layers,) if layers else ()), *active.shape)
         lattice = np.zeros(empty, np.uint8)
         tc_age = np.zeros(empty, _age_dtype(T1 - 1))
-    dims = ("point", "run", "epoch", *(("z",) if layers else ()), "y", "x")
+    dims = ("point", "run", "epoch", *(("z",) if layers else ()), *plane)
     # On a slab the masks are those of every layer (Geometry.active is one layer broadcast).
     every = ("; the same in every layer of the slab, so {} is N_z times the sum" if layers
              else "; {} is the sum")
     data = {
-        "active": (("y", "x"), np.asarray(active, dtype=np.uint8), {
+        "active": (plane, np.asarray(active, dtype=np.uint8), {
             **_cf("cell of the GHZ annulus r_inner <= r < r_outer", "1",
                   f"r of the cell centre{every.format('V0')}. docs/model.md §1."),
             "flag_values": np.array([0, 1], np.uint8), "flag_meanings": "outside_ghz inside_ghz"}),
@@ -241,7 +258,8 @@ def _spatial(ens: Ensemble) -> tuple[dict, dict]:
             "flag_values": np.array([0, 1], np.uint8), "flag_meanings": "inert on_disk"})}),
         "lattice": (dims, lattice.astype(np.uint8, copy=False), {
             **_cf("cell state sigma at the snapshot epoch", "1",
-                  f"{'Layer z, row' if layers else 'Row'} y, column x; 4 marks an inert cell outside "
+                  f"{'Layer z, row' if layers else 'Row'} y, column x (a cell of the polar lattice); 4 "
+                  "marks an inert cell outside "
                   "the annulus. docs/model.md §1, §6."),
             "flag_values": np.arange(5, dtype=np.uint8), "flag_meanings": _FLAG_MEANINGS}),
         "tc_age": (dims, tc_age, {

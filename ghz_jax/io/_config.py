@@ -46,6 +46,7 @@ from ..model import (
     Habitability,
     ParameterError,
     Resets,
+    RotationCurve,
     TransitionTensor,
     Weights,
     below_step,
@@ -53,6 +54,7 @@ from ..model import (
     default_sfr,
     is_timer,
     load_curve,
+    make_geometry,
     panspermia_timescales,
     parse_element,
     stack,
@@ -122,6 +124,9 @@ def _choices(values: Iterable[str]) -> str:
 
 
 _GEO, _HAB, _RES, _RUN, _FERMI = Geometry(), Habitability(), Resets(), RunSpec(), FermiTests()
+_ROT = RotationCurve()
+#: The kernels of the polar lattice (grid.lattice = "polar", docs/model.md §19).
+POLAR_KERNELS = ("exact", "clock")
 _WEIGHTS = Weights()
 _STATE = ("no life", "simple life", "complex life", "a TC")
 # Short descriptions of the paper's Table 1 elements, for the comments of [tensor.timescales].
@@ -181,6 +186,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "scale_height_kpc": Key(_GEO.scale_height_kpc, "float",
             "Scale height h of the exponential vertical profile (with layers >= 1). Unit: kpc. "
             "Allowed: finite, > 0. docs/model.md §17."),
+        "lattice": Key("cartesian", "str",
+            'The lattice: "cartesian" (the paper\'s square box) or "polar" (rings of width '
+            "1/cells_per_kpc kpc cut into cells of about equal arc length, which turn with the "
+            "rotation curve of [rotation]; the 2-D GHZ annulus only, without beyond_ghz or "
+            'layers; kernels "exact" and "clock"). Allowed: "cartesian" | "polar". '
+            "docs/model.md §19."),
     },
     "time": {
         "t_now": Key(Galaxy.__dataclass_fields__["t_now"].default, "int",
@@ -195,6 +206,26 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "Added to t*dt on plot axes: thin-disk age = t*dt/1000 + t_offset_gyr (the first "
             "3.1 Gyr lack the metallicity for planets). Labels only, no effect on the dynamics. "
             "Unit: Gyr. Allowed: finite. docs/model.md §1."),
+    },
+    "rotation": {
+        "curve": Key(_ROT.curve, "str",
+            "The disk's rotation curve on the polar lattice (grid.lattice = \"polar\"; no "
+            "effect on the Cartesian one): \"flat\" (v_c_kms at every radius), \"solid\" "
+            "(solid body, v_c_kms * r / r_ref_kpc), \"none\" or \"table\" (speeds_kms at "
+            'radii_kpc, linear between them, constant beyond). Allowed: "flat" | "solid" | '
+            '"none" | "table". docs/model.md §19.2.'),
+        "v_c_kms": Key(_ROT.v_c_kms, "float",
+            "Circular speed of the flat curve, and of the solid body at r_ref_kpc. Unit: km/s. "
+            "Allowed: [0, 1000]. docs/model.md §19.2."),
+        "r_ref_kpc": Key(_ROT.r_ref_kpc, "float",
+            "Radius at which the solid body turns at v_c_kms. Unit: kpc. Allowed: finite, > 0. "
+            "docs/model.md §19.2."),
+        "radii_kpc": Key([], "list[float]",
+            "Radii of the table curve (curve = \"table\"), at least 2, increasing. Unit: kpc. "
+            "Allowed: finite, >= 0. docs/model.md §19.2."),
+        "speeds_kms": Key([], "list[float]",
+            "Circular speeds at radii_kpc (curve = \"table\"), one per radius. Unit: km/s. "
+            "Allowed: [0, 1000]. docs/model.md §19.2."),
     },
     "habitability": {
         "f_hab": Key(_HAB.f_hab, "float",
@@ -410,7 +441,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
 #: :class:`~ghz_jax.model.ParameterError`'s problem → key. Tensor elements ``P_ijk`` follow a
 #: rule instead (:func:`toml_key`). The curves are named by the quantity they hold.
 PARAMETER_KEYS: dict[tuple[str, str], str] = {
-    **{("Geometry", k): f"grid.{k}" for k in ("cells_per_kpc", "r_inner_kpc", "r_outer_kpc",
+    **{("RotationCurve", k): f"rotation.{k}"
+       for k in ("curve", "v_c_kms", "r_ref_kpc", "radii_kpc", "speeds_kms")},
+    **{("Geometry", k): f"grid.{k}" for k in ("lattice", "cells_per_kpc", "r_inner_kpc", "r_outer_kpc",
                                                 "beyond_ghz", "disk_inner_kpc", "disk_outer_kpc",
                                                 "layers", "vertical", "scale_height_kpc")},
     ("Galaxy", "t_now"): "time.t_now",
@@ -724,7 +757,7 @@ def resolve(cfg: Mapping) -> Resolved:
     g, tm, hb = cfg["grid"], cfg["time"], cfg["habitability"]
 
     with _building("grid"):
-        geometry = Geometry(**g)
+        geometry = make_geometry(g, cfg["rotation"])
     if not math.isfinite(tm["t_offset_gyr"]):
         raise ConfigError("time.t_offset_gyr", f"time.t_offset_gyr = {tm['t_offset_gyr']}: must be finite")
     with _building("habitability"):
@@ -746,6 +779,9 @@ def resolve(cfg: Mapping) -> Resolved:
     run = cfg["run"]
     if run["kernel"] not in KERNELS:
         raise ConfigError("run.kernel", f"run.kernel = {run['kernel']!r}: allowed {tuple(KERNELS)}")
+    if g.get("lattice") == "polar" and run["kernel"] not in POLAR_KERNELS:
+        raise ConfigError("run.kernel", f"run.kernel = {run['kernel']!r}: on the polar lattice "
+                          f"(grid.lattice) allowed {POLAR_KERNELS} (docs/model.md §19)")
     with _building("run"):
         spec = RunSpec(
             runs=run["runs"], seed=run["seed"], first_run=run["first_run"],

@@ -69,8 +69,13 @@ from ..model import (
     layout,
     make_hit_fn,
     make_hit_indices,
+    PolarGeometry,
+    PolarTables,
     perceive,
     pick_slot,
+    polar_neighbours,
+    polar_perceive,
+    polar_tables,
     reset_rows,
     setting_weights,
     slot_multipliers,
@@ -186,6 +191,8 @@ class ClockTables(NamedTuple):
         outer: ``(N,)`` bool, the active cells outside the GHZ on a colonizable disk
             (docs/model.md §16), whose transitions count in the second half of the census;
             ``None`` without one.
+        polar: the neighbour tables of a polar lattice (docs/model.md §19), whose
+            neighbours follow the rotation; ``None`` on the Cartesian lattice.
     """
 
     n: int
@@ -209,6 +216,7 @@ class ClockTables(NamedTuple):
     hit_mask: Callable | None
     weights: SlotWeights | None
     outer: jax.Array | None
+    polar: PolarTables | None = None
 
 
 # ----------------------------------------------------------------------------- tables
@@ -249,8 +257,9 @@ def clock_tables(galaxy: Galaxy, resets: Resets, structure: TensorStructure,
     correlated = resets.correlated
     # device_put, not jnp.asarray: in JAX 0.10 the latter runs a small compiled program per
     # array, milliseconds of every process start.
+    polar = polar_tables(geo, galaxy.dt_myr) if isinstance(geo, PolarGeometry) else None
     return ClockTables(
-        n=geo.n, shape=geo.shape, N=geo.n_cells, S=lay.n_slots, K=K,
+        n=0 if polar is not None else geo.n, shape=geo.shape, N=geo.n_cells, S=lay.n_slots, K=K,
         K_f=2 * K,  # forcing cells per round: TCs number up to a few % of the cells late on
         element=jax.device_put(lay.element), target=jax.device_put(lay.target),
         intrinsic=jax.device_put(lay.intrinsic),
@@ -262,6 +271,7 @@ def clock_tables(galaxy: Galaxy, resets: Resets, structure: TensorStructure,
         hit_mask=None if correlated else make_hit_fn(resets, galaxy),
         weights=setting_weights(galaxy, structure),
         outer=jax.device_put(galaxy.geometry.outer.ravel()) if galaxy.geometry.beyond_ghz else None,
+        polar=polar,
     )
 
 
@@ -386,9 +396,12 @@ def moore_offsets(ndim: int) -> np.ndarray:
     return grid[np.any(grid != 0, axis=1)].T
 
 
-def neighbours(tb: ClockTables, idx):
+def neighbours(tb: ClockTables, idx, t):
     """(K,) flat indices (sentinel N) → (MK,) their M Moore neighbours (sentinel N off the box;
-    M = 8, or 26 in a slab)."""
+    M = 8, or 26 in a slab), or on a polar lattice the M candidates of step ``t``
+    (:func:`~ghz_jax.model.polar_neighbours`)."""
+    if tb.polar is not None:
+        return polar_neighbours(tb.polar, idx, t).ravel()
     n, N = tb.n, tb.N
     off = moore_offsets(len(tb.shape))
     M = off.shape[1]
@@ -414,7 +427,10 @@ def forced_dense(tb: ClockTables, lat, rf, hzf, t_hab, t):
     """The forced update of every cell (the general path).
 
     Returns the counts (C, N) uint8 and the thresholds after this step's forced hazard."""
-    counts = perceive(lat.reshape(tb.shape), tb.counted).reshape(-1, tb.N)
+    if tb.polar is not None:
+        counts = polar_perceive(tb.polar, lat, tb.counted, t)
+    else:
+        counts = perceive(lat.reshape(tb.shape), tb.counted).reshape(-1, tb.N)
     n_f = slot_multipliers(lat, counts, tb.f_source, base=0.0)  # (F, N)
     F = gated(tb, n_f[0] if tb.scaled else jnp.sum(hzf * n_f, axis=0), lat, t_hab, t)
     return counts, rf - F
@@ -427,7 +443,7 @@ def force_round(tb: ClockTables, first, size: int, src, lat, rf, aux, t_hab, t):
     their forced clocks by one neighbour-step (``r_f`` is in neighbour-steps; it is inf in
     states without a forced channel). Every decrement is the same 1, so the result does not
     depend on how the forcing cells are split into rounds."""
-    nb = neighbours(tb, select(src, first, size, tb.N))
+    nb = neighbours(tb, select(src, first, size, tb.N), t)
     aux = aux.at[nb].add(jnp.uint8(1), mode="drop")
     dec = jnp.float32(1.0)
     if tb.gate_onset:

@@ -26,7 +26,7 @@ from ..model import (
     is_timer,
     layout,
     make_hit_fn,
-    perceive,
+    make_perceive,
     region_census,
     reset_rows,
     sample_exact,
@@ -148,6 +148,7 @@ class ExactKernel(Kernel):
         lay = layout(structure)
         geo = galaxy.geometry
         hit_fn = make_hit_fn(resets, galaxy)
+        perceive = make_perceive(galaxy)
         spread = structure.spread
         weights = setting_weights(galaxy, structure)
 
@@ -157,7 +158,7 @@ class ExactKernel(Kernel):
         def step_fn(state: CellState, t, run_key, tensor: TransitionTensor) -> CellState:
             key = step_key(run_key, t)
             lattice = state.lattice
-            counts = perceive(lattice, lay.counted)
+            counts = perceive(lattice, lay.counted, t)
             habitable = t >= state.t_hab
             hz = unit_hazards(state, spread)
             if state.age is not None:

@@ -70,6 +70,7 @@ from ..model import (
     Galaxy,
     Layout,
     ParameterError,
+    PolarGeometry,
     Problem,
     Resets,
     SlotWeights,
@@ -618,6 +619,11 @@ class RelaxedKernel(Kernel):
                 "kernel, which relaxes memoryless hazards only; use waiting 'memoryless', or "
                 "the 'exact' or 'clock' kernel for a timer reading (docs/model.md §2a, §10.3)",
                 structure.waiting, "'memoryless' with the relaxed kernel"))
+        if isinstance(galaxy.geometry, PolarGeometry):
+            # Its perceive is a box sum over the Cartesian lattice (docs/model.md §13.1).
+            raise ParameterError("Geometry", Problem(
+                "lattice", "the relaxed kernel runs on the Cartesian lattice only; use the 'exact' "
+                "or 'clock' kernel on the polar lattice (docs/model.md §19)", "polar", "'cartesian'"))
         lay = layout(structure)
         shape = galaxy.geometry.shape
         hit_fn = make_hit_fn(resets, galaxy)

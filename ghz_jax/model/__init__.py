@@ -18,6 +18,7 @@ from ._galaxy import (
     load_curve,
     p_habitable_earth,
 )
+from ._geometries import LATTICES, make_geometry
 from ._keys import (
     INIT_ENTRY,
     INIT_ONSET,
@@ -34,6 +35,20 @@ from ._keys import (
     step_key,
     stream,
 )
+from ._polar import (
+    KMS_IN_KPC_PER_MYR,
+    NEIGHBOUR_RADIUS,
+    ROTATION_CURVES,
+    Footprint,
+    PolarGeometry,
+    PolarTables,
+    RotationCurve,
+    footprint,
+    footprint_cells,
+    polar_neighbours,
+    polar_perceive,
+    polar_tables,
+)
 from ._resets import Resets, disc_offsets, make_hit_fn, make_hit_indices
 from ._rule import (
     Layout,
@@ -43,6 +58,7 @@ from ._rule import (
     entry_hazards,
     initial_lattice,
     layout,
+    make_perceive,
     perceive,
     perceive_onehot,
     pick_slot,

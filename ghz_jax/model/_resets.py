@@ -20,6 +20,7 @@ import numpy as np
 
 from ._errors import ParameterError, Problem
 from ._galaxy import Galaxy
+from ._polar import PolarGeometry, footprint, footprint_cells, polar_tables
 
 
 @dataclass(frozen=True)
@@ -146,24 +147,36 @@ def footprint_size(radius_cells: float, layers: int = 0) -> int:
     return sum(disc_size(radius_cells, dz) for dz in range(-top, top + 1))
 
 
+def _footprint_cells(resets: Resets, galaxy: Galaxy) -> tuple[float, int]:
+    """``(A, slots)``: a GRB footprint's cells ``A_X`` (for the rate) and its buffer slots:
+    the disc's cells on the Cartesian lattice (both), on the polar one its mean over centres
+    and phases and the cells searched (docs/model.md §19.1)."""
+    geo = galaxy.geometry
+    if isinstance(geo, PolarGeometry):
+        fp = footprint(geo, resets.grb_radius_kpc / geo.cell_kpc)
+        return fp.mean_cells, fp.slots
+    size = footprint_size(resets.grb_radius_kpc * geo.cells_per_kpc, geo.layers)
+    return size, size
+
+
 def hit_buffer_sizes(resets: Resets, galaxy: Galaxy) -> tuple[int, int, int]:
     """``(cap_sn, cap_grb, footprint)``: the event buffers of :func:`make_hit_indices`.
 
     The slots of the supernova and GRB centre buffers (docs/model.md §5, "Fixed buffer"; 0 for
-    a class switched off) and the cells of one GRB footprint, from the configuration alone:
-    no lattice-sized array is built (the memory estimate uses it before any work starts).
+    a class switched off) and the cells of one GRB footprint's buffer, from the configuration
+    alone: no lattice-sized array is built (the memory estimate uses it before any work starts).
     ``make_hit_indices(...).capacity == cap_sn + cap_grb · footprint``."""
     geo = galaxy.geometry
     # Events fall on every active cell (docs/model.md §16), at the slab's density (§17).
     V = geo.weighted_active
-    footprint = footprint_size(resets.grb_radius_kpc * geo.cells_per_kpc, geo.layers)
+    area, slots = _footprint_cells(resets, galaxy)
     # Expected events per step today; a step is dt_myr Myr (docs/model.md §18).
     lam_sn = resets.sn_rate * galaxy.dt_myr * V
-    lam_grb = resets.grb_rate * galaxy.dt_myr * V / footprint
+    lam_grb = resets.grb_rate * galaxy.dt_myr * V / area
     top = float(galaxy.sfr_ratio().max())
     cap_sn = _capacity(lam_sn * top) if lam_sn > 0 else 0
     cap_grb = _capacity(lam_grb * top) if lam_grb > 0 else 0
-    return cap_sn, cap_grb, footprint
+    return cap_sn, cap_grb, slots
 
 
 def make_hit_indices(resets: Resets, galaxy: Galaxy):
@@ -179,18 +192,17 @@ def make_hit_indices(resets: Resets, galaxy: Galaxy):
     if not resets.correlated:
         raise ValueError("make_hit_indices: resets.correlated is False (hits are per-cell coin flips)")
     geo = galaxy.geometry
-    n, N, V = geo.n, geo.n_cells, geo.weighted_active
-    # device_put, not jnp.asarray (a compiled program per array in JAX 0.10).
-    active_flat = jax.device_put(np.append(geo.active.ravel(), False))
+    N, V = geo.n_cells, geo.weighted_active
     ratio = jax.device_put(np.asarray(galaxy.sfr_ratio(), np.float32))
-    offsets = footprint_offsets(resets.grb_radius_kpc * geo.cells_per_kpc, geo.layers)
-    dz, dy, dx = (jax.device_put(a) for a in offsets)
+    area, slots = _footprint_cells(resets, galaxy)
     lam_sn = resets.sn_rate * galaxy.dt_myr * V  # expected SN per step today (§18)
-    lam_grb = resets.grb_rate * galaxy.dt_myr * V / offsets.shape[1]
+    lam_grb = resets.grb_rate * galaxy.dt_myr * V / area
     cap_sn, cap_grb, _ = hit_buffer_sizes(resets, galaxy)
+    # device_put, not jnp.asarray (a compiled program per array in JAX 0.10).
     plane_index = jax.device_put(geo.plane_active_index)
     n_plane = geo.plane_active_index.size
     layer_cdf = jax.device_put(np.cumsum(geo.layer_weight / geo.layer_weight.sum()).astype(np.float32))
+    spread = _polar_discs(resets, galaxy) if isinstance(geo, PolarGeometry) else _box_discs(resets, geo)
 
     def centres(key, lam, cap):
         k_n, k_c = jax.random.split(key)
@@ -199,7 +211,7 @@ def make_hit_indices(resets: Resets, galaxy: Galaxy):
         if geo.layers:
             u = jax.random.uniform(jax.random.fold_in(k_c, 1), (cap,))
             z = jnp.minimum(jnp.searchsorted(layer_cdf, u, side="right"), geo.layers - 1)
-            idx = z.astype(jnp.int32) * (n * n) + idx
+            idx = z.astype(jnp.int32) * (geo.n * geo.n) + idx
         return idx, jnp.arange(cap) < count
 
     def hit_indices(key, t):
@@ -210,17 +222,40 @@ def make_hit_indices(resets: Resets, galaxy: Galaxy):
             out.append(jnp.where(valid, idx, N))
         if cap_grb:
             idx, valid = centres(k_grb, lam_grb * ratio[t], cap_grb)
-            z = idx[:, None] // (n * n) + dz[None, :]
-            y = idx[:, None] // n % n + dy[None, :]
-            x = idx[:, None] % n + dx[None, :]
-            inside = (valid[:, None] & (z >= 0) & (z < geo.n_layers) & (y >= 0) & (y < n)
-                      & (x >= 0) & (x < n))
-            flat = jnp.where(inside, (z * n + y) * n + x, N)
-            out.append(jnp.where(active_flat[flat], flat, N).ravel())
+            out.append(spread(jnp.where(valid, idx, N), t).ravel())
         return jnp.concatenate(out) if out else jnp.full((0,), N, jnp.int32)
 
-    hit_indices.capacity = cap_sn + cap_grb * int(offsets.shape[1])
+    hit_indices.capacity = cap_sn + cap_grb * slots
     return hit_indices
+
+
+def _box_discs(resets: Resets, geo):
+    """``(centres (K,), t) → (K, A)`` flat indices of the footprints of bursts at the box cells
+    ``centres`` (sentinel ``N``: none, or off the active cells)."""
+    n, N = geo.n, geo.n_cells
+    active_flat = jax.device_put(np.append(geo.active.ravel(), False))
+    offsets = footprint_offsets(resets.grb_radius_kpc * geo.cells_per_kpc, geo.layers)
+    dz, dy, dx = (jax.device_put(a) for a in offsets)
+
+    def spread(idx, t):
+        z = idx[:, None] // (n * n) + dz[None, :]
+        y = idx[:, None] // n % n + dy[None, :]
+        x = idx[:, None] % n + dx[None, :]
+        inside = ((idx[:, None] < N) & (z >= 0) & (z < geo.n_layers) & (y >= 0) & (y < n)
+                  & (x >= 0) & (x < n))
+        flat = jnp.where(inside, (z * n + y) * n + x, N)
+        return jnp.where(active_flat[flat], flat, N)
+
+    return spread
+
+
+def _polar_discs(resets: Resets, galaxy: Galaxy):
+    """:func:`_box_discs` on the polar lattice: the cells within the radius at the rotated
+    positions of step ``t`` (docs/model.md §19.1)."""
+    geo = galaxy.geometry
+    pt = polar_tables(geo, galaxy.dt_myr)
+    fp = footprint(geo, resets.grb_radius_kpc / geo.cell_kpc)
+    return lambda idx, t: footprint_cells(pt, fp, idx, t)
 
 
 def make_hit_fn(resets: Resets, galaxy: Galaxy):

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._galaxy import INERT, Geometry
+from ._polar import PolarGeometry, polar_perceive, polar_tables
 from ._tensor import N_STATES, TransitionTensor, draw_tau, hazard_from_tau, parse_element
 from ._waiting import age_hazard, is_timer
 from ._weights import SlotWeights, slot_weights
@@ -103,6 +104,17 @@ def perceive(lattice: jax.Array, counted: tuple[int, ...]) -> jax.Array:
     rather than a padded copy (about twice as fast on CPU)."""
     out = [_box_sum((lattice == state).astype(jnp.uint8)) for state in counted]
     return jnp.stack(out) if out else jnp.zeros((0,) + lattice.shape, jnp.uint8)
+
+
+def make_perceive(galaxy):
+    """Factory: the setting's ``perceive_fn(lattice, counted, t) → counts`` at step ``t``.
+
+    :func:`perceive` on the Cartesian lattice (``t`` unused); on the polar lattice the
+    neighbours of the rotated positions of step ``t`` (docs/model.md §19.1)."""
+    if isinstance(galaxy.geometry, PolarGeometry):
+        pt = polar_tables(galaxy.geometry, galaxy.dt_myr)
+        return lambda lattice, counted, t: polar_perceive(pt, lattice, counted, t)
+    return lambda lattice, counted, t: perceive(lattice, counted)
 
 
 def perceive_onehot(onehot: jax.Array, counted: tuple[int, ...]) -> jax.Array:

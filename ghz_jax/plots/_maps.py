@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model import Geometry
+from ..model import INERT, Geometry, PolarGeometry
 
 __all__ = ["PROJECTION", "snapshot_map"]
 
@@ -31,17 +31,21 @@ def _layer_index(layer, n_layers: int) -> int | str:
                      f"{PROJECTION!r}, got {layer!r}")
 
 
-def snapshot_map(values: np.ndarray, geometry: Geometry, layer: int | str | None = None) -> tuple[np.ndarray, str]:
+def snapshot_map(values: np.ndarray, geometry: Geometry, layer: int | str | None = None,
+                 step: int = 0, dt_myr: float = 1.0) -> tuple[np.ndarray, str]:
     """The ``(ny, nx)`` map of one snapshot array and the words naming its layer.
 
     Args:
         values: ``(ny, nx)`` on the plane or ``(N_z, ny, nx)`` on a slab: a lattice of states σ
-            (uint8, 4 = inert) or a bool mask of cells (e.g. a cluster's).
+            (uint8, 4 = inert) or a bool mask of cells (e.g. a cluster's); ``(N,)`` on the
+            polar lattice, drawn at the cells' positions of ``step`` (docs/model.md §19.3).
         geometry: the lattice's geometry (its layer heights name the layer shown).
         layer: on a slab, ``None`` (default) for the middle layer ``N_z // 2``, a layer index
             ``0..N_z-1``, or ``"projection"`` (:data:`PROJECTION`): the maximum over ``z`` of
             each column, i.e. σ = 3 where any of its cells holds a TC, else its highest state
             (for a mask: any of its cells). Must be ``None`` on the plane.
+        step, dt_myr: on the polar lattice, the snapshot's step and the step's length (Myr):
+            the rotation drawn (:func:`~ghz_jax.analysis.step_of`).
 
     Returns:
         ``(map, what)``: the ``(ny, nx)`` array (the plane's own, not a copy) and, on a slab,
@@ -52,6 +56,11 @@ def snapshot_map(values: np.ndarray, geometry: Geometry, layer: int | str | None
         ValueError: ``layer`` given for a plane, or not one of the values above.
     """
     values = np.asarray(values)
+    if isinstance(geometry, PolarGeometry):
+        if layer is not None:
+            raise ValueError(f"layer={layer!r} applies to a 3-D slab; this snapshot is polar")
+        fill = False if values.dtype == bool else INERT
+        return np.append(values, np.asarray(fill, values.dtype))[geometry.raster_index(step, dt_myr)], ""
     if values.ndim == 2:
         if layer is not None:
             raise ValueError(f"layer={layer!r} applies to a 3-D slab; this snapshot is 2-D")

@@ -29,7 +29,7 @@ from matplotlib.colors import BoundaryNorm, ListedColormap
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Patch
 
-from ..analysis import disk_age_of, geometry_of
+from ..analysis import disk_age_of, geometry_of, step_myr_of, step_of
 from ..ensemble import Ensemble
 from ._census import STATE_COLORS, STATE_LABELS
 from ._maps import snapshot_map
@@ -100,7 +100,9 @@ def _frame_figure(ensemble: Ensemble, geo, point: int, run: int, dpi: float, lay
     """The figure of a movie of ``ensemble`` (of geometry ``geo``), its updatable artists and
     the words naming the layer shown: ``(fig, image, title, census, what)`` (``what`` is ``""``
     on the plane)."""
-    first, what = snapshot_map(ensemble.snapshots[movie_epochs(ensemble)[0]]["lattice"][point, run], geo, layer)
+    epoch = movie_epochs(ensemble)[0]
+    first, what = snapshot_map(ensemble.snapshots[epoch]["lattice"][point, run], geo, layer,
+                               step_of(ensemble, epoch), step_myr_of(ensemble))
     fig = Figure(figsize=(6.4, 7.0), dpi=dpi)
     FigureCanvasAgg(fig)
     ax = fig.add_axes((0.12, 0.14, 0.8, 0.72))
@@ -164,7 +166,8 @@ def write_movie(ensemble: Ensemble, path: str | os.PathLike, point: int = 0, run
     try:
         with rc_context(rc), writer.saving(fig, str(tmp), dpi):
             for epoch, age in zip(epochs, ages):
-                image.set_data(snapshot_map(ensemble.snapshots[epoch]["lattice"][point, run], geo, layer)[0])
+                image.set_data(snapshot_map(ensemble.snapshots[epoch]["lattice"][point, run], geo, layer,
+                                            step_of(ensemble, epoch), step_myr_of(ensemble))[0])
                 title.set_text(f"t = {epoch} Myr, thin-disk age {float(age):.2f} Gyr  ({label})")
                 census.set_text(_census_text(ensemble, point, run, epoch))
                 writer.grab_frame()

@@ -62,19 +62,22 @@ from ..analysis import (
     geometry_of,
     hull_footprint,
     label_clusters,
+    label_polar_clusters,
     last_gyr_mask,
     lengthscale_edges_kpc,
     lengthscale_mode_kpc,
     log_bin_stat,
     mass_function,
     spanning_by_point,
+    step_myr_of,
+    step_of,
     sweep_taus_myr,
     tau_of,
     trend,
     write_catalogue,
 )
 from ..ensemble import Ensemble
-from ..model import DT_MYR, Geometry
+from ..model import DT_MYR, Geometry, PolarGeometry
 from ._census import BAND_LABEL, STATE_LABELS, draw_state_bands, ordered_colors
 from ._maps import PROJECTION, snapshot_map
 
@@ -257,7 +260,8 @@ def fig04_map(ens: Ensemble, an: Analysis, run: int = 0, layer: int | str | None
         _empty(ax, "no snapshots in this results file")
         return fig
     geo = an.geometry
-    lat, what = snapshot_map(ens.snapshots[an.epoch]["lattice"][an.point, run], geo, layer)
+    lat, what = snapshot_map(ens.snapshots[an.epoch]["lattice"][an.point, run], geo, layer,
+                             step_of(ens, an.epoch), step_myr_of(ens))
     fig, (full, zoom) = _figure(f"{title} at t = {an.epoch} (run {run}{'; ' + what if what else ''})",
                                 ens, 2, (11, 5.6))
     cmap, norm = _state_image()
@@ -327,11 +331,15 @@ def _cluster_image(ens: Ensemble, an: Analysis, run: int, label: int,
     """
     geo = an.geometry
     lat = ens.snapshots[an.epoch]["lattice"][an.point, run]
-    labels, _ = label_clusters((lat == 3) & geo.active, an.connectivity)
-    shown, what = snapshot_map(lat, geo, layer)
+    at = (step_of(ens, an.epoch), step_myr_of(ens))
+    if isinstance(geo, PolarGeometry):
+        labels, _ = label_polar_clusters(lat == 3, geo, *at)
+    else:
+        labels, _ = label_clusters((lat == 3) & geo.active, an.connectivity)
+    shown, what = snapshot_map(lat, geo, layer, *at)
     img = shown.astype(float).copy()
-    img[snapshot_map((lat == 3) & (labels != label), geo, layer)[0]] = 5  # other TC cells
-    img[snapshot_map(labels == label, geo, layer)[0]] = 3
+    img[snapshot_map((lat == 3) & (labels != label), geo, layer, *at)[0]] = 5  # other TC cells
+    img[snapshot_map(labels == label, geo, layer, *at)[0]] = 3
     return img, what
 
 

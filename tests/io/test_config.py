@@ -294,7 +294,7 @@ def test_a_bug_while_building_is_not_a_config_error(monkeypatch):
     def broken(*args, **kwargs):
         raise ValueError("not a parameter problem")
 
-    monkeypatch.setattr(_config, "Geometry", broken)
+    monkeypatch.setattr(_config, "make_geometry", broken)
     with pytest.raises(ValueError, match="not a parameter problem") as err:
         resolve()
     assert not isinstance(err.value, ConfigError)

@@ -134,7 +134,7 @@ def test_neighbours_match_a_brute_force_moore_neighbourhood():
     _, _, tb = _tables()
     n, N = tb.n, tb.N
     idx = np.array([0, n - 1, n * (n // 2) + n // 2, N - 1, N])  # corners, centre, sentinel
-    got = np.asarray(clock.neighbours(tb, jnp.asarray(idx, jnp.int32))).reshape(-1, 8)
+    got = np.asarray(clock.neighbours(tb, jnp.asarray(idx, jnp.int32), 0)).reshape(-1, 8)
     for row, c in zip(got, idx):
         if c == N:
             assert np.all(row == N)

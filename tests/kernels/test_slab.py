@@ -124,7 +124,7 @@ def test_clock_neighbours_on_a_slab_match_brute_force():
     nz, n = 3, galaxy.geometry.n
     cells = [(0, 0, 0), (2, n - 1, n - 1), (1, n // 2, 3), (1, 0, n // 2), (2, 5, 0)]
     idx = np.array([(z * n + y) * n + x for z, y, x in cells] + [tb.N], np.int32)
-    got = np.asarray(clock.neighbours(tb, jnp.asarray(idx))).reshape(-1, 26)
+    got = np.asarray(clock.neighbours(tb, jnp.asarray(idx), 0)).reshape(-1, 26)
     assert np.all(got[-1] == tb.N)
     for row, (z, y, x) in zip(got, cells):
         want = sorted(((z + a) * n + y + b) * n + x + c
