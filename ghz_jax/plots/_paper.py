@@ -260,8 +260,8 @@ def fig04_map(ens: Ensemble, an: Analysis, run: int = 0, layer: int | str | None
         _empty(ax, "no snapshots in this results file")
         return fig
     geo = an.geometry
-    lat, what = snapshot_map(ens.snapshots[an.epoch]["lattice"][an.point, run], geo, layer,
-                             step_of(ens, an.epoch), step_myr_of(ens))
+    cells = ens.snapshots[an.epoch]["lattice"][an.point, run]
+    lat, what = snapshot_map(cells, geo, layer, step_of(ens, an.epoch), step_myr_of(ens))
     fig, (full, zoom) = _figure(f"{title} at t = {an.epoch} (run {run}{'; ' + what if what else ''})",
                                 ens, 2, (11, 5.6))
     cmap, norm = _state_image()
@@ -269,7 +269,8 @@ def fig04_map(ens: Ensemble, an: Analysis, run: int = 0, layer: int | str | None
         ax.imshow(lat, origin="lower", extent=geo.extent_kpc(), cmap=cmap, norm=norm, interpolation="nearest")
         _kpc_axes(ax, geo)
     full.set_title(f"whole GHZ ({geo.r_inner_kpc:g}–{geo.r_outer_kpc:g} kpc, dashed)", fontsize="small")
-    n_tc = int(np.count_nonzero(lat == 3))
+    # Of the map (a slab's columns), or of the cells where the map is a picture of them.
+    n_tc = int(np.count_nonzero((cells if isinstance(geo, PolarGeometry) else lat) == 3))
     handles = [Polygon([[0, 0]], color=c, label=l) for c, l in zip(_MAP_COLORS[:4], STATE_LABELS)]
     shown = "columns with a TC" if layer == PROJECTION else "TC cells"
     full.legend(handles=handles, fontsize="x-small", loc="center", title=f"{n_tc:,} {shown}",
