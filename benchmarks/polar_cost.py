@@ -17,7 +17,7 @@ import os
 import sys
 
 from .__main__ import isolated
-from .slab_cost import dense_steps, history, report
+from .slab_cost import add_timing_args, dense_steps, history, report
 from .worker import machine_info
 
 #: ``(label, rotation curve)``: the box (None), the polar lattice fixed and rotating.
@@ -29,9 +29,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--R", type=float, nargs="+", default=[25.0, 100.0], help="cells per kpc")
     p.add_argument("--t-now", type=int, nargs="+", default=[10_000, 2000],
                    help="steps of the history at each R (default %(default)s)")
-    p.add_argument("--block", type=int, default=5, help="steps per timed block of the exact step")
-    p.add_argument("--repeats", type=int, default=3, help="timed blocks, median reported (>= 3)")
-    p.add_argument("--json", help="write the numbers here")
+    add_timing_args(p, block=5, repeats=3)
     args = p.parse_args(argv)
     if len(args.t_now) != len(args.R) or min(args.t_now) < 1 or args.repeats < 3 or args.block < 1:
         p.error("one --t-now >= 1 per --R, --block >= 1, --repeats >= 3")

@@ -86,13 +86,18 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--R", type=float, default=25.0, help="cells per kpc (default %(default)s)")
     p.add_argument("--layers", type=int, default=45, help="layers of the slab (default %(default)s)")
     p.add_argument("--t-now", type=int, default=10_000, help="steps of the history (default %(default)s)")
-    p.add_argument("--block", type=int, default=10, help="steps per timed block of the exact step")
-    p.add_argument("--repeats", type=int, default=5, help="timed blocks, median reported (>= 3)")
-    p.add_argument("--json", help="write the numbers here")
+    add_timing_args(p, block=10, repeats=5)
     args = p.parse_args(argv)
     if args.layers < 1 or args.repeats < 3 or args.block < 1 or args.t_now < 1:
         p.error("--layers, --block and --t-now must be >= 1, --repeats >= 3")
     return args
+
+
+def add_timing_args(p: argparse.ArgumentParser, block: int, repeats: int) -> None:
+    """``--block``, ``--repeats`` (the exact step's timed blocks) and ``--json``."""
+    p.add_argument("--block", type=int, default=block, help="steps per timed block of the exact step")
+    p.add_argument("--repeats", type=int, default=repeats, help="timed blocks, median reported (>= 3)")
+    p.add_argument("--json", help="write the numbers here")
 
 
 def main(argv=None) -> dict:
