@@ -262,6 +262,8 @@ def test_a_five_cell_ring_follows_the_joint_chain_with_steps_of_dt(kernel, k):
 
 
 def test_the_polar_step_converges_to_continuous_time():
+    """The largest census error at 4, 8, 16 Myr halves with dt: 0.54, 0.27, 0.13 cells of 5
+    for dt = 1, 1/2, 1/4 (3.97 TCs expected at 16 Myr)."""
     tensor = TransitionTensor.from_timescales(SHORT, unit="Myr", spread="none")
     nb = _ring5_neighbours()
     epochs = (4, 8, 16)
@@ -269,7 +271,8 @@ def test_the_polar_step_converges_to_continuous_time():
     err = [np.abs(oracles.joint_chain_census(np.ones(5, bool), tensor, 16 * k, 1 / k, nb)
                   [[t * k for t in epochs]] - exact).max() for k in (1, 2, 4)]
     ratios = np.array(err[1:]) / np.array(err[:-1])
-    assert np.all((ratios > 0.4) & (ratios < 0.6)), (err, ratios)
+    assert np.all((ratios > 0.45) & (ratios < 0.55)), (err, ratios)
+    assert err[0] > 0.5 and err[2] < 0.15, err
 
 
 def test_without_rotation_the_polar_census_is_the_cartesian_one():
