@@ -10,7 +10,9 @@ with their coordinates, and plain h5py (or any HDF5 tool) still reads every arra
 * ``v_over_v0 (point, run, t)`` float64: ``M_3(t) / V0``;
 * ``lattice (point, run, epoch, y, x)`` uint8 (4 = inert) and ``tc_age`` (same dims, −1 fill
   where σ ≠ 3), zlib-compressed in chunks of one (point, run, epoch) slab; on a 3-D slab
-  ``(point, run, epoch, z, y, x)``, a chunk being the whole ``(z, y, x)`` box of one epoch;
+  ``(point, run, epoch, z, y, x)``, a chunk being the whole ``(z, y, x)`` box of one epoch; on
+  the polar lattice (docs/model.md §19) ``(point, run, epoch, cell)``, with the coordinates
+  ``ring``, ``r_kpc`` and ``azimuth0_turns`` on ``cell``;
 * ``active (y, x)`` uint8: the GHZ annulus mask (on a slab that of every layer, all alike);
 * on a colonizable disk (docs/model.md §16) also ``census_outer`` (as ``census``, the cells
   outside the GHZ), ``v_over_v_disk`` (as ``v_over_v0``, over the whole disk) and ``disk``

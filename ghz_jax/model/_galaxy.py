@@ -510,7 +510,8 @@ class Galaxy:
     in float32 (docs/model.md §5), exceeds the float32 range (param ``"sfr"``).
 
     Attributes:
-        geometry: the lattice and annulus (:class:`~ghz_jax.model.Geometry`).
+        geometry: the lattice and annulus: the box (:class:`~ghz_jax.model.Geometry`) or
+            the rings of a rotating Galaxy (:class:`~ghz_jax.model.PolarGeometry`, §19).
         t_now: number of 1-Myr steps from the start to the present, in ``[1, 10^6]``
             (default 10 000).
         sfr: the star-formation history, arbitrary units against lookback age (Gyr); must be
@@ -530,7 +531,7 @@ class Galaxy:
     :attr:`n_steps` ``+ 1`` steps of ``dt``.
     """
 
-    geometry: Geometry = field(default_factory=Geometry)
+    geometry: Geometry = field(default_factory=Geometry)  # or a PolarGeometry
     t_now: int = 10_000
     sfr: InputCurve = field(default_factory=default_sfr)
     amr: InputCurve = field(default_factory=default_amr)
