@@ -15,6 +15,10 @@ from ghz_jax import Galaxy, Habitability, RelaxedKernel, Resets, RunSpec, Weight
 
 #: No reset events at all (docs/model.md §5): SN II and GRB rates zero.
 NO_RESETS = Resets(sn_rate=0.0, grb_rate=0.0)
+#: Fast Table-2-like dynamics with colonization, in Myr: TCs and colonies within 100 Myr on
+#: small lattices (the slab, disk and polar tests).
+FAST_COLONIZATION = {"P_010": (40, 20), "P_120": (30, 10), "P_230": (20, 5), "P_310": (15, 5),
+                     "P_134": (4, 1), "P_234": (4, 1)}
 #: Every sampler of the one rule (docs/model.md §10), for tests that must hold in all of them.
 SAMPLERS = ["exact", "clock", "relaxed", RelaxedKernel(fused=True)]
 

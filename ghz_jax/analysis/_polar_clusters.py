@@ -11,8 +11,6 @@ the filling factor counts the cells whose centre lies inside or on it. The resul
 
 from __future__ import annotations
 
-import functools
-
 import jax.numpy as jnp
 import numpy as np
 
@@ -58,7 +56,7 @@ def label_polar_clusters(mask: np.ndarray, geometry: PolarGeometry, step: int,
     # Padded to a power of two (sentinel N) so that snapshots of other sizes reuse the programs.
     padded = np.full(max(256, 1 << int(occ.size - 1).bit_length()), N, np.int32)
     padded[:occ.size] = occ
-    nb = np.asarray(polar_neighbours(_tables(geometry, dt_myr), jnp.asarray(padded), int(step)))[:occ.size]
+    nb = np.asarray(polar_neighbours(polar_tables(geometry, dt_myr), jnp.asarray(padded), int(step)))[:occ.size]
     local = np.full(N + 1, -1, np.int64)
     local[occ] = np.arange(occ.size)
     dst = local[nb.ravel()]
@@ -90,12 +88,6 @@ def polar_masses(lattices: np.ndarray, geometry: PolarGeometry, step: int, dt_my
         labels, n = label_polar_clusters(lat == state, geometry, step, dt_myr)
         masses.append(np.bincount(labels, minlength=n + 1)[1:])
     return np.concatenate(masses)
-
-
-@functools.lru_cache(maxsize=8)
-def _tables(geometry: PolarGeometry, dt_myr: float):
-    """The geometry's :func:`~ghz_jax.model.polar_tables`, built once per setting."""
-    return polar_tables(geometry, dt_myr)
 
 
 def _hull(pts: np.ndarray):

@@ -138,7 +138,6 @@ class PolarGeometry:
     lattice: ClassVar[str] = "polar"
     beyond_ghz: ClassVar[bool] = False
     layers: ClassVar[int] = 0
-    n_layers: ClassVar[int] = 1
 
     def __post_init__(self):
         R, r_in, r_out = self.cells_per_kpc, self.r_inner_kpc, self.r_outer_kpc
@@ -224,8 +223,6 @@ class PolarGeometry:
         """``(N,)``: the lattice is flat, ring by ring."""
         return (self.n_cells,)
 
-    plane_shape = shape
-
     @property
     def active_radii_kpc(self) -> tuple[float, float]:
         """``(r_inner, r_outer)``, kpc: every cell is in the GHZ."""
@@ -241,7 +238,7 @@ class PolarGeometry:
         """``(N,)`` bool, all True."""
         return np.ones(self.shape, bool)
 
-    ghz = plane_active = plane_ghz = active
+    ghz = active
 
     @property
     def outer(self) -> np.ndarray:
@@ -371,8 +368,10 @@ def _window(reach, cells_b) -> int:
     return max(1, int(np.ceil((np.maximum(reach, 0) / _TURN * cells_b).max() + 0.5)) - 1)
 
 
+@functools.lru_cache(maxsize=16)
 def polar_tables(geometry: PolarGeometry, dt_myr: float = 1.0) -> PolarTables:
-    """The :class:`PolarTables` of a geometry for steps of ``dt_myr``."""
+    """The :class:`PolarTables` of a geometry for steps of ``dt_myr`` (built once per setting:
+    the perceive, the resets, the clock kernel and the cluster analysis share them)."""
     rho = geometry.ring_radius_kpc / geometry.cell_kpc
     cells = geometry.ring_cells
     reach = -np.ones((geometry.n_rings, 3), np.int64)
@@ -481,8 +480,7 @@ def footprint(geometry: PolarGeometry, radius_cells: float) -> Footprint:
     m = int(np.floor(radius_cells))
     k = np.arange(-m, m + 1)
     rho_b = rho[:, None] + k[None, :]  # ring i + k, also beyond the edges (for the mean)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        reach = _reach(rho[:, None], np.maximum(rho_b, 1e-12), np.sqrt(radius_cells**2 + 1e-9))
+    reach = _reach(rho[:, None], np.maximum(rho_b, 1e-12), np.sqrt(radius_cells**2 + 1e-9))
     reach = np.where(rho_b > 0, reach, -1)
     reach[:, m] = np.maximum(reach[:, m], 0)  # the centre itself
     cells_b = _cells_of(np.maximum(rho_b, 0.5))

@@ -10,6 +10,7 @@ import jax
 import numpy as np
 import pytest
 from helpers import (
+    FAST_COLONIZATION,
     NO_RESETS,
     SAMPLERS,
     assert_binomial_counts,
@@ -35,8 +36,7 @@ from ghz_jax.kernels import make_model
 from ghz_jax.model import make_hit_fn
 
 #: Fast Table-2-like dynamics with colonization of lifeless systems (P_034), in Myr.
-FAST = {"P_010": (40, 20), "P_120": (30, 10), "P_230": (20, 5), "P_310": (15, 5),
-        "P_134": (4, 1), "P_234": (4, 1), "P_034": (4, 1)}
+FAST = {**FAST_COLONIZATION, "P_034": (4, 1)}
 
 
 def _disk(R=2.0, inner=2.0, outer=15.0):

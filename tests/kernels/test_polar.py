@@ -16,6 +16,7 @@ import numpy as np
 import oracles
 import pytest
 from helpers import (
+    FAST_COLONIZATION,
     NO_RESETS,
     assert_binomial_counts,
     assert_sample_mean,
@@ -37,9 +38,6 @@ from ghz_jax.model import (
     polar_tables,
 )
 
-#: Fast Table-2-like dynamics with colonization, in Myr (as test_slab's).
-FAST = {"P_010": (40, 20), "P_120": (30, 10), "P_230": (20, 5), "P_310": (15, 5),
-        "P_134": (4, 1), "P_234": (4, 1)}
 #: Geometries of the brute-force checks: the default annulus, a disk down to r = 0 (rings of
 #: 3 and 9 cells), a non-integer ring count and small rings.
 SMALL = [(10.0, 6.0, 10.0), (3.0, 0.0, 2.0), (2.0, 0.3, 1.7), (5.0, 1.0, 3.0)]
@@ -211,7 +209,8 @@ def test_rotation_moves_no_state():
     runs = {}
     for curve in ("flat", "none"):
         geo = PolarGeometry(5.0, rotation=RotationCurve(curve))
-        for name, tensor in (("quiet", quiet), ("fast", TransitionTensor.from_timescales(FAST, unit="Myr"))):
+        fast = TransitionTensor.from_timescales(FAST_COLONIZATION, unit="Myr")
+        for name, tensor in (("quiet", quiet), ("fast", fast)):
             runs[curve, name] = run_ensemble(geo, tensor, "clock", t_now=300, runs=2, seed=4,
                                              resets=sn, epochs=(150, 300))[1]
     a, b = runs["flat", "quiet"], runs["none", "quiet"]
@@ -279,7 +278,7 @@ def test_without_rotation_the_polar_census_is_the_cartesian_one():
     """Same R, colonization and resets: the mean census fractions M_σ/V0 agree (two-sample,
     5 SE); the lattices differ only by the digitization of the annulus' edges (≈ 1/R of the
     cells have 5 neighbours on either lattice, against 3 to 5 on the box)."""
-    tensor = TransitionTensor.from_timescales(FAST, unit="Myr")
+    tensor = TransitionTensor.from_timescales(FAST_COLONIZATION, unit="Myr")
     resets = Resets(2e-3, 2e-3, 0.5)
     polar, cart = PolarGeometry(4.0, rotation=RotationCurve("none")), Geometry(4.0)
     _, p = run_ensemble(polar, tensor, "clock", 120, 16, seed=1, resets=resets)
@@ -291,7 +290,7 @@ def test_without_rotation_the_polar_census_is_the_cartesian_one():
 
 
 def test_the_clock_kernel_is_exact_on_a_rotating_polar_lattice():
-    tensor = TransitionTensor.from_timescales(FAST, unit="Myr")
+    tensor = TransitionTensor.from_timescales(FAST_COLONIZATION, unit="Myr")
     resets = Resets(2e-3, 2e-3, 0.5)
     # Fast solid-body rotation (a turn in ≈ 50 Myr) so that the neighbours change every step.
     geo = PolarGeometry(3.0, rotation=RotationCurve("solid", 1000.0, 8.0))
@@ -339,6 +338,6 @@ def test_bad_polar_settings_name_their_key(override, key):
 
 
 def test_the_relaxed_kernel_refuses_the_polar_lattice():
-    tensor = TransitionTensor.from_timescales(FAST, unit="Myr")
+    tensor = TransitionTensor.from_timescales(FAST_COLONIZATION, unit="Myr")
     with pytest.raises(ParameterError, match="Cartesian lattice only"):
         RelaxedKernel().model(Galaxy(PolarGeometry(2.0), t_now=10), NO_RESETS, tensor)

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import (
+    FAST_COLONIZATION,
     NO_RESETS,
     SAMPLERS,
     assert_binomial_counts,
@@ -40,9 +41,6 @@ from ghz_jax.kernels import _clock as clock
 from ghz_jax.model import make_hit_fn, perceive
 from ghz_jax.model._resets import footprint_offsets, footprint_size
 
-#: Fast Table-2-like dynamics with colonization, in Myr.
-FAST = {"P_010": (40, 20), "P_120": (30, 10), "P_230": (20, 5), "P_310": (15, 5),
-        "P_134": (4, 1), "P_234": (4, 1)}
 
 
 
@@ -98,7 +96,7 @@ def _squeezed(ens):
 def test_one_layer_is_the_plane_bit_for_bit(kernel, correlated):
     """``layers = 1``: the same cells, keys and draws as the plane (its one layer sits at
     z = 0, where the profile is 1; a GRB ball there is the plane's disc)."""
-    tensor = TransitionTensor.from_timescales({**FAST, "P_012": (50, 10)}, unit="Myr")
+    tensor = TransitionTensor.from_timescales({**FAST_COLONIZATION, "P_012": (50, 10)}, unit="Myr")
     args = dict(kernel=kernel, t_now=40, runs=2, seed=3, epochs=(0, 40),
                 resets=Resets(3e-3, 3e-3, 0.7, correlated=correlated))
     _, plane = run_ensemble(Geometry(3.0), tensor, **args)
@@ -120,7 +118,8 @@ def test_26_neighbour_counts_match_brute_force(seed):
 
 def test_clock_neighbours_on_a_slab_match_brute_force():
     galaxy = Galaxy(Geometry(2.0, layers=3), t_now=10)
-    tb = clock.clock_tables(galaxy, NO_RESETS, TransitionTensor.from_timescales(FAST, unit="Myr"))
+    tensor = TransitionTensor.from_timescales(FAST_COLONIZATION, unit="Myr")
+    tb = clock.clock_tables(galaxy, NO_RESETS, tensor)
     nz, n = 3, galaxy.geometry.n
     cells = [(0, 0, 0), (2, n - 1, n - 1), (1, n // 2, 3), (1, 0, n // 2), (2, 5, 0)]
     idx = np.array([(z * n + y) * n + x for z, y, x in cells] + [tb.N], np.int32)
@@ -139,7 +138,8 @@ def test_the_clock_kernels_forcing_count_holds_26_neighbours():
     the hit bit) and its forced threshold moves by 26 neighbour-steps."""
     geo = Geometry(2.0, r_inner_kpc=0.0, layers=3, vertical="uniform")
     galaxy = Galaxy(geo, t_now=10)
-    tb = clock.clock_tables(galaxy, NO_RESETS, TransitionTensor.from_timescales(FAST, unit="Myr"))
+    tensor = TransitionTensor.from_timescales(FAST_COLONIZATION, unit="Myr")
+    tb = clock.clock_tables(galaxy, NO_RESETS, tensor)
     n, c = geo.n, geo.n // 2
     lat = np.where(geo.active, 0, 4).astype(np.uint8)
     lat[:, c - 1:c + 2, c - 1:c + 2] = 3
@@ -221,7 +221,7 @@ def test_forcing_off_every_cell_follows_the_markov_chain_weighted_by_height(kern
 
 
 def test_the_samplers_agree_on_a_slab_with_colonization_and_resets():
-    tensor = TransitionTensor.from_timescales(FAST, unit="Myr")
+    tensor = TransitionTensor.from_timescales(FAST_COLONIZATION, unit="Myr")
     resets = Resets(2e-3, 2e-3, 0.5)
     geo = Geometry(2.0, layers=4, scale_height_kpc=0.8)
     _, c = run_ensemble(geo, tensor, "clock", 80, 12, seed=1, resets=resets)
@@ -241,7 +241,7 @@ def test_the_stellar_density_weight_falls_off_with_height():
 
 
 def test_the_memory_estimate_counts_every_layer():
-    tensor = TransitionTensor.from_timescales(FAST, unit="Myr")
+    tensor = TransitionTensor.from_timescales(FAST_COLONIZATION, unit="Myr")
     spec = RunSpec(runs=1, kernel=ClockKernel(), snapshot_epochs=(10_000,))
     one = memory_estimate(Galaxy(Geometry(25.0)), tensor, spec)
     thick = memory_estimate(Galaxy(Geometry(25.0, layers=45)), tensor, spec)
