@@ -544,6 +544,50 @@ def record_round(rec: CellRecord | None, to, kind, s0, entered_before, t) -> Cel
     )
 
 
+def cell_uniforms(tb: ClockTables, tensor: TransitionTensor, key, i):
+    """The event cells' random numbers of a step: ``(K, 1 + n_uniforms)`` uniforms from
+    ``fold_in(step stream, cell)``, and their ``(K, 2)`` sojourn keys under ``waiting =
+    "gamma"`` (else ``None``), so that a cell's draws do not depend on its round."""
+    k_cells = stream(key, STEP_UNIFORM)
+    n_u = 1 + n_uniforms(tb, tensor)
+    u = jax.vmap(lambda cell: jax.random.uniform(jax.random.fold_in(k_cells, cell), (n_u,)))(i)
+    keys = None
+    if tensor.waiting == "gamma":
+        keys = jax.vmap(jax.random.fold_in, (None, 0))(stream(key, STEP_SOJOURN), i)
+    return u, keys
+
+
+def decide(tb: ClockTables, tensor: TransitionTensor, s0, hit, u0, phi_i, phi_f, terms, j_int):
+    """The transitions of event cells in states ``s0`` (K,), docs/model.md §3.
+
+    A hit applies the reset rows; otherwise the earlier crossing wins (intrinsic at ``phi_i``,
+    forced at ``phi_f``, both in steps from the step's start, inf: none), which is the
+    competing-hazards split ``h_c / H``, and a forced crossing picks its channel ∝ its hazard
+    ``terms`` (K, F). ``u0``: one uniform per cell. Returns the new states (K,) int32 and how
+    they arose (``ORIGIN_*``)."""
+    cum = jnp.cumsum(terms, -1)
+    fs = pick_slot(cum, below(u0 * cum[:, -1], cum[:, -1]), axis=-1)
+    f_main = jnp.take_along_axis(tb.f_slot[s0], fs[:, None], -1)[:, 0]
+    f_target = jnp.take_along_axis(tb.target[s0], f_main[:, None], -1)[:, 0]
+    intrinsic = phi_i <= phi_f
+    regular = jnp.where(intrinsic, j_int.astype(jnp.int32), f_target)
+    new = jnp.where(hit, categorical_from_rows(u0, reset_rows(tensor), s0), regular)
+    kind = jnp.where(hit, ORIGIN_RESET, jnp.where(intrinsic, ORIGIN_INTRINSIC, ORIGIN_FORCED))
+    return new, kind
+
+
+def census_delta(tb: ClockTables, i, s0, new, changed):
+    """The census change ``(4,)`` (``(8,)`` on a colonizable disk: the GHZ's, then the outer
+    region's) of the cells ``i`` that go from ``s0`` to ``new`` where ``changed``."""
+    delta = (jax.nn.one_hot(new, N_STATES, dtype=jnp.int32)
+             - jax.nn.one_hot(s0, N_STATES, dtype=jnp.int32))
+    delta = jnp.where(changed[:, None], delta, 0)
+    if tb.outer is not None:
+        out = tb.outer[i][:, None]
+        delta = jnp.concatenate([jnp.where(out, 0, delta), jnp.where(out, delta, 0)], -1)
+    return jnp.sum(delta, 0)
+
+
 def process_round(tb: ClockTables, first, size: int, c: Carry, inp: StepInputs,
                   tensor: TransitionTensor, t) -> Carry:
     """A round of event cells of one run (ranks ``first .. first + size − 1``).
@@ -558,25 +602,14 @@ def process_round(tb: ClockTables, first, size: int, c: Carry, inp: StepInputs,
     ok = idx < N
     i = jnp.minimum(idx, N - 1)
     s0 = c.lat[i].astype(jnp.int32)
-    k_cells = stream(inp.key, STEP_UNIFORM)
-    n_u = 1 + n_uniforms(tb, tensor)
-    u = jax.vmap(lambda cell: jax.random.uniform(jax.random.fold_in(k_cells, cell), (n_u,)))(i)
-    keys = None
-    if tensor.waiting == "gamma":
-        keys = jax.vmap(jax.random.fold_in, (None, 0))(stream(inp.key, STEP_SOJOURN), i)
+    u, keys = cell_uniforms(tb, tensor, inp.key, i)
     hit = (inp.aux[i] & HIT_BIT) > 0
     terms = forced_terms(tb, i, s0, inp, c.hzf, t)
     Fc = terms.sum(-1)
     t_int_c, r_before = c.t_int[i], c.rf[i] + Fc
-    # The earlier crossing wins: the competing-hazards split h_c / H (§3).
     phi_i = jnp.where(t_int_c < t + 1, t_int_c - t, jnp.inf)
     phi_f = jnp.where(c.rf[i] <= 0, r_before / jnp.where(Fc > 0, Fc, 1.0), jnp.inf)
-    cum = jnp.cumsum(terms, -1)
-    fs = pick_slot(cum, below(u[:, 0] * cum[:, -1], cum[:, -1]), axis=-1)
-    f_main = jnp.take_along_axis(tb.f_slot[s0], fs[:, None], -1)[:, 0]
-    f_target = jnp.take_along_axis(tb.target[s0], f_main[:, None], -1)[:, 0]
-    regular = jnp.where(phi_i <= phi_f, c.j_int[i].astype(jnp.int32), f_target)
-    new = jnp.where(hit, categorical_from_rows(u[:, 0], reset_rows(tensor), s0), regular)
+    new, kind = decide(tb, tensor, s0, hit, u[:, 0], phi_i, phi_f, terms, c.j_int[i])
     changed = ok & (new != s0)
     t_hab_c = inp.t_hab[i]
     t_int_e, j_int_e, r_f_e, hz_f_e = enter(tb, tensor, new, i, t + 1, t_hab_c, u[:, 1:],
@@ -585,13 +618,6 @@ def process_round(tb: ClockTables, first, size: int, c: Carry, inp: StepInputs,
     # forced threshold is restored and the intrinsic event (if running) moves one later.
     skipped = t_int_c + jnp.where(t >= t_hab_c, 1.0, 0.0)
     to, any_ = jnp.where(changed, idx, N), jnp.where(ok, idx, N)
-    delta = (jax.nn.one_hot(new, N_STATES, dtype=jnp.int32)
-             - jax.nn.one_hot(s0, N_STATES, dtype=jnp.int32))
-    delta = jnp.where(changed[:, None], delta, 0)
-    if tb.outer is not None:  # the GHZ's census, then the outer region's
-        out = tb.outer[i][:, None]
-        delta = jnp.concatenate([jnp.where(out, 0, delta), jnp.where(out, delta, 0)], -1)
-    kind = jnp.where(hit, ORIGIN_RESET, jnp.where(phi_i <= phi_f, ORIGIN_INTRINSIC, ORIGIN_FORCED))
     return Carry(
         lat=c.lat.at[to].set(new.astype(jnp.uint8), mode="drop"),
         t_int=c.t_int.at[any_].set(jnp.where(changed, t_int_e, skipped), mode="drop"),
@@ -599,7 +625,7 @@ def process_round(tb: ClockTables, first, size: int, c: Carry, inp: StepInputs,
         rf=c.rf.at[any_].set(jnp.where(changed, r_f_e, r_before), mode="drop"),
         hzf=c.hzf if tb.scaled else c.hzf.at[:, to].set(hz_f_e.T, mode="drop"),
         entered=c.entered.at[to].set(t + 1, mode="drop"),
-        census=c.census + jnp.sum(delta, 0),
+        census=c.census + census_delta(tb, i, s0, new, changed),
         rec=record_round(c.rec, to, kind, s0, c.entered[i], t),
     )
 

@@ -41,15 +41,18 @@ def select(packed, first, size: int, n: int):
     return jnp.where(q <= cum[-1], w * 32 + pos, n)
 
 
-def in_rounds(total, big: int, body, carry):
+def in_rounds(total, big: int, body, carry, tiers: int = 2):
     """``body(first, size, carry)`` over the ranks ``[0, max(total))``, in rounds.
 
     ``total``: (B,) event or forcing cells per member. Rounds of ``big`` while a full one is
-    left, then rounds of ``big / 4``. A round costs in proportion to its buffer, so a step pays
-    for fewer than ``big / 4`` empty slots (one size for every step was up to 1.4x slower, at
-    R = 100)."""
-    most, small = jnp.max(total), max(big // 4, 1)
-    n_big = most // big
-    carry = lax.fori_loop(0, n_big, lambda r, c: body(r * big, big, c), carry)
-    n_small = (most - n_big * big + small - 1) // small
-    return lax.fori_loop(0, n_small, lambda r, c: body(n_big * big + r * small, small, c), carry)
+    left, then of ``big / 4`` (and with ``tiers = 3`` of ``big / 16`` for the rest). A round
+    costs in proportion to its buffer, so a step pays for fewer than ``big / 4`` (``big / 16``)
+    empty slots (one size for every step was up to 1.4x slower, at R = 100)."""
+    done, size = 0, big
+    for tier in range(tiers):
+        last = tier == tiers - 1
+        rest = jnp.max(total) - done
+        n = (rest + size - 1) // size if last else rest // size
+        carry = lax.fori_loop(0, n, lambda r, c, d=done, k=size: body(d + r * k, k, c), carry)
+        done, size = done + n * size, max(size // 4, 1)
+    return carry
