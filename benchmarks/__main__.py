@@ -23,6 +23,8 @@ COMMITTED_JSON = "benchmarks/results.json"
 #: Where a ``--quick`` run writes by default: outside the repository, so that a quick check
 #: never overwrites the committed numbers (issue #13 D16).
 QUICK_JSON = os.path.join(tempfile.gettempdir(), "ghz_jax_benchmarks_quick.json")
+#: Where ``--device`` writes: the figures of a lent accelerator, beside the CPU's.
+DEVICE_JSON = "benchmarks/results_device.json"
 
 
 def default_json(quick: bool) -> str:
@@ -56,7 +58,15 @@ def parse_args(argv=None) -> argparse.Namespace:
                    "kernels, whose cost does not depend on the lattice contents (default 0)")
     p.add_argument("--steps", type=int, help="steps per timed block (default 20, quick 10)")
     p.add_argument("--repeats", type=int, default=5, help="timed blocks, median reported (>= 5)")
+    p.add_argument("--single", action="store_true", help="one run of one tensor point only")
+    p.add_argument("--device", action="store_true",
+                   help="the prepared one-call measurement for a lent accelerator: every kernel at "
+                        "R = 25, 50, 100, 200 (one run, and the batches of the plan), written to "
+                        f"{DEVICE_JSON}")
     args = p.parse_args(argv)
+    if args.device:
+        args.kernels, args.sizes = list(KERNELS), [25, 50, 100, 200]
+        args.json = args.json or DEVICE_JSON
     args.json = args.json or default_json(args.quick)
     args.t0 = args.t0 if args.t0 is not None else (1000 if args.quick else 3000)
     args.steps = args.steps or (10 if args.quick else 20)
@@ -77,7 +87,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     configs = plan(quick=args.quick, sizes=args.sizes, kernels=args.kernels, t0=args.t0,
-                   dense_t0=args.dense_t0, steps=args.steps, repeats=args.repeats)
+                   dense_t0=args.dense_t0, steps=args.steps, repeats=args.repeats, single=args.single)
     load_before = os.getloadavg()
     machine = isolated(worker.machine_info)
     print(f"devices {machine['devices']}, jax {machine['jax']}, {len(configs)} configurations", flush=True)

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-KERNELS = ("clock", "exact", "numpy", "relaxed", "relaxed_jvp")
+KERNELS = ("clock", "event", "exact", "numpy", "relaxed", "relaxed_jvp")
 #: The relaxed (differentiable) step, ghz_jax.kernels.RelaxedKernel: its forward pass, and the forward pass
 #: with one forward-mode tangent (d/d log τ of every timescale), the cost of a gradient.
 RELAXED = ("relaxed", "relaxed_jvp")
 #: ghz_jax kernels whose cost depends on the lattice contents (events are compacted), so
 #: they are timed from a state advanced to a realistic epoch; the others are dense programs.
-EPOCH_DEPENDENT = ("clock",)
+EPOCH_DEPENDENT = ("clock", "event")
 
 #: (points, runs, CPU devices) batches per lattice size R (cells per kpc) for each ghz_jax
 #: kernel. The NumPy baseline is always one run: it loops over runs, so its throughput does not
@@ -21,7 +21,8 @@ _FULL = {25: [(1, 1, 1), (1, 4, 1), (1, 4, 2), (1, 16, 1), (4, 1, 1), (4, 4, 1)]
          100: [(1, 1, 1), (1, 4, 1), (1, 4, 2)], 200: [(1, 1, 1)]}
 _DENSE = {R: [b for b in batches if b[2] == 1] for R, batches in _FULL.items()}
 _ONE = {R: [(1, 1, 1)] for R in (25, 50, 100)}
-FULL = {"clock": _FULL, "exact": _DENSE, "relaxed": _ONE, "relaxed_jvp": _ONE}
+FULL = {"clock": _FULL, "event": {R: [(1, 1, 1), (1, 4, 2)] for R in (25, 50, 100)} | {200: [(1, 1, 1)]},
+        "exact": _DENSE, "relaxed": _ONE, "relaxed_jvp": _ONE}
 QUICK = {"clock": {25: [(1, 1, 1), (1, 4, 1), (1, 4, 2)], 50: [(1, 1, 1)]},
          "exact": {25: [(1, 1, 1)], 50: [(1, 1, 1)]}, "relaxed": {25: [(1, 1, 1)]}}
 
@@ -56,10 +57,11 @@ class Config:
 
 
 def plan(*, quick: bool, sizes, kernels, t0: int, dense_t0: int, steps: int, repeats: int,
-         seed: int = 0) -> list[Config]:
+         seed: int = 0, single: bool = False) -> list[Config]:
     """The configurations to measure, NumPy first at each size (its figure is the reference of
     that size's ratios). ``t0`` applies to :data:`EPOCH_DEPENDENT` kernels, ``dense_t0`` to
-    the others; ``sizes`` restricts the lattice sizes of the chosen table."""
+    the others; ``sizes`` restricts the lattice sizes of the chosen table; ``single`` keeps
+    one run of one point only."""
     table = QUICK if quick else FULL
     known = sorted(table["clock"])
     out = []
@@ -69,5 +71,6 @@ def plan(*, quick: bool, sizes, kernels, t0: int, dense_t0: int, steps: int, rep
         for kernel in sorted(kernels, key=lambda k: k != "numpy"):
             start = t0 if kernel in EPOCH_DEPENDENT else dense_t0
             batches = [(1, 1, 1)] if kernel == "numpy" else table.get(kernel, {}).get(R, [])
+            batches = [b for b in batches if b == (1, 1, 1) or not single]
             out += [Config(kernel, R, p, r, start, steps, repeats, seed, d) for p, r, d in batches]
     return out

@@ -24,7 +24,15 @@ from .io import (
     resolve,
     save_results,
 )
-from .kernels import ClockKernel, ExactKernel, Kernel, RelaxedKernel, make_model, make_relaxed_model
+from .kernels import (
+    ClockKernel,
+    EventKernel,
+    ExactKernel,
+    Kernel,
+    RelaxedKernel,
+    make_model,
+    make_relaxed_model,
+)
 from .model import (
     Galaxy,
     Geometry,
@@ -44,6 +52,7 @@ from .model import (
 
 __all__ = [
     "ClockKernel",
+    "EventKernel",
     "ConfigError",
     "Ensemble",
     "ExactKernel",

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..kernels import KERNELS, ClockKernel, Kernel, as_kernel
+from ..kernels import KERNEL_NAMES, ClockKernel, Kernel, as_kernel
 from ..model import Galaxy, ParameterError, Problem, TransitionTensor, stack
 from ..model import run_keys as keys_for_runs
 
@@ -60,10 +60,10 @@ class RunSpec:
     batching: str = "auto"
 
     def __post_init__(self):
-        if not isinstance(self.kernel, Kernel) and self.kernel not in KERNELS:
+        if not isinstance(self.kernel, Kernel) and self.kernel not in KERNEL_NAMES:
             raise ParameterError("RunSpec", [Problem(
-                "kernel", f"allowed {tuple(KERNELS)} or a Kernel object", value=self.kernel,
-                allowed=str(tuple(KERNELS)))], namespace="run.")
+                "kernel", f"allowed {KERNEL_NAMES} or a Kernel object", value=self.kernel,
+                allowed=str(KERNEL_NAMES))], namespace="run.")
         object.__setattr__(self, "kernel", as_kernel(self.kernel))
         def _is_int(v) -> bool:  # Python or NumPy, not a bool
             return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))

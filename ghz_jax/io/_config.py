@@ -28,7 +28,7 @@ import numpy as np
 
 from ..analysis import FermiTests
 from ..ensemble import BATCHING, DEFAULT_EPOCHS, RunSpec
-from ..kernels import KERNELS
+from ..kernels import KERNEL_NAMES
 from ..model import (
     CONVERSIONS,
     ONSET_MODES,
@@ -358,10 +358,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "Steps at which the full lattice and TC ages are stored (paper: t = 9500, and every "
             "100 Myr over the last Gyr). Allowed: integers in [0, time.t_now]. docs/model.md §6."),
         "kernel": Key(_RUN.kernel.name, "str",
-            "Sampler of the update rule: \"clock\" = the fast hazard-clock kernel, \"exact\" = the "
+            "Sampler of the update rule: \"clock\" = the fast hazard-clock kernel, \"event\" = "
+            "the clock kernel's law with work per step following the events (faster on a CPU; "
+            "the box with colonization by TCs only), \"auto\" = event on a CPU, clock on an "
+            "accelerator (clock on the polar lattice), \"exact\" = the "
             "reference step (the same distribution, different random numbers), \"relaxed\" = the "
             "differentiable straight-through kernel (its lattice is the exact step's). Allowed: "
-            f"{_choices(KERNELS)}. docs/model.md §10."),
+            f"{_choices(KERNEL_NAMES)}. docs/model.md §10."),
         "batching": Key(_RUN.batching, "str",
             "How the runs (and tensor points) on one device are advanced: \"map\" one after "
             "another, \"vmap\" as one vectorised program, \"auto\" = map on a CPU, vmap on "
@@ -777,16 +780,19 @@ def resolve(cfg: Mapping) -> Resolved:
         weights.check(tensor.elements, is_timer(tensor.waiting), geometry.beyond_ghz)
 
     run = cfg["run"]
-    if run["kernel"] not in KERNELS:
-        raise ConfigError("run.kernel", f"run.kernel = {run['kernel']!r}: allowed {tuple(KERNELS)}")
-    if g.get("lattice") == "polar" and run["kernel"] not in POLAR_KERNELS:
+    if run["kernel"] not in KERNEL_NAMES:
+        raise ConfigError("run.kernel", f"run.kernel = {run['kernel']!r}: allowed {KERNEL_NAMES}")
+    kernel = run["kernel"]
+    if g.get("lattice") == "polar" and kernel == "auto":
+        kernel = "clock"  # the event kernel does not run on the polar lattice (§10.4)
+    elif g.get("lattice") == "polar" and kernel not in POLAR_KERNELS:
         raise ConfigError("run.kernel", f"run.kernel = {run['kernel']!r}: on the polar lattice "
                           f"(grid.lattice) allowed {POLAR_KERNELS} (docs/model.md §19)")
     with _building("run"):
         spec = RunSpec(
             runs=run["runs"], seed=run["seed"], first_run=run["first_run"],
             chunk_steps=run["chunk_steps"], snapshot_epochs=tuple(run["snapshot_epochs"]),
-            kernel=run["kernel"], batching=run["batching"],
+            kernel=kernel, batching=run["batching"],
         )
         spec.validate_for(galaxy)
     run["snapshot_epochs"] = list(spec.snapshot_epochs)

@@ -64,12 +64,14 @@ def test_clock_matches_exact_step_in_distribution(name, timescales, resets, spre
         assert p > 1e-4, (name, state, p)
 
 
-def test_clock_reproduces_markov_chain_with_onset_gating():
-    """Intrinsic only, all habitable at t = 0: census = N e0 Q^t exactly in expectation."""
+@pytest.mark.parametrize("kernel", ["clock", "event"])
+def test_clock_reproduces_markov_chain_with_onset_gating(kernel):
+    """Intrinsic only, all habitable at t = 0: census = N e0 Q^t exactly in expectation (the
+    clock kernel and the event kernel, docs/model.md §10.4)."""
     tensor = TransitionTensor.from_timescales(
         dict(P_010=50.0, P_120=150.0, P_230=30.0, P_310=10.0), unit="Myr", spread="none"
     )
-    c = _census("clock", tensor, NO_RESETS, runs=64, t_now=200, onset="immediate")
+    c = _census(kernel, tensor, NO_RESETS, runs=64, t_now=200, onset="immediate")
     Q = oracles.cell_markov_matrix(tensor)
     V0 = c[0, 0].sum()
     for t in (10, 50, 200):

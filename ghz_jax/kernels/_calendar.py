@@ -1,0 +1,136 @@
+"""A timing wheel of event steps (docs/model.md §10.4): the event kernel's calendar.
+
+The wheel covers the steps ``[end − B, end)``, one bucket of ``C`` cell indices per step
+(bucket ``s mod B`` holds step ``s``). :func:`schedule` enters cells with their event steps:
+those inside the window go into their bucket, later ones wait for the next :func:`refill`,
+which scans the whole lattice, chunk by chunk, once per ``B`` steps. A cell's newest entry is the one its
+``slot`` (an ``(N,)`` int32 array beside the wheel) points at, so a rescheduled cell leaves a
+stale entry behind instead of being searched for, and :func:`due` skips it.
+
+Buckets have a fixed capacity. An entry that does not fit is dropped and its bucket marked
+``lost``; the step of a lost bucket must then find its events by a dense scan of the lattice,
+so nothing is dropped silently and the events of every step are the
+same, whatever ``B`` and ``C``."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ._compact import in_rounds, pack, select
+
+#: An event step beyond every history: no event scheduled.
+NO_EVENT = 2**30
+
+
+class Calendar(NamedTuple):
+    """The timing wheel of one run (a pytree).
+
+    Attributes:
+        cells: ``(B, C)`` int32 cell indices, bucket ``s mod B`` holding the cells whose event
+            falls in step ``s``; entries past ``fill`` are unused.
+        fill: ``(B,)`` int32 entries used per bucket (at most ``C``).
+        lost: ``(B,)`` bool, an entry did not fit in the bucket since the last refill.
+        end: ``()`` int32 the first step after the window.
+    """
+
+    cells: jax.Array
+    fill: jax.Array
+    lost: jax.Array
+    end: jax.Array
+
+
+def empty_calendar(B: int, C: int) -> Calendar:
+    """A wheel of ``B`` buckets of ``C`` entries whose window holds no step (the first step
+    refills it)."""
+    return Calendar(jnp.zeros((B, C), jnp.int32), jnp.zeros((B,), jnp.int32),
+                    jnp.zeros((B,), bool), jnp.int32(-1))
+
+
+def in_window(cal: Calendar, t):
+    """Whether step ``t`` lies in the wheel's window ``[end − B, end)``."""
+    return (t >= cal.end - cal.fill.size) & (t < cal.end)
+
+
+def schedule(cal: Calendar, slot, cells, steps, N: int, size: int):
+    """Enter ``cells`` (m,) int32 (sentinel ``N``: none) with their event ``steps`` (m,) int32
+    (:data:`NO_EVENT`: none) into the wheel; steps must not precede the window.
+
+    Every cell leaves its previous entry (its ``slot`` becomes −1); those whose step falls in
+    the window are compacted and take the next free entries of their buckets, in rounds of
+    ``size``. Returns ``(calendar, slot)``."""
+    m = cells.size
+    ok = (cells < N) & (steps < cal.end)
+    slot = slot.at[cells].set(-1, mode="drop")
+    packed = pack(ok)
+
+    def body(first, k, carry):
+        e = select(packed, first, k, m)
+        e_ = jnp.minimum(e, m - 1)
+        return _insert(*carry, jnp.where(e < m, cells[e_], N), steps[e_], N)
+
+    return in_rounds(packed[2][-1:], size, body, (cal, slot), 1)
+
+
+def _insert(cal: Calendar, slot, cells, steps, N: int):
+    """:func:`schedule` of (k,) cells all in the window (sentinel ``N``: none): the ranks
+    among the cells of each bucket, by a scan over a one-hot ``(k, B)``."""
+    B, C = cal.cells.shape
+    ok = cells < N
+    b = jnp.where(ok, steps % B, 0)
+    hot = ((b[:, None] == jnp.arange(B, dtype=jnp.int32)) & ok[:, None]).astype(jnp.int32)
+    # An associative scan: XLA's cumsum on the CPU is several times slower.
+    ranks = jax.lax.associative_scan(jnp.add, hot, axis=0)
+    pos = cal.fill[b] + jnp.take_along_axis(ranks, b[:, None], 1)[:, 0] - 1
+    fits = ok & (pos < C)
+    where = jnp.where(fits, b * C + pos, B * C)
+    flat = cal.cells.reshape(-1).at[where].set(cells, mode="drop")
+    fill = cal.fill + ranks[-1]
+    cal = Calendar(flat.reshape(B, C), jnp.minimum(fill, C), cal.lost | (fill > C), cal.end)
+    return cal, slot.at[jnp.where(fits, cells, N)].set(where, mode="drop")
+
+
+def refill(cal: Calendar, slot, t, needed, steps_fn, N: int, size: int, chunk: int):
+    """If ``needed``, the wheel of the window ``[t, t + B)``: every cell's event step, by
+    ``steps_fn`` ((G,) cell indices → (G,) int32 steps), one chunk of ``chunk`` cells at a time,
+    the cells in the window entered in rounds of ``size``. Returns ``(calendar, slot)``.
+
+    Chunks keep the temporaries small. A loop over them that runs no chunk when not
+    ``needed`` costs nothing then (a ``lax.cond`` would copy ``slot``; a loop that runs the
+    refill zero times or once lets XLA hoist the scan out of it, to run every step)."""
+    B = cal.fill.size
+    empty = Calendar(cal.cells, jnp.where(needed, 0, cal.fill), cal.lost & ~needed,
+                     jnp.where(needed, t + B, cal.end).astype(jnp.int32))
+
+    def part(g, carry):
+        packed = due_in_chunk(lambda c: steps_fn(c) < t + B, g * chunk, chunk, N)
+
+        def body(first, k, carry):
+            local = select(packed, first, k, chunk)
+            idx = jnp.where(local < chunk, g * chunk + local, N)
+            return _insert(*carry, idx, steps_fn(jnp.minimum(idx, N - 1)), N)
+
+        return in_rounds(packed[2][-1:], size, body, carry, 1)
+
+    return jax.lax.fori_loop(0, jnp.where(needed, -(-N // chunk), 0), part, (empty, slot))
+
+
+def due(cal: Calendar, slot, t, first, size: int):
+    """Entries ``first .. first + size − 1`` of step ``t``'s bucket: ``(cells, newest)``,
+    both (size,), ``newest`` false for unused and stale entries."""
+    B, C = cal.cells.shape
+    b = t % B
+    pos = first + jnp.arange(size, dtype=jnp.int32)
+    cells = jax.lax.dynamic_index_in_dim(cal.cells, b, keepdims=False)[jnp.minimum(pos, C - 1)]
+    newest = (pos < cal.fill[b]) & (slot[cells] == b * C + pos)
+    return cells, newest
+
+
+def due_in_chunk(flags_fn, start, G: int, N: int):
+    """The flagged cells of the lattice chunk ``start .. start + G − 1`` packed for
+    :func:`~ghz_jax.kernels._compact.select`: ``flags_fn`` maps (G,) cell indices (clamped to
+    the lattice) to (G,) bool."""
+    idx = start + jnp.arange(G, dtype=jnp.int32)
+    return pack((idx < N) & flags_fn(jnp.minimum(idx, N - 1)))

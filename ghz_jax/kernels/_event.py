@@ -1,0 +1,427 @@
+"""The event kernel: work per step follows the events, not the lattice (docs/model.md §10.4).
+
+It samples the clocks of the clock kernel (§10.2), drawn from the same random numbers, and
+changes only how a step finds its events and advances the forced clocks:
+
+* **A calendar of events.** Every cell's next event step ``floor(min(t_int, t_f))`` goes into
+  a timing wheel over the next ``B`` steps (:mod:`~ghz_jax.kernels._calendar`); a step reads
+  its own bucket. Later events wait for the wheel's refill, one dense pass every ``B`` steps.
+* **Forced clocks driven by changes.** With one forcing state (TCs), a cell's forced hazard
+  is ``n · h``, constant between changes of its count ``n`` of forcing neighbours. The kernel
+  keeps the threshold ``r`` left at step ``t_c`` (in neighbour-steps, ``E / h`` on entry), so
+  the forced event falls at ``t_f = t_c + r / n``. When a neighbour enters or leaves the
+  forcing state at ``t + 1``, the cell's clock is consumed to then (``r ← r − n (t + 1 −
+  t_c)``, ``t_c ← t + 1``), its count changes and it is rescheduled: nothing is decremented
+  per step. By memorylessness this is the clock kernel's law.
+* **Sparse resets and census.** Reset hits are the listed cells of the step (deduplicated
+  through ``hit_pos``); the census moves with each transition; the dense lattice is only read
+  at snapshots.
+* **Fixed buffers that drop nothing silently.** A bucket that overflows is marked lost, and
+  its step is found by a dense scan of the lattice instead (counted in
+  :attr:`EventState.overflow`); the events of every step, hence the results, are bitwise
+  independent of every capacity.
+
+A step has two passes over its event cells (the bucket's newest entries, or the dense scan,
+and the hit cells). The first decides every transition from start-of-step values (the
+synchronous update of §3) with the clock kernel's :func:`~ghz_jax.kernels._clock.decide`; the
+second applies the changes of the forcing count to the neighbours and reschedules every cell
+it touched. Settings beyond one forcing state without an onset gate, on the Cartesian lattice
+with correlated resets, are refused with an error naming what to use instead.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from ..model import (
+    STEP_HITS,
+    Galaxy,
+    ParameterError,
+    PolarGeometry,
+    Problem,
+    Resets,
+    TensorStructure,
+    TransitionTensor,
+    layout,
+    step_key,
+    stream,
+)
+from ._base import Kernel, Model
+from ._calendar import (
+    NO_EVENT,
+    Calendar,
+    due,
+    empty_calendar,
+    in_window,
+    refill,
+    schedule,
+)
+from ._clock import (
+    CellRecord,
+    ClockTables,
+    cell_uniforms,
+    census_delta,
+    clock_tables,
+    decide,
+    event_capacity,
+    enter,
+    init_clock,
+    neighbours,
+    record_round,
+)
+from ._compact import in_rounds, pack, select
+
+#: Bit of :attr:`EventState.prev` that marks a cell processed in the step's first pass.
+PENDING = 128
+#: Lattice cells per chunk of the wheel's refill.
+CHUNK = 1 << 18
+
+
+class EventState(NamedTuple):
+    """Per-run state of the event kernel (a pytree). Lattice-shaped fields are ``(n, n)``
+    (a slab's ``(N_z, n, n)``).
+
+    Attributes:
+        lattice: uint8 states, 4 = inert.
+        t_int: float32 continuous time (steps, Myr) of the scheduled intrinsic event (inf:
+            none).
+        j_int: uint8 its target state.
+        r_f: float32 forced threshold left at step ``t_c``, in neighbour-steps (inf: the state
+            has no forced channel).
+        t_c: int32 the step from which ``r_f`` runs.
+        n_f: uint8 forcing neighbours (TCs) now.
+        prev: uint8 the state before this step's first pass (bit :data:`PENDING` set until the
+            second pass), scratch of one step.
+        entered: int32 step of the last entry.
+        t_hab: int32 onset step.
+        slot: int32 the flat wheel position of the cell's newest calendar entry (−1: none).
+        hit_pos: int32 scratch of one step: a hit cell's position in the step's hit list.
+        census: ``(4,)`` int32 ``M_σ`` of the GHZ (``(8,)`` on a colonizable disk).
+        u_run: ``(n_elements,)`` float32 the per-run spread uniforms.
+        calendar: the :class:`~ghz_jax.kernels._calendar.Calendar`.
+        overflow: ``(2,)`` int32 steps whose events a lost bucket made the kernel find by a
+            dense scan, and refills of the wheel.
+        record: the :class:`~ghz_jax.kernels.CellRecord` (``record=True``) or ``None``.
+    """
+
+    lattice: jax.Array
+    t_int: jax.Array
+    j_int: jax.Array
+    r_f: jax.Array
+    t_c: jax.Array
+    n_f: jax.Array
+    prev: jax.Array
+    entered: jax.Array
+    t_hab: jax.Array
+    slot: jax.Array
+    hit_pos: jax.Array
+    census: jax.Array
+    u_run: jax.Array
+    calendar: Calendar
+    overflow: jax.Array
+    record: CellRecord | None = None
+
+
+class Flat(NamedTuple):
+    """The ``(N,)`` arrays of one run that a step updates, its calendar, and which entries of
+    the step's bucket the first pass took (the second pass must visit the same ones, while
+    rescheduling changes which entries are newest)."""
+
+    lat: jax.Array
+    t_int: jax.Array
+    j_int: jax.Array
+    r_f: jax.Array
+    t_c: jax.Array
+    n_f: jax.Array
+    prev: jax.Array
+    entered: jax.Array
+    slot: jax.Array
+    census: jax.Array
+    cal: Calendar
+    rec: CellRecord | None
+    row: jax.Array  # (C,) bool: the step's bucket entries the first pass decided
+
+
+class Step(NamedTuple):
+    """What the passes of one step read: the step, its key, the onsets (N,), the spread
+    uniforms, the hit list (H,) with each cell's position in it (N,), its packed first
+    occurrences, and whether the step's bucket was lost."""
+
+    t: jax.Array
+    key: jax.Array
+    t_hab: jax.Array
+    u_run: jax.Array
+    hits: jax.Array
+    hit_pos: jax.Array
+    first_hits: tuple
+    lost: jax.Array
+
+
+# ----------------------------------------------------------------------------- clocks
+def event_steps(t_int, r_f, t_c, n_f):
+    """The step of each cell's next event, ``floor(min(t_int, t_c + r_f / n_f))`` int32
+    (:data:`~ghz_jax.kernels._calendar.NO_EVENT`: none)."""
+    n = n_f.astype(jnp.float32)
+    t_f = jnp.where(n > 0, t_c.astype(jnp.float32) + r_f / jnp.where(n > 0, n, 1.0), jnp.inf)
+    ev = jnp.minimum(t_int, t_f)
+    return jnp.where(ev < NO_EVENT, jnp.floor(ev), NO_EVENT).astype(jnp.int32)
+
+
+def cell_steps(f: Flat, cells):
+    """:func:`event_steps` of the cells (clamped indices) ``cells``."""
+    return event_steps(f.t_int[cells], f.r_f[cells], f.t_c[cells], f.n_f[cells])
+
+
+def is_hit(s: Step, cells):
+    """(K,) bool: the cells (clamped indices) are in the step's hit list."""
+    H = s.hits.size
+    if H == 0:
+        return jnp.zeros(cells.shape, bool)
+    return s.hits[jnp.minimum(s.hit_pos[cells], H - 1)] == cells
+
+
+def decide_round(tb: ClockTables, tensor: TransitionTensor, f: Flat, s: Step, idx, ok, hit) -> Flat:
+    """The first pass over event cells ``idx`` (K,) (``ok``: real and newest): each one's
+    transition from start-of-step values, with the clocks of an entered state redrawn, or,
+    for a hit that keeps the state, this step excluded from its clocks (docs/model.md §10.2)."""
+    N, t = tb.N, s.t
+    i = jnp.minimum(idx, N - 1)
+    s0 = f.lat[i].astype(jnp.int32)
+    u, keys = cell_uniforms(tb, tensor, s.key, i)
+    t_c = f.t_c[i]
+    n = f.n_f[i].astype(jnp.float32)
+    r_now = f.r_f[i] - n * (t - t_c).astype(jnp.float32)  # threshold left at t
+    t_f = jnp.where(n > 0, t + r_now / jnp.where(n > 0, n, 1.0), jnp.inf)
+    t_int_c = f.t_int[i]
+    phi_i = jnp.where(t_int_c < t + 1, t_int_c - t, jnp.inf)
+    phi_f = jnp.where(t_f < t + 1, t_f - t, jnp.inf)
+    new, kind = decide(tb, tensor, s0, hit, u[:, 0], phi_i, phi_f, n[:, None], f.j_int[i])
+    changed = ok & (new != s0)
+    t_hab_c = s.t_hab[i]
+    t_int_e, j_int_e, r_f_e, _ = enter(tb, tensor, new, i, t + 1, t_hab_c, u[:, 1:], s.u_run, keys)
+    skipped = t_int_c + jnp.where(t >= t_hab_c, 1.0, 0.0)
+    kept = jnp.maximum(r_now, jnp.finfo(jnp.float32).tiny)
+    to, any_ = jnp.where(changed, idx, N), jnp.where(ok, idx, N)
+    return f._replace(
+        lat=f.lat.at[to].set(new.astype(jnp.uint8), mode="drop"),
+        t_int=f.t_int.at[any_].set(jnp.where(changed, t_int_e, skipped), mode="drop"),
+        j_int=f.j_int.at[to].set(j_int_e, mode="drop"),
+        r_f=f.r_f.at[any_].set(jnp.where(changed, r_f_e, kept), mode="drop"),
+        # max(t_c, t + 1) = t + 1: an update that depends on the read, so that XLA orders the
+        # two and updates in place (an independent one made it copy the array every round).
+        t_c=f.t_c.at[any_].set(jnp.maximum(t_c, t + 1), mode="drop"),
+        prev=f.prev.at[any_].set((s0 | PENDING).astype(jnp.uint8), mode="drop"),
+        entered=f.entered.at[to].set(t + 1, mode="drop"),
+        census=f.census + census_delta(tb, i, s0, new, changed),
+        rec=record_round(f.rec, to, kind, s0, f.entered[i], t),
+    )
+
+
+def forcing_change(tb: ClockTables, f: Flat, s: Step, src, d) -> Flat:
+    """Cells ``src`` (k,) (sentinel N) entered (``d = 1``) or left (``d = −1``) the forcing
+    state at ``t + 1``: each neighbour's forced clock is consumed to ``t + 1`` at its old
+    count, the count changes, and the neighbour is rescheduled."""
+    N, t = tb.N, s.t
+    nb = neighbours(tb, src, t)
+    M = nb.size // src.size
+    j = jnp.minimum(nb, N - 1)
+    n_j, t_c_j = f.n_f[j], f.t_c[j]
+    spent = n_j.astype(jnp.float32) * (t + 1 - t_c_j).astype(jnp.float32)
+    r = jnp.maximum(f.r_f[j] - spent, jnp.finfo(jnp.float32).tiny)
+    # Updates that depend on the reads (max(t_c, t + 1) = t + 1; a count is never 255), so
+    # that XLA orders them after the reads and updates in place instead of copying.
+    dn = jnp.where(n_j == 255, 0, jnp.repeat(d, M)).astype(jnp.uint8)
+    f = f._replace(r_f=f.r_f.at[nb].set(r, mode="drop"),
+                   t_c=f.t_c.at[nb].set(jnp.maximum(t_c_j, t + 1), mode="drop"),
+                   n_f=f.n_f.at[nb].add(dn, mode="drop"))
+    cal, slot = schedule(f.cal, f.slot, nb, cell_steps(f, j), N, nb.size)
+    return f._replace(cal=cal, slot=slot)
+
+
+def settle_round(tb: ClockTables, f: Flat, s: Step, idx, ok) -> Flat:
+    """The second pass over the cells ``idx`` (K,) decided in the first (``ok``): those that
+    entered or left the forcing state (compacted, few) change their neighbours' forced clocks
+    (:func:`forcing_change`); then every cell of the round is rescheduled."""
+    N, K = tb.N, idx.size
+    i = jnp.minimum(idx, N - 1)
+    if tb.counted:
+        was = (f.prev[i] & (PENDING - 1)) == tb.counted[0]
+        d = (f.lat[i] == tb.counted[0]).astype(jnp.int32) - was.astype(jnp.int32)
+        changes = pack(ok & (d != 0))
+
+        def changed(first, k, f):
+            e = select(changes, first, k, K)
+            e_ = jnp.minimum(e, K - 1)
+            return forcing_change(tb, f, s, jnp.where(e < K, idx[e_], N), d[e_])
+
+        f = in_rounds(changes[2][-1:], max(K // 8, 1), changed, f, 1)
+    cells = jnp.where(ok, idx, N)
+    f = f._replace(prev=f.prev.at[cells].set(f.prev[i] & (PENDING - 1), mode="drop"))
+    cal, slot = schedule(f.cal, f.slot, cells, cell_steps(f, i), N, K)
+    return f._replace(cal=cal, slot=slot)
+
+
+# ----------------------------------------------------------------------------- one step
+def over_events(tb: ClockTables, s: Step, f: Flat, body, first_pass: bool) -> Flat:
+    """``body(f, idx, ok, hit)`` over the step's event cells in rounds of ``tb.K``: the newest
+    entries of its bucket, its hit cells, and, if the bucket was lost, every cell of the
+    lattice (flagged where due). One loop with one body, so the program stays small."""
+    N, t, K, H = tb.N, s.t, tb.K, s.hits.size
+    fill = jnp.where(s.lost, 0, f.cal.fill[t % f.cal.fill.size])
+    n_cal = (fill + K - 1) // K
+    n_hit = (s.first_hits[2][-1] + K - 1) // K if H else 0
+    n_scan = jnp.where(s.lost, -(-N // K), 0)
+    lane = jnp.arange(K, dtype=jnp.int32)
+
+    def one(r, f):
+        src = jnp.where(r < n_cal, 0, jnp.where(r < n_cal + n_hit, 1, 2))
+        pos = r * K + lane
+        cal_cells, newest = due(f.cal, f.slot, t, r * K, K)
+        hit_cells = jnp.full((K,), N, jnp.int32)
+        if H:
+            hp = select(s.first_hits, (r - n_cal) * K, K, H)
+            hit_cells = jnp.where(hp < H, s.hits[jnp.minimum(hp, H - 1)], N)
+        scan = (r - n_cal - n_hit) * K + lane
+        c = jnp.minimum(scan, N - 1)
+        if first_pass:
+            ok_cal = newest & ~is_hit(s, cal_cells)
+            f = f._replace(row=f.row.at[jnp.where(src == 0, pos, f.row.size)].set(ok_cal, mode="drop"))
+            mine = cell_steps(f, c) <= t
+        else:
+            ok_cal = f.row[jnp.minimum(pos, f.row.size - 1)] & (pos < fill)
+            mine = (f.prev[c] & PENDING) > 0
+        ok_scan = (scan < N) & mine & ~is_hit(s, c)
+        cells = jnp.where(src == 0, cal_cells, jnp.where(src == 1, hit_cells, c))
+        ok = jnp.where(src == 0, ok_cal, jnp.where(src == 1, hit_cells < N, ok_scan))
+        return body(f, cells, ok, (src == 1) & ok)
+
+    return lax.fori_loop(0, n_cal + n_hit + n_scan, one, f)
+
+
+def event_step(tb: ClockTables, st: EventState, t, run_key, tensor: TransitionTensor) -> EventState:
+    """One step of one run (module docstring)."""
+    N = tb.N
+    flat = lambda x: x.reshape(N)  # noqa: E731
+    f = Flat(flat(st.lattice), flat(st.t_int), flat(st.j_int), flat(st.r_f), flat(st.t_c),
+             flat(st.n_f), flat(st.prev), flat(st.entered), flat(st.slot), st.census,
+             st.calendar, jax.tree.map(flat, st.record), jnp.zeros(st.calendar.cells.shape[1:], bool))
+    # The window moves on once every B steps.
+    needed = ~in_window(f.cal, t)
+    cal, slot = refill(f.cal, f.slot, t, needed, lambda c: cell_steps(f, c), N, tb.K, CHUNK)
+    f = f._replace(cal=cal, slot=slot)
+    key = step_key(run_key, t)
+    if tb.hit_indices is not None:
+        hits = tb.hit_indices(stream(key, STEP_HITS), t)
+    else:
+        hits = jnp.zeros((0,), jnp.int32)
+    H = hits.size
+    hit_pos = flat(st.hit_pos).at[hits].set(jnp.arange(H, dtype=jnp.int32), mode="drop")
+    first = (hits < N) & (hit_pos[jnp.minimum(hits, N - 1)] == jnp.arange(H, dtype=jnp.int32))
+    lost = f.cal.lost[t % f.cal.fill.size]
+    s = Step(t, key, flat(st.t_hab), st.u_run, hits, hit_pos, pack(first), lost)
+    f = over_events(tb, s, f, lambda f, i, ok, hit: decide_round(tb, tensor, f, s, i, ok, hit), True)
+    f = over_events(tb, s, f, lambda f, i, ok, hit: settle_round(tb, f, s, i, ok), False)
+    full = lambda x: x.reshape(st.lattice.shape)  # noqa: E731
+    return EventState(
+        full(f.lat), full(f.t_int), full(f.j_int), full(f.r_f), full(f.t_c), full(f.n_f),
+        full(f.prev), full(f.entered), st.t_hab, full(f.slot), full(hit_pos), f.census, st.u_run,
+        f.cal, st.overflow + jnp.stack([lost, needed]).astype(jnp.int32),
+        jax.tree.map(full, f.rec))
+
+
+def init_event(tb: ClockTables, galaxy: Galaxy, run_key, tensor: TransitionTensor, B: int, C: int,
+               record: bool) -> EventState:
+    """A run's state at t = 0: the clock kernel's (the same draws), no TCs yet (so every
+    forcing count is 0) and an empty calendar."""
+    c = init_clock(tb, galaxy, run_key, tensor, record)
+    shape = c.lattice.shape
+    zeros = jnp.zeros(shape, jnp.int32)
+    return EventState(c.lattice, c.t_int, c.j_int, c.r_f, zeros, jnp.zeros(shape, jnp.uint8),
+                      c.lattice, c.entered, c.t_hab, jnp.full(shape, -1, jnp.int32), zeros,
+                      c.census, c.u_run, empty_calendar(B, C), jnp.zeros((2,), jnp.int32),
+                      c.record)
+
+
+def supported(galaxy: Galaxy, resets: Resets, tb: ClockTables) -> None:
+    """Raise a ``ParameterError`` naming ``run.kernel`` for a setting the event kernel does
+    not run (docs/model.md §10.4)."""
+    why = None
+    if isinstance(galaxy.geometry, PolarGeometry):
+        why = "the polar lattice (its neighbours change every step)"
+    elif not resets.correlated:
+        why = "independent per-cell resets (resets.correlated = false)"
+    elif not (tb.scaled and len(tb.counted) <= 1) or tb.gate_onset:
+        why = ("forcing by more than one state, several forced channels per state, or forcing "
+               "of sigma = 0 (P_0j4: gated by the onset)")
+    if why is not None:
+        raise ParameterError("RunSpec", Problem(
+            "kernel", f"the event kernel does not run {why}; use the 'clock' kernel "
+            "(docs/model.md §10.4)", "event", "'clock'"), namespace="run.")
+
+
+class EventKernel(Kernel):
+    """The event-driven kernel (module docstring; docs/model.md §10.4).
+
+    Attributes:
+        capacity: event cells per round (default a quarter of
+            :func:`~ghz_jax.kernels.event_capacity` of the lattice, at least 64: 1024 at
+            R = 100). Results are bitwise independent of it.
+        horizon: ``B``, the steps the calendar covers; the lattice is scanned once per
+            ``horizon`` steps. Results are bitwise independent of it.
+        bucket: ``C``, entries per step of the calendar (default ``32 × capacity``). A step
+            with more is found by a dense scan instead (counted in
+            :attr:`EventState.overflow`); results are bitwise independent of it.
+        record: carry a :class:`~ghz_jax.kernels.CellRecord` (as
+            :class:`~ghz_jax.kernels.ClockKernel`'s ``record``).
+    """
+
+    capacity: int | None = eqx.field(static=True, default=None)
+    horizon: int = eqx.field(static=True, default=32)
+    bucket: int | None = eqx.field(static=True, default=None)
+    record: bool = eqx.field(static=True, default=False)
+
+    name: ClassVar[str] = "event"
+    state_type: ClassVar[type] = EventState
+
+    def __check_init__(self):
+        for field, low in (("capacity", 1), ("horizon", 1), ("bucket", 1)):
+            v = getattr(self, field)
+            if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and v >= low):
+                raise ValueError(f"EventKernel.{field} = {v!r}: must be an integer >= {low}"
+                                 + (" or None" if field != "horizon" else ""))
+        if not isinstance(self.record, bool):
+            raise TypeError(f"EventKernel.record = {self.record!r}: must be True or False")
+
+    def step_model(self, galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
+        K = self.capacity or max(event_capacity(galaxy.geometry.n_active) // 4, 64)
+        tb = clock_tables(galaxy, resets, structure, K)
+        supported(galaxy, resets, tb)
+        B, C = self.horizon, 32 * K if self.bucket is None else self.bucket
+
+        def step_fn(st, t, run_key, tensor):
+            return event_step(tb, st, t, run_key, tensor)
+
+        def census_fn(state):
+            return state.census[:4]
+
+        return Model(
+            init_fn=lambda run_key, tensor: init_event(tb, galaxy, run_key, tensor, B, C, self.record),
+            step_fn=step_fn, batch_step_fn=jax.vmap(step_fn, in_axes=(0, None, 0, 0)),
+            census_fn=census_fn, counts_fn=census_fn, cells_fn=lambda state: state,
+            layout=layout(structure),
+            outer_counts_fn=None if tb.outer is None else lambda state: state.census[4:],
+        )
+
+    def result_key(self) -> str:
+        return f"{self.name}+record" if self.record else self.name
+
+    def bytes_per_cell(self, structure: TensorStructure) -> tuple[int, int]:
+        # lattice, t_int, j_int, r_f, t_c, n_f, prev, entered, t_hab, slot, hit_pos; the
+        # record 10 more. Temporaries: the refill's event steps and flags, once per B steps.
+        return 32 + (10 if self.record else 0), 5
+
