@@ -364,6 +364,9 @@ def simulate(
     metadata = {"seed": spec.seed, "versions": versions(), "wall_s": time.perf_counter() - t_start,
                 "memory_estimate_bytes": est, "points": n_points(batch), "runs": spec.runs,
                 "first_run": spec.first_run}
+    if progs.model.counters_fn is not None:  # e.g. the event kernel's dense-path steps
+        metadata["kernel_counters"] = {k: np.asarray(v).tolist()  # (points, runs) each
+                                       for k, v in progs.model.counters_fn(states).items()}
     if progs.model.outer_counts_fn is not None:  # a disk: the GHZ's census, the outer region's
         cen, outer = np.ascontiguousarray(cen[..., :4]), np.ascontiguousarray(cen[..., 4:])
     else:

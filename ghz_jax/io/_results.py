@@ -23,7 +23,9 @@ with their coordinates, and plain h5py (or any HDF5 tool) still reads every arra
   on ``point``;
 * file attributes ``format`` (``"ghz_jax-results-2"``), ``Conventions``, ``title``, ``source``,
   ``references``, ``config_toml`` and ``config_json`` (the full resolved configuration),
-  ``seed``, ``versions_json``, ``metadata_json``, ``V0``, ``created_utc``.
+  ``seed``, ``versions_json``, ``metadata_json`` (wall time, memory estimate and, for a
+  kernel that keeps them, ``kernel_counters``: e.g. the event kernel's ``dense_steps`` and
+  ``refills``, ``[points][runs]``), ``V0``, ``created_utc``.
 
 Files are built in memory, written to ``<path>.tmp``, flushed to disk (``os.fsync``) and moved
 into place with ``os.replace``, then the directory is synced, so ``path`` is either the complete
@@ -301,6 +303,10 @@ def merge(paths) -> Ensemble:
         for epoch, d in parts[0].snapshots.items()
     }
     metadata = dict(parts[0].metadata, runs=config["run"]["runs"], merged_from=[str(p) for p in paths])
+    if all("kernel_counters" in e.metadata for e in parts):  # (points, runs) each, joined on runs
+        metadata["kernel_counters"] = {
+            k: np.concatenate([np.asarray(e.metadata["kernel_counters"][k]) for e in parts], 1).tolist()
+            for k in parts[0].metadata["kernel_counters"]}
     outer = (None if parts[0].census_outer is None
              else np.concatenate([e.census_outer for e in parts], axis=1))
     return Ensemble(np.concatenate([e.census for e in parts], axis=1), snapshots, parts[0].V0,

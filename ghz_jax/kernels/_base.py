@@ -35,7 +35,10 @@ class Model(NamedTuple):
       int32 (Myr) of the hard state, for snapshots and :func:`ghz_jax.model.tc_age`;
     * ``layout``: the static channel layout of the tensor's structure;
     * ``outer_counts_fn(state) → (4,)`` int32 ``M_σ`` of the active cells outside the GHZ on
-      a colonizable disk (docs/model.md §16), ``None`` without one."""
+      a colonizable disk (docs/model.md §16), ``None`` without one;
+    * ``counters_fn(states) → {name: int32 array}``: a kernel's own bookkeeping counts (e.g.
+      the event kernel's steps taken by its dense path), over the states' leading batch axes;
+      ``None`` for kernels that keep none. Recorded in a run's metadata (``kernel_counters``)."""
 
     init_fn: Callable
     step_fn: Callable
@@ -45,6 +48,7 @@ class Model(NamedTuple):
     cells_fn: Callable
     layout: Layout
     outer_counts_fn: Callable | None = None
+    counters_fn: Callable | None = None
 
 
 class Kernel(eqx.Module):

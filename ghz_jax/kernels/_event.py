@@ -415,6 +415,8 @@ class EventKernel(Kernel):
             census_fn=census_fn, counts_fn=census_fn, cells_fn=lambda state: state,
             layout=layout(structure),
             outer_counts_fn=None if tb.outer is None else lambda state: state.census[4:],
+            counters_fn=lambda states: {"dense_steps": states.overflow[..., 0],
+                                        "refills": states.overflow[..., 1]},
         )
 
     def result_key(self) -> str:

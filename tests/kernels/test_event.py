@@ -114,6 +114,31 @@ def test_tiny_buckets_take_the_dense_path_and_count_it():
     assert np.array_equal(finals[0].n_f, finals[1].n_f)
 
 
+def test_results_files_carry_the_dense_path_counts(tmp_path):
+    """``kernel_counters`` in the metadata, per point and run, through a saved file and a merge
+    of two blocks of runs."""
+    from ghz_jax import io as gio
+
+    parts = []
+    for first in (0, 2):
+        r = gio.resolve(gio.apply_overrides({}, ["grid.cells_per_kpc=4", "time.t_now=60", "run.runs=2",
+                                                 f"run.first_run={first}", "run.kernel='event'",
+                                                 "run.snapshot_epochs=[60]"]))
+        spec = dataclasses.replace(r.spec, kernel=EventKernel(horizon=3, bucket=2))
+        ens = simulate(r.galaxy, r.tensor, r.resets, spec, progress=False, config=r.config)
+        parts.append(gio.save_results(ens, tmp_path / f"part{first}.h5"))
+    counters = gio.load_results(parts[0]).metadata["kernel_counters"]
+    assert np.asarray(counters["refills"]).tolist() == [[20, 20]]
+    assert np.asarray(counters["dense_steps"]).min() > 0
+    merged = gio.merge_results(parts).metadata["kernel_counters"]
+    assert np.asarray(merged["dense_steps"]).shape == (1, 4)
+    assert np.asarray(merged["dense_steps"])[:, :2].tolist() == counters["dense_steps"]
+    tensor = TransitionTensor.from_timescales(FAST, unit="Myr")
+    plain = _ensemble(EventKernel(), tensor, t_now=60, R=4).metadata["kernel_counters"]
+    assert np.asarray(plain["dense_steps"]).tolist() == [[0, 0]]
+    assert "kernel_counters" not in _ensemble(ClockKernel(), tensor, t_now=60, R=4).metadata
+
+
 def test_forcing_counts_are_the_tcs_among_the_moore_neighbours():
     """The counts kept by changes equal a brute-force count of the lattice at every step."""
     tensor = TransitionTensor.from_timescales(FAST, unit="Myr")
