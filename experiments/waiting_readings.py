@@ -43,7 +43,14 @@ import reproduce_paper as rp  # noqa: E402
 
 from ghz_jax.model import WAITING_MODES  # noqa: E402
 
-BEGIN, END = "<!-- BEGIN READINGS TABLE", "<!-- END READINGS TABLE -->"
+
+
+def _markers(name: str) -> tuple[str, str]:
+    """The markers of a generated block of a markdown file."""
+    return f"<!-- BEGIN {name}", f"<!-- END {name} -->"
+
+
+BEGIN, END = _markers("READINGS TABLE")
 #: The claim rows of the reproduction table that the readings are compared on (its ids).
 CLAIMS = ("1", "2a", "2b", "3-lsq", "3-mle", "3-mle_s1", "3-trend", "4", "5a", "5b", "5c-default",
           "6a", "6b", "7", "5c+6a")
@@ -65,6 +72,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--update-md", metavar="PATH", help="splice the table into this markdown file")
     p.add_argument("--atlas", action="append", default=[], metavar="READING=FILE.nc",
                    help="a reading's Fermi atlas for the joint search (repeatable)")
+    p.add_argument("--joint-only", action="store_true",
+                   help="only the joint search of the --atlas files (no runs), written to "
+                   "OUT/joint_search.md and, with --update-md, into the block 'JOINT SEARCH'")
+    p.add_argument("--figure", metavar="PATH.png", help="with --atlas: draw the joint search's maps here")
+    p.add_argument("--block", metavar="NAME",
+                   help="with --update-md: the markers '<!-- BEGIN NAME' ... '<!-- END NAME -->' "
+                   "to write between (default: 'READINGS TABLE'; 'JOINT SEARCH' with --joint-only)")
     return p
 
 
@@ -110,7 +124,6 @@ def joint_search(atlases: dict[str, str]) -> str:
         cells = [f"{int(h.sum())}" for h in held]
         together = held.all(0)
         best = np.unravel_index(np.argmax(held.sum(0)), shape)
-        at = ", ".join(f"log10 {d} = {a[i]:.2f}" for d, a, i in zip(ds["v_now_mean"].dims, axes, best))
         lines.append(f"| {reading} | {grid} | " + " | ".join(cells) + f" | {int(together.sum())} |")
         names = ("2a", "3", "5c", "6a", "6b")
         never = [f"{a} & {b}" for x, a in enumerate(names) for y, b in enumerate(names)
@@ -123,12 +136,52 @@ def joint_search(atlases: dict[str, str]) -> str:
                          f"{np.nanmin(a):.3g}–{np.nanmax(a):.3g}.")
         notes.append(f"- `{reading}`: pairs of claims that hold at no grid point together: "
                      + (", ".join(never) if never else "none") + ".")
-        notes.append(f"- `{reading}`: most claims ({int(held.sum(0)[best])} of 5) at {at} "
-                     "(yr); " + ", ".join(
-                         f"{k} {'holds' if claims[k][1][best] else 'fails'}"
-                         for k in ("2a", "3", "5c", "6a", "6b")) + ".")
+        groups: dict[str, list[str]] = {}  # the tied points, by the set of claims they meet
+        for ix in np.argwhere(held.sum(0) == held.sum(0)[best]):
+            met = " & ".join(k for j, k in enumerate(names) if held[j][tuple(ix)])
+            groups.setdefault(met, []).append(
+                "(" + ", ".join(f"{a[i]:.2f}" for a, i in zip(axes, ix)) + f"; V/V0 "
+                f"{ds['v_now_mean'].values[tuple(ix)]:.2g})")
+        notes.append(f"- `{reading}`: most claims ({int(held.sum(0)[best])} of 5) at, as (log10 "
+                     f"{', log10 '.join(ds['v_now_mean'].dims)} / yr; V/V0 at t_now): " + "; ".join(
+                         f"{met} at {len(pts)} point(s) {', '.join(pts)}" for met, pts in groups.items()) + ".")
     return "\n".join(["Grid points where each claim holds:", "", *lines, "", *notes, "",
                        "Claims:", *legend])
+
+
+def joint_figure(atlases: dict[str, str], path: Path) -> Path:
+    """The joint search as maps, one panel per reading: at each grid point the number of the
+    five atlas claims that hold (colour) and which (label)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    import xarray as xr
+
+    names = ("2a", "3", "5c", "6a", "6b")
+    fig, axes = plt.subplots(1, len(atlases), figsize=(4.6 * len(atlases), 4.4), squeeze=False,
+                             constrained_layout=True)
+    for ax, (reading, file) in zip(axes[0], atlases.items()):
+        ds = xr.open_dataset(file, engine="h5netcdf")
+        claims = _atlas_claims(ds)
+        held = np.stack([claims[k][1] for k in names])
+        dims = ds["v_now_mean"].dims
+        x, y = (ds["log10_" + d].values for d in dims)
+        im = ax.pcolormesh(x, y, held.sum(0).T, cmap="viridis", vmin=0, vmax=5, shading="nearest")
+        for i, xi in enumerate(x):
+            for j, yj in enumerate(y):
+                met = [k for n, k in enumerate(names) if held[n, i, j]]
+                ax.text(xi, yj, "\n".join(met) or "–", ha="center", va="center", fontsize=6,
+                        color="white" if held[:, i, j].sum() < 3 else "black")
+        R = json.loads(ds.attrs["config_json"])["grid"]["cells_per_kpc"]
+        ax.set(title=f"{reading}: R = {R:g}, {int(ds.attrs['runs'])} runs per point",
+               xlabel=f"log10 {dims[0]} / yr", ylabel=f"log10 {dims[1]} / yr")
+    fig.colorbar(im, ax=axes[0].tolist(), label="claims that hold (of 2a, 3, 5c, 6a, 6b)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
 
 
 def _stage_files(out: Path, stages: set[str]) -> dict[str, list[Path]]:
@@ -226,6 +279,20 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     readings = parse_names(args.readings, WAITING_MODES, "--readings")
     out = Path(args.out)
+    if args.joint_only:
+        if not args.atlas:
+            raise SystemExit("--joint-only needs at least one --atlas READING=FILE.nc")
+        stamp = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        table = f"_Generated {stamp} by experiments/waiting_readings.py --joint-only._\n\n" + \
+            joint_search(dict(item.split("=", 1) for item in args.atlas))
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "joint_search.md").write_text(table + "\n")
+        if args.figure:
+            joint_figure(dict(item.split("=", 1) for item in args.atlas), Path(args.figure))
+        if args.update_md:
+            splice(Path(args.update_md), table, *_markers(args.block or "JOINT SEARCH"))
+        print(table)
+        return 0
     results = {r: run_reading(r, args, out / r) for r in readings}
     table = readings_table(results)
     if args.atlas:
@@ -234,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
     (out / "readings_table.md").write_text(table + "\n")
     rp.log(f"wrote {out / 'readings_table.md'}")
     if args.update_md:
-        splice(Path(args.update_md), table)
+        splice(Path(args.update_md), table, *_markers(args.block or "READINGS TABLE"))
         rp.log(f"updated the readings table in {args.update_md}")
     print(table)
     return 0
