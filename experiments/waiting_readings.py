@@ -44,7 +44,6 @@ import reproduce_paper as rp  # noqa: E402
 from ghz_jax.model import WAITING_MODES  # noqa: E402
 
 
-
 def _markers(name: str) -> tuple[str, str]:
     """The markers of a generated block of a markdown file."""
     return f"<!-- BEGIN {name}", f"<!-- END {name} -->"
@@ -54,6 +53,8 @@ BEGIN, END = _markers("READINGS TABLE")
 #: The claim rows of the reproduction table that the readings are compared on (its ids).
 CLAIMS = ("1", "2a", "2b", "3-lsq", "3-mle", "3-mle_s1", "3-trend", "4", "5a", "5b", "5c-default",
           "6a", "6b", "7", "5c+6a")
+#: The claims a Fermi atlas point is judged on (:func:`_atlas_claims`), in table order.
+ATLAS_CLAIMS = ("2a", "3", "5c", "6a", "6b")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -109,7 +110,7 @@ def joint_search(atlases: dict[str, str]) -> str:
     import numpy as np
     import xarray as xr
 
-    lines = ["| reading | grid | " + " | ".join(["2a", "3", "5c", "6a", "6b"]) + " | all together |",
+    lines = ["| reading | grid | " + " | ".join(ATLAS_CLAIMS) + " | all together |",
              "|---|---|---|---|---|---|---|---|"]
     notes, legend = [], []
     for reading, path in atlases.items():
@@ -120,12 +121,12 @@ def joint_search(atlases: dict[str, str]) -> str:
         axes = [ds["log10_" + d].values for d in ds["v_now_mean"].dims]
         R = json.loads(ds.attrs["config_json"])["grid"]["cells_per_kpc"]
         grid = f"{shape[0]} × {shape[1]} points, R = {R:g}, {int(ds.attrs['runs'])} runs"
-        held = np.stack([claims[k][1] for k in ("2a", "3", "5c", "6a", "6b")])
+        held = np.stack([claims[k][1] for k in ATLAS_CLAIMS])
         cells = [f"{int(h.sum())}" for h in held]
         together = held.all(0)
-        best = np.unravel_index(np.argmax(held.sum(0)), shape)
+        most = held.sum(0).max()
         lines.append(f"| {reading} | {grid} | " + " | ".join(cells) + f" | {int(together.sum())} |")
-        names = ("2a", "3", "5c", "6a", "6b")
+        names = ATLAS_CLAIMS
         never = [f"{a} & {b}" for x, a in enumerate(names) for y, b in enumerate(names)
                  if x < y and not (held[x] & held[y]).any()]
         span = held[2]
@@ -137,12 +138,12 @@ def joint_search(atlases: dict[str, str]) -> str:
         notes.append(f"- `{reading}`: pairs of claims that hold at no grid point together: "
                      + (", ".join(never) if never else "none") + ".")
         groups: dict[str, list[str]] = {}  # the tied points, by the set of claims they meet
-        for ix in np.argwhere(held.sum(0) == held.sum(0)[best]):
+        for ix in np.argwhere(held.sum(0) == most):
             met = " & ".join(k for j, k in enumerate(names) if held[j][tuple(ix)])
             groups.setdefault(met, []).append(
                 "(" + ", ".join(f"{a[i]:.2f}" for a, i in zip(axes, ix)) + f"; V/V0 "
                 f"{ds['v_now_mean'].values[tuple(ix)]:.2g})")
-        notes.append(f"- `{reading}`: most claims ({int(held.sum(0)[best])} of 5) at, as (log10 "
+        notes.append(f"- `{reading}`: most claims ({int(most)} of 5) at, as (log10 "
                      f"{', log10 '.join(ds['v_now_mean'].dims)} / yr; V/V0 at t_now): " + "; ".join(
                          f"{met} at {len(pts)} point(s) {', '.join(pts)}" for met, pts in groups.items()) + ".")
     return "\n".join(["Grid points where each claim holds:", "", *lines, "", *notes, "",
@@ -159,7 +160,7 @@ def joint_figure(atlases: dict[str, str], path: Path) -> Path:
     import numpy as np
     import xarray as xr
 
-    names = ("2a", "3", "5c", "6a", "6b")
+    names = ATLAS_CLAIMS
     fig, axes = plt.subplots(1, len(atlases), figsize=(4.6 * len(atlases), 4.4), squeeze=False,
                              constrained_layout=True)
     for ax, (reading, file) in zip(axes[0], atlases.items()):
@@ -279,24 +280,24 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     readings = parse_names(args.readings, WAITING_MODES, "--readings")
     out = Path(args.out)
+    atlases = dict(item.split("=", 1) for item in args.atlas)
     if args.joint_only:
         if not args.atlas:
             raise SystemExit("--joint-only needs at least one --atlas READING=FILE.nc")
         stamp = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         table = f"_Generated {stamp} by experiments/waiting_readings.py --joint-only._\n\n" + \
-            joint_search(dict(item.split("=", 1) for item in args.atlas))
+            joint_search(atlases)
         out.mkdir(parents=True, exist_ok=True)
         (out / "joint_search.md").write_text(table + "\n")
         if args.figure:
-            joint_figure(dict(item.split("=", 1) for item in args.atlas), Path(args.figure))
+            joint_figure(atlases, Path(args.figure))
         if args.update_md:
             splice(Path(args.update_md), table, *_markers(args.block or "JOINT SEARCH"))
         print(table)
         return 0
     results = {r: run_reading(r, args, out / r) for r in readings}
     table = readings_table(results)
-    if args.atlas:
-        atlases = dict(item.split("=", 1) for item in args.atlas)
+    if atlases:
         table += "\n\n" + joint_search(atlases)
     (out / "readings_table.md").write_text(table + "\n")
     rp.log(f"wrote {out / 'readings_table.md'}")
