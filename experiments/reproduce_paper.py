@@ -59,6 +59,7 @@ import numpy as np  # noqa: E402
 from ghz_jax import analysis as gan  # noqa: E402
 from ghz_jax import io as gio  # noqa: E402
 from ghz_jax.analysis import PAPER  # noqa: E402
+from ghz_jax.ensemble import write_atomically  # noqa: E402
 from ghz_jax.model import Geometry  # noqa: E402
 
 DEFAULT_TOML = HERE / "reproduce_paper.toml"
@@ -542,12 +543,85 @@ def _sweep_numbers(sweep, analyses: list, epoch: int) -> dict:
     taus = gan.sweep_taus_myr(sweep)
     points = [_sweep_point(sweep, p, analyses[p], None if taus is None else taus[p], epoch)
               for p in range(sweep.census.shape[0])]
-    spanning_all = [q["tau_col_myr"] for q in points
-                    if q["spanning_default_fraction_of_runs"] == 1.0 and q["tau_col_myr"] is not None]
     return {"setting": _setting(sweep), "elements": sweep.config["sweep"]["elements"],
             "epoch": analyses[0].epoch if analyses else None,
             "points": points,
-            "largest_tau_with_spanning_in_every_run_myr": max(spanning_all) if spanning_all else None}
+            "largest_tau_with_spanning_in_every_run_myr": _largest_spanning_tau(points)}
+
+
+def _largest_spanning_tau(points: list[dict]) -> float | None:
+    """The largest swept τ_col (Myr) at which every run spans, or None."""
+    spanning_all = [q["tau_col_myr"] for q in points
+                    if q["spanning_default_fraction_of_runs"] == 1.0 and q["tau_col_myr"] is not None]
+    return max(spanning_all) if spanning_all else None
+
+
+#: The settings two sweeps must share to be joined point by point (:func:`merge_numbers`).
+SWEEP_JOIN_KEYS = ("cells_per_kpc", "runs", "seed", "t_now")
+
+
+def _batches(sw: dict) -> list[dict]:
+    """The simulate calls behind a sweep's numbers: ``[{"taus", "wall_s", "generated_utc"}]``
+    (one batch for the numbers of one call)."""
+    return sw.get("batches") or [{"taus": [q["tau_col_myr"] for q in sw["points"]],
+                                  "wall_s": sw["setting"].get("wall_s"), "generated_utc": None}]
+
+
+def _merge_sweep(held: dict | None, fresh: dict, fresh_utc: str) -> dict:
+    """``held``'s sweep points joined with ``fresh``'s by τ_col, a fresh point replacing the held
+    one at its τ; the wall time is that of the batches whose points are kept."""
+    fresh_batches = [{**b, "generated_utc": b["generated_utc"] or fresh_utc} for b in _batches(fresh)]
+    if held is None:
+        return {**fresh, "batches": fresh_batches}
+    differ = [k for k in SWEEP_JOIN_KEYS if held["setting"][k] != fresh["setting"][k]]
+    differ += [k for k in ("elements", "epoch") if held[k] != fresh[k]]
+    taus = [q["tau_col_myr"] for q in [*held["points"], *fresh["points"]]]
+    if differ or None in taus:
+        raise ValueError("merge_numbers: the two sweeps cannot be joined point by point: "
+                         + (f"they differ in {', '.join(differ)}" if differ else "a point has no swept τ"))
+    new = set(q["tau_col_myr"] for q in fresh["points"])
+    points = sorted([q for q in held["points"] if q["tau_col_myr"] not in new] + fresh["points"],
+                    key=lambda q: q["tau_col_myr"])
+    kept = [{**b, "taus": [t for t in b["taus"] if t not in new]} for b in _batches(held)]
+    batches = [b for b in kept if b["taus"]] + fresh_batches
+    walls = [b["wall_s"] for b in batches]
+    setting = {**fresh["setting"], "points": len(points),
+               "wall_s": None if None in walls else sum(walls)}
+    return {**fresh, "setting": setting, "points": points, "batches": batches,
+            "largest_tau_with_spanning_in_every_run_myr": _largest_spanning_tau(points)}
+
+
+def merge_numbers(held: dict | None, fresh: dict) -> dict:
+    """The numbers ``held`` updated with ``fresh``, those of a later call (:func:`numbers`).
+
+    A stage ``fresh`` holds replaces ``held``'s (main, sensitivity); sweep points are joined by
+    τ_col, a fresh point replacing the held one at its τ, so a sweep can be run batch by batch
+    in separate calls, even separate sessions, without its results files. The rows are rebuilt.
+
+    Args:
+        held: the numbers so far, or None.
+        fresh: the numbers of one call.
+
+    Returns:
+        The joined numbers, with ``table_rows`` and ``commands`` (every call's command line).
+
+    Raises:
+        ValueError: the two sweeps differ in resolution, runs, seed, t_now, swept elements or
+            cluster epoch, or a point has no swept τ.
+    """
+    held = copy.deepcopy(held) if held is not None else {}
+    out = {**held, **{k: v for k, v in copy.deepcopy(fresh).items() if v is not None}}
+    for k in ("main", "sensitivity"):
+        out[k] = fresh.get(k) or held.get(k)
+    out["sweep"] = (held.get("sweep") if not fresh.get("sweep")
+                    else _merge_sweep(held.get("sweep"), fresh["sweep"], fresh["generated_utc"]))
+    out["fiducial_tau_col_myr"] = fresh.get("fiducial_tau_col_myr") or held.get("fiducial_tau_col_myr")
+    commands = held.get("commands", [held["command"]] if held.get("command") else [])
+    out["commands"] = commands + [c for c in [fresh.get("command")] if c and c not in commands]
+    out["resolution_check"] = (_resolution_check(out, out["fiducial_tau_col_myr"])
+                               if out["main"] and out["sweep"] else None)
+    out["table_rows"] = table_rows(out)
+    return out
 
 
 def _get(d: dict | None, *keys):
@@ -1095,9 +1169,11 @@ def analyse_all(main_ens, sweep_ens, sens_ens, kw: dict) -> dict:
         raised), "pairing": (baseline ensemble, baseline point, sensitivity point)}``, the
         entries of absent ensembles (or of a sensitivity file with no baseline) left out.
     """
-    t0 = time.perf_counter()
-    analyses: dict = {"main": gan.analyse(main_ens, 0, **kw)}
-    log(f"analysed the main ensemble in {time.perf_counter() - t0:.0f} s")
+    analyses: dict = {}
+    if main_ens is not None:
+        t0 = time.perf_counter()
+        analyses["main"] = gan.analyse(main_ens, 0, **kw)
+        log(f"analysed the main ensemble in {time.perf_counter() - t0:.0f} s")
     if sweep_ens is not None:
         analyses["sweep"] = [gan.analyse(sweep_ens, p, **kw, alpha_epochs=False)
                              for p in range(sweep_ens.census.shape[0])]
@@ -1126,7 +1202,9 @@ def report(args, exp, main_ens, sweep_ens, sens_ens, timings, t_start) -> int:
         t_start: :func:`time.perf_counter` at the start of the call.
 
     Returns:
-        The exit status: 0, or 1 without a main ensemble.
+        The exit status: 0, or 1 without any ensemble. Without a main ensemble there are no
+        figures, and the numbers and rows are those of the other stages (for
+        :func:`merge_numbers`).
     """
     from ghz_jax import plots  # matplotlib is loaded only when drawing
 
@@ -1134,25 +1212,28 @@ def report(args, exp, main_ens, sweep_ens, sens_ens, timings, t_start) -> int:
     conn = a["connectivity"]
     kw = dict(epoch=int(a["epoch"]), connectivity=None if conn is None else int(conn),
               large_mass=int(a["large_mass"]), n_boot=int(a["n_boot"]))
-    if main_ens is None:
-        log("no main ensemble: nothing to analyse")
+    if main_ens is None and sweep_ens is None and sens_ens is None:
+        log("no ensemble: nothing to analyse")
         return 1
     analyses = analyse_all(main_ens, sweep_ens, sens_ens, kw)
-    pairing = analyses.get("pairing")
     out = Path(args.out)
-    small = Path(args.figures_dir) if args.figures_dir else None
-    paths = plots.write_paper_figures(
-        main_ens, out / "figures", sweep_ens, sens_ens, analysis=analyses["main"],
-        sweep_analyses=analyses.get("sweep"), sensitivity_analyses=analyses.get("sensitivity"),
-        sensitivity_pairing=pairing, small_dir=small, dpi=args.dpi, **kw)
-    log(f"wrote {len(paths)} figure files to {out / 'figures'}" + (f" and {small}" if small else ""))
+    if main_ens is None:
+        log("no main ensemble: no figures; the numbers and rows of the other stages")
+    else:
+        small = Path(args.figures_dir) if args.figures_dir else None
+        paths = plots.write_paper_figures(
+            main_ens, out / "figures", sweep_ens, sens_ens, analysis=analyses["main"],
+            sweep_analyses=analyses.get("sweep"), sensitivity_analyses=analyses.get("sensitivity"),
+            sensitivity_pairing=analyses.get("pairing"), small_dir=small, dpi=args.dpi, **kw)
+        log(f"wrote {len(paths)} figure files to {out / 'figures'}" + (f" and {small}" if small else ""))
     nb = numbers(main_ens, sweep_ens, sens_ens, analyses, exp, timings, args)
     nb["timings_s"]["total_this_call"] = round(time.perf_counter() - t_start, 1)
     rows = table_rows(nb)
     nb["table_rows"] = rows
     if args.numbers:
         Path(args.numbers).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.numbers).write_text(json.dumps(nb, indent=1, ensure_ascii=False) + "\n")
+        write_atomically(args.numbers, (json.dumps(nb, indent=1, ensure_ascii=False) + "\n").encode(),
+                         "the numbers")
         log(f"wrote {args.numbers}")
     table = markdown_table(rows)
     settings = settings_line(nb)

@@ -20,6 +20,17 @@ after every chunk, so an interrupted call resumes where it stopped::
     python experiments/waiting_readings.py --out results/waiting_R100 --set run.runs=4 \\
         --stages main,sweep,sensitivity --update-md experiments/REPRODUCTION.md
 
+The table is made from a store of numbers, one JSON file per reading (``--store``, by default
+the committed ``experiments/readings/<reading>.json``): the numbers of each call are joined
+into it (:func:`reproduce_paper.merge_numbers`: a stage replaces the stored one, sweep points
+are joined by τ_col), so the readings can be run stage by stage and batch by batch, in separate
+sessions, without keeping the results files. ``--add READING=NUMBERS.json`` joins the numbers
+of a ``reproduce_paper.py`` call (e.g. one sweep batch, analysed without a main ensemble);
+``--stages ''`` runs nothing and only remakes the table from the store::
+
+    python experiments/waiting_readings.py --stages '' --add gamma=results/g30/numbers.json \\
+        --update-md experiments/REPRODUCTION.md
+
 ``--atlas READING=FILE.nc`` (repeatable) adds the joint search over (τ_col, τ_310): for each
 reading's Fermi atlas (``ghz-jax atlas ... --set tensor.waiting=READING``), the points of the
 grid where each claim the atlas measures holds, and where they hold together.
@@ -41,6 +52,7 @@ if str(ROOT) not in sys.path:  # run from a checkout without installing the pack
 
 import reproduce_paper as rp  # noqa: E402
 
+from ghz_jax.ensemble import write_atomically  # noqa: E402
 from ghz_jax.model import WAITING_MODES  # noqa: E402
 
 
@@ -70,6 +82,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="an override of the sweep only, e.g. 'sweep.tau=[2e7, 3e7, 5e7, 1.1e8]'")
     p.add_argument("--out", default=str(ROOT / "results" / "waiting_readings"), metavar="DIR")
     p.add_argument("--rerun", action="store_true", help="rerun readings whose numbers exist")
+    p.add_argument("--store", default=str(HERE / "readings"), metavar="DIR",
+                   help="the numbers of each reading, joined over calls (<reading>.json; "
+                   "default: %(default)s)")
+    p.add_argument("--add", action="append", default=[], metavar="READING=NUMBERS.json",
+                   help="join these numbers of reproduce_paper.py into the reading's store (repeatable)")
     p.add_argument("--update-md", metavar="PATH", help="splice the table into this markdown file")
     p.add_argument("--atlas", action="append", default=[], metavar="READING=FILE.nc",
                    help="a reading's Fermi atlas for the joint search (repeatable)")
@@ -223,6 +240,19 @@ def run_variant(name: str, overrides: list[str], args, out: Path) -> dict:
     return json.loads(numbers.read_text())
 
 
+def store_numbers(store: Path, reading: str, fresh: dict) -> dict:
+    """Join ``fresh`` into the stored numbers of ``reading`` (``store/<reading>.json``, written
+    atomically) and return the result (:func:`reproduce_paper.merge_numbers`)."""
+    path = store / f"{reading}.json"
+    held = json.loads(path.read_text()) if path.exists() else None
+    joined = rp.merge_numbers(held, fresh)
+    store.mkdir(parents=True, exist_ok=True)
+    write_atomically(path, (json.dumps(joined, indent=1, ensure_ascii=False) + "\n").encode(),
+                     f"the stored numbers of {reading}")
+    rp.log(f"{reading}: joined into {path}")
+    return joined
+
+
 def _cell(row: dict | None) -> str:
     if row is None:  # the stage behind the row was not run under this reading
         return "not run"
@@ -233,9 +263,8 @@ def readings_table(results: dict[str, dict], script: str = "experiments/waiting_
     """The markdown table claim × reading (or variant), with the settings and wall time of
     each; ``script`` is named in its first line."""
     readings = list(results)
-    rows = {r: {row["id"]: row for row in nb["table_rows"]} for r, nb in results.items()}
-    first = rows[readings[0]]
-    ids = [i for i in CLAIMS if i in first]
+    rows = {r: {row["id"]: row for row in (nb or {}).get("table_rows", [])} for r, nb in results.items()}
+    ids = [i for i in CLAIMS if any(i in r for r in rows.values())]
     ids += sorted({i for r in rows.values() for i in r if i.startswith("alt-τ")},
                   key=lambda i: float(re.sub(r"[^0-9.]", "", i)))
     lines = ["| # | claim | paper | " + " | ".join(readings) + " |",
@@ -245,8 +274,8 @@ def readings_table(results: dict[str, dict], script: str = "experiments/waiting_
         claim = ref["claim"].replace("|", "/")
         cells = [_cell(rows[r].get(i)).replace("|", "/") for r in readings]
         lines.append(f"| {i} | {claim} | {ref['paper']} | " + " | ".join(cells) + " |")
-    settings = [f"- `{r}`: " + rp.settings_line(nb).strip("_").split(". † =")[0] + "."
-                for r, nb in results.items()]
+    settings = [f"- `{r}`: " + (rp.settings_line(nb).strip("_").split(". † =")[0] + "." if nb
+                                else "nothing run") for r, nb in results.items()]
     stamp = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     return "\n".join([f"_Generated {stamp} by {script}._", "", *settings, "",
                       *lines])
@@ -295,8 +324,18 @@ def main(argv: list[str] | None = None) -> int:
             splice(Path(args.update_md), table, *_markers(args.block or "JOINT SEARCH"))
         print(table)
         return 0
-    results = {r: run_reading(r, args, out / r) for r in readings}
+    store = Path(args.store)
+    for item in args.add:
+        reading, _, path = item.partition("=")
+        parse_names(reading, WAITING_MODES, "--add")
+        store_numbers(store, reading, json.loads(Path(path).read_text()))
+    if args.stages.strip():
+        for r in readings:
+            store_numbers(store, r, run_reading(r, args, out / r))
+    results = {r: json.loads((store / f"{r}.json").read_text()) if (store / f"{r}.json").exists()
+               else None for r in readings}
     table = readings_table(results)
+    out.mkdir(parents=True, exist_ok=True)
     if atlases:
         table += "\n\n" + joint_search(atlases)
     (out / "readings_table.md").write_text(table + "\n")

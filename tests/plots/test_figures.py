@@ -247,3 +247,78 @@ def test_plots_reexports_the_analysis_it_draws():
                  "merge_sweeps", "spanning_by_point", "sweep_taus_myr", "tau_of", "trend"):
         assert getattr(figures, name) is getattr(analysis, name), name
     assert callable(figures.write_paper_figures) and callable(figures.write_census_figures)
+
+
+# ----------------------------------------------------------------------------- numbers joined over calls
+@pytest.fixture(scope="module")
+def sweep_numbers(tiny, script, tmp_path_factory):
+    """The numbers of a call with the sweep and the sensitivity files and no main ensemble."""
+    out = tmp_path_factory.mktemp("no_main")
+    code = script.main(["--stages", "", "--sweep-results", str(tiny["sweep"]), "--sensitivity-results",
+                        str(tiny["sensitivity"]), "--out", str(out), "--figures-dir", "",
+                        "--numbers", str(out / "numbers.json")])
+    assert code == 0
+    assert not (out / "figures").exists(), "no figures without a main ensemble"
+    return json.loads((out / "numbers.json").read_text())
+
+
+def _batch(nb: dict, points: slice, wall: float) -> dict:
+    """``nb`` with only some of its sweep points, as a call that ran only those would give."""
+    part = copy.deepcopy(nb)
+    part["sweep"]["points"] = part["sweep"]["points"][points]
+    part["sweep"]["setting"].update(points=len(part["sweep"]["points"]), wall_s=wall)
+    return part
+
+
+def test_numbers_without_a_main_ensemble_hold_the_other_stages(sweep_numbers):
+    assert sweep_numbers["main"] is None
+    assert [p["tau_col_myr"] for p in sweep_numbers["sweep"]["points"]] == TAUS_COL
+    ids = {r["id"] for r in sweep_numbers["table_rows"]}
+    assert {"7", "alt-τ7", "alt-τ11", "alt-τ16"} <= ids and not {"2a", "5c+6a"} & ids
+
+
+def test_sweep_batches_joined_over_calls_give_the_rows_of_one_call(script, sweep_numbers):
+    first = script.merge_numbers(None, {**_batch(sweep_numbers, slice(0, 1), 10.0), "sensitivity": None})
+    joined = script.merge_numbers(first, _batch(sweep_numbers, slice(1, 3), 20.0))
+    assert joined["table_rows"] == script.table_rows(sweep_numbers)
+    sw = joined["sweep"]
+    assert sw["setting"]["points"] == 3 and sw["setting"]["wall_s"] == 30.0
+    assert [b["taus"] for b in sw["batches"]] == [[7.0], [11.0, 16.0]]
+    # a later batch at a swept τ replaces that point (and its batch's share of the time)
+    again = _batch(sweep_numbers, slice(0, 1), 5.0)
+    again["sweep"]["points"][0]["v_over_v0_now"]["mean"] = 0.123
+    redone = script.merge_numbers(joined, again)
+    assert [p["tau_col_myr"] for p in redone["sweep"]["points"]] == TAUS_COL
+    assert redone["sweep"]["points"][0]["v_over_v0_now"]["mean"] == 0.123
+    assert [b["taus"] for b in redone["sweep"]["batches"]] == [[11.0, 16.0], [7.0]]
+    assert redone["sweep"]["setting"]["wall_s"] == 25.0
+
+
+def test_sweeps_of_other_settings_are_not_joined(script, sweep_numbers):
+    other = copy.deepcopy(sweep_numbers)
+    other["sweep"]["setting"]["cells_per_kpc"] = 25.0
+    with pytest.raises(ValueError, match="cells_per_kpc"):
+        script.merge_numbers(sweep_numbers, other)
+
+
+def test_readings_table_is_made_from_the_store(sweep_numbers, tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / "experiments"))
+    spec = importlib.util.spec_from_file_location("waiting_readings", ROOT / "experiments" / "waiting_readings.py")
+    wr = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(wr)
+    nb = tmp_path / "numbers.json"
+    nb.write_text(json.dumps(_batch(sweep_numbers, slice(0, 2), 10.0)))
+    md = tmp_path / "R.md"
+    md.write_text(f"{wr.BEGIN} (x) -->\nSTALE\n{wr.END}\n")
+    store = tmp_path / "store"
+    args = ["--stages", "", "--store", str(store), "--out", str(tmp_path / "out"), "--update-md", str(md)]
+    assert wr.main([*args, "--add", f"gamma={nb}"]) == 0
+    assert wr.main([*args, "--add", f"gamma={nb}"]) == 0  # joining the same numbers again changes nothing
+    stored = json.loads((store / "gamma.json").read_text())
+    assert [p["tau_col_myr"] for p in stored["sweep"]["points"]] == TAUS_COL[:2]
+    text = md.read_text()
+    assert "STALE" not in text and "- `memoryless`: nothing run" in text
+    row = next(line for line in text.splitlines() if line.startswith("| alt-τ11 |"))
+    assert row.count("not run") == 2 and "V/V0 =" in row.split("|")[-2]
+    with pytest.raises(SystemExit, match="--add"):
+        wr.main([*args, "--add", f"lazy={nb}"])
