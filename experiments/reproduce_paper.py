@@ -591,6 +591,13 @@ def _merge_sweep(held: dict | None, fresh: dict, fresh_utc: str) -> dict:
             "largest_tau_with_spanning_in_every_run_myr": _largest_spanning_tau(points)}
 
 
+def write_numbers(path, nb: dict, what: str) -> None:
+    """Write numbers as JSON to ``path`` (its folder made), atomically; ``what`` names the file
+    in an error."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    write_atomically(path, (json.dumps(nb, indent=1, ensure_ascii=False) + "\n").encode(), what)
+
+
 def merge_numbers(held: dict | None, fresh: dict) -> dict:
     """The numbers ``held`` updated with ``fresh``, those of a later call (:func:`numbers`).
 
@@ -610,15 +617,13 @@ def merge_numbers(held: dict | None, fresh: dict) -> dict:
             cluster epoch, or a point has no swept τ.
     """
     held = copy.deepcopy(held) if held is not None else {}
-    out = {**held, **{k: v for k, v in copy.deepcopy(fresh).items() if v is not None}}
-    for k in ("main", "sensitivity"):
-        out[k] = fresh.get(k) or held.get(k)
-    out["sweep"] = (held.get("sweep") if not fresh.get("sweep")
-                    else _merge_sweep(held.get("sweep"), fresh["sweep"], fresh["generated_utc"]))
-    out["fiducial_tau_col_myr"] = fresh.get("fiducial_tau_col_myr") or held.get("fiducial_tau_col_myr")
+    out = {**dict.fromkeys(STAGES), **held,
+           **{k: v for k, v in copy.deepcopy(fresh).items() if v is not None}}
+    if fresh.get("sweep"):
+        out["sweep"] = _merge_sweep(held.get("sweep"), out["sweep"], fresh["generated_utc"])
     commands = held.get("commands", [held["command"]] if held.get("command") else [])
     out["commands"] = commands + [c for c in [fresh.get("command")] if c and c not in commands]
-    out["resolution_check"] = (_resolution_check(out, out["fiducial_tau_col_myr"])
+    out["resolution_check"] = (_resolution_check(out, out.get("fiducial_tau_col_myr"))
                                if out["main"] and out["sweep"] else None)
     out["table_rows"] = table_rows(out)
     return out
@@ -1231,9 +1236,7 @@ def report(args, exp, main_ens, sweep_ens, sens_ens, timings, t_start) -> int:
     rows = table_rows(nb)
     nb["table_rows"] = rows
     if args.numbers:
-        Path(args.numbers).parent.mkdir(parents=True, exist_ok=True)
-        write_atomically(args.numbers, (json.dumps(nb, indent=1, ensure_ascii=False) + "\n").encode(),
-                         "the numbers")
+        write_numbers(args.numbers, nb, "the numbers")
         log(f"wrote {args.numbers}")
     table = markdown_table(rows)
     settings = settings_line(nb)

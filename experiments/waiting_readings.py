@@ -52,7 +52,6 @@ if str(ROOT) not in sys.path:  # run from a checkout without installing the pack
 
 import reproduce_paper as rp  # noqa: E402
 
-from ghz_jax.ensemble import write_atomically  # noqa: E402
 from ghz_jax.model import WAITING_MODES  # noqa: E402
 
 
@@ -240,17 +239,19 @@ def run_variant(name: str, overrides: list[str], args, out: Path) -> dict:
     return json.loads(numbers.read_text())
 
 
-def store_numbers(store: Path, reading: str, fresh: dict) -> dict:
-    """Join ``fresh`` into the stored numbers of ``reading`` (``store/<reading>.json``, written
-    atomically) and return the result (:func:`reproduce_paper.merge_numbers`)."""
+def stored_numbers(store: Path, reading: str) -> dict | None:
+    """The stored numbers of ``reading`` (``store/<reading>.json``), or None."""
     path = store / f"{reading}.json"
-    held = json.loads(path.read_text()) if path.exists() else None
-    joined = rp.merge_numbers(held, fresh)
-    store.mkdir(parents=True, exist_ok=True)
-    write_atomically(path, (json.dumps(joined, indent=1, ensure_ascii=False) + "\n").encode(),
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def store_numbers(store: Path, reading: str, fresh: dict) -> None:
+    """Join ``fresh`` into the stored numbers of ``reading`` (:func:`reproduce_paper.merge_numbers`),
+    written atomically."""
+    path = store / f"{reading}.json"
+    rp.write_numbers(path, rp.merge_numbers(stored_numbers(store, reading), fresh),
                      f"the stored numbers of {reading}")
     rp.log(f"{reading}: joined into {path}")
-    return joined
 
 
 def _cell(row: dict | None) -> str:
@@ -332,8 +333,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.stages.strip():
         for r in readings:
             store_numbers(store, r, run_reading(r, args, out / r))
-    results = {r: json.loads((store / f"{r}.json").read_text()) if (store / f"{r}.json").exists()
-               else None for r in readings}
+    results = {r: stored_numbers(store, r) for r in readings}
     table = readings_table(results)
     out.mkdir(parents=True, exist_ok=True)
     if atlases:
