@@ -7,8 +7,10 @@ from __future__ import annotations
 import datetime
 import importlib.metadata as md
 import json
+import platform
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, ClassVar
 
 import jax
@@ -348,4 +350,25 @@ def versions() -> dict[str, str]:
             out[name] = "not installed"
     out["jax_backend"] = jax.default_backend()
     out["prng_impl"] = str(jax.config.jax_default_prng_impl)
+    out["cpu"] = _cpu()
     return out
+
+
+# XLA:CPU compiles for the host's vector extensions, and float32 exp, log and the gamma
+# sampler's rejection tests round differently with and without FMA (docs/model.md §11), so a
+# result names the CPU it was made on.
+_ISA = ("avx512f", "avx2", "fma", "avx", "sse4_2", "neon", "asimd")
+
+
+def _cpu() -> str:
+    """The host CPU's model and which of :data:`_ISA` it has, e.g. ``"AMD EPYC; avx512f avx2
+    fma avx sse4_2"`` (``platform.processor()`` where ``/proc/cpuinfo`` is not readable)."""
+    try:
+        info = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.processor() or platform.machine()
+    fields = dict(line.split(":", 1) for line in info if ":" in line)
+    fields = {k.strip(): v.strip() for k, v in fields.items()}
+    model = fields.get("model name") or fields.get("CPU part") or platform.machine()
+    flags = set((fields.get("flags") or fields.get("Features") or "").split())
+    return f"{model}; " + " ".join(f for f in _ISA if f in flags)

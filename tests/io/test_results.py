@@ -164,7 +164,10 @@ def test_file_is_plain_hdf5(ensemble, results):
         assert json.loads(f.attrs["config_json"]) == ensemble.config
         assert f.attrs["seed"] == 0 and f.attrs["V0"] == ensemble.V0
         assert np.ndim(f.attrs["seed"]) == np.ndim(f.attrs["V0"]) == 0  # scalars, as before
-        assert json.loads(f.attrs["versions_json"])["jax"] == versions()["jax"]
+        stored = json.loads(f.attrs["versions_json"])
+        assert stored["jax"] == versions()["jax"]
+        # The CPU, whose vector extensions XLA compiles for (docs/model.md §11).
+        assert stored["cpu"] == versions()["cpu"] and stored["cpu"].strip()
         assert json.loads(f.attrs["metadata_json"])["wall_s"] == 1.5
         assert f.attrs["created_utc"].endswith("+00:00")
 
