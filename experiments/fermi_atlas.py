@@ -141,7 +141,8 @@ def boundary(args) -> None:
     t0 = time.perf_counter()
     trace = inf.trace_boundary(r.galaxy, r.resets, space, along, threshold=tests.threshold, keys=keys,
                                theta0=theta0, newton=not args.no_newton, ytol=args.ytol, ftol=args.ftol,
-                               newton_kernel=gj.RelaxedKernel(fused=True), safeguard=args.safeguard)
+                               newton_kernel=gj.RelaxedKernel(fused=True), safeguard=args.safeguard,
+                               warm_start=args.warm_start)
     wall = time.perf_counter() - t0
     name = "_bisection" if args.no_newton else "_safeguarded" if args.safeguard else "_newton"
     _record(args.record or f"boundary_R{args.R}" + name, {
@@ -246,6 +247,10 @@ def main(argv=None) -> None:
     b.add_argument("--no-newton", action="store_true")
     b.add_argument("--safeguard", action="store_true",
                    help="Newton steps inside the bisection bracket (SafeguardedNewton)")
+    b.add_argument("--warm-start", type=float, default=None, metavar="TC_FRACTION",
+                   help="Newton's tangents from the last epoch where no run holds more TCs than "
+                   "this fraction of V0 (0: before the first TC, the same derivative; "
+                   "inference.quiet_until); default: from t = 0")
     b.add_argument("--ytol", type=float, default=2e-2, help="bracket / step tolerance, dex")
     b.add_argument("--ftol", type=float, default=1.0,
                    help="relative residual tolerance (1: stop on ytol alone; the Monte Carlo "

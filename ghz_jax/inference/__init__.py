@@ -8,6 +8,9 @@ the solvers and for MCMC). Run keys are :func:`ghz_jax.ensemble.run_keys`'s.
 
 * :func:`history_fn` — θ ↦ ensemble histories with the exact step (docs/model.md §3) or the relaxed
   one (:class:`ghz_jax.kernels.RelaxedKernel`); differentiable in θ for the latter.
+* :func:`quiet_until` — the epoch from which a warm start's tangents need to run
+  (``history_fn(grad_from=...)``): before the first TC (the same derivative), or before the TCs
+  exceed a fraction of V0.
 * :func:`boundary_newton` / :func:`boundary_bisection` — the 1-D Fermi boundary: the θ where
   the ensemble mean ``V/V0(t_now)`` equals a threshold, by ``optimistix.Newton`` (relaxed model,
   forward-mode derivatives) and ``optimistix.Bisection`` (exact model);
@@ -49,7 +52,15 @@ from ._emulator import (
     predictive_check,
 )
 from ._fit import census_curve, fit_census
-from ._history import history_fn, keys_for, mean_v_over_v0_fn
+from ._history import (
+    acts_through_tcs,
+    busiest_corner,
+    history_fn,
+    keys_for,
+    mean_v_over_v0_fn,
+    quiet_epoch,
+    quiet_until,
+)
 from ._params import DTAU_MODES, PRIORS, ParameterSpace
 from ._safeguarded import SafeguardedNewton
 from ._sampling import (

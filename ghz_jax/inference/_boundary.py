@@ -23,7 +23,7 @@ from ..model import (
     Galaxy,
     Resets,
 )
-from ._history import history_fn, keys_for
+from ._history import history_fn, keys_for, quiet_until
 from ._params import ParameterSpace
 from ._safeguarded import SafeguardedNewton
 
@@ -230,7 +230,7 @@ def trace_boundary(galaxy: Galaxy, resets: Resets, space: ParameterSpace, along,
                    keys, theta0=None, temperature: float = DEFAULT_TEMPERATURE,
                    newton_kernel: Kernel | str = "relaxed", bisection_kernel: Kernel | str = "clock",
                    ytol: float = 1e-2, ftol: float = 5e-2, newton: bool = True,
-                   safeguard: bool = False) -> BoundaryTrace:
+                   safeguard: bool = False, warm_start: float | None = None) -> BoundaryTrace:
     """For each second-parameter value of ``along``, the first parameter's root of
     ``⟨V/V0⟩(t_now) = threshold``: ``optimistix.Newton`` on ``newton_kernel`` (differentiable;
     started at ``theta0[i]``, e.g. the crossing interpolated in an atlas) and
@@ -238,15 +238,22 @@ def trace_boundary(galaxy: Galaxy, resets: Resets, space: ParameterSpace, along,
 
     A value whose box ends do not bracket the threshold (by the bisection model) has no
     crossing: NaN roots, no solver run. ``safeguard``: Newton inside the bracket
-    (:class:`SafeguardedNewton`, see :func:`boundary_newton`)."""
+    (:class:`SafeguardedNewton`, see :func:`boundary_newton`). ``warm_start``: if given, the
+    ``tc_fraction`` of :func:`quiet_until`: Newton's tangents start at the last epoch where no
+    run of ``keys`` holds more TCs than that fraction of V0 (0: none, the full history's
+    derivative), found by one forward pass for the whole trace; colonization and TC-lifetime
+    parameters only."""
     along = np.asarray(along, np.float64)
+    grad_from = (quiet_until(galaxy, resets, space, keys, kernel=newton_kernel, temperature=temperature,
+                             tc_fraction=warm_start) if warm_start is not None and newton else None)
     theta0 = np.full(along.shape, np.nan) if theta0 is None else np.asarray(theta0, np.float64)
     V0, lo, hi = galaxy.geometry.V0, float(space.lower[0]), float(space.upper[0])
     newton_roots, bisection_roots, wall = [], [], np.zeros((along.size, 2))
     for i, value in enumerate(along):
         sub = slice_space(space, value)
-        fn = {name: _v_now_fn(galaxy, resets, sub, k, temperature, V0)
-              for name, k in (("newton", newton_kernel), ("bisection", bisection_kernel))}
+        fn = {name: _v_now_fn(galaxy, resets, sub, k, temperature, V0, g)
+              for name, k, g in (("newton", newton_kernel, grad_from),
+                                 ("bisection", bisection_kernel, None))}
         t0 = time.perf_counter()
         ends = [float(fn["bisection"](jnp.asarray([x], jnp.float32), keys)) for x in (lo, hi)]
         if (ends[0] - threshold) * (ends[1] - threshold) > 0:
@@ -266,8 +273,9 @@ def trace_boundary(galaxy: Galaxy, resets: Resets, space: ParameterSpace, along,
     return BoundaryTrace(along, newton_roots, bisection_roots, wall)
 
 
-def _v_now_fn(galaxy, resets, space, kernel, temperature, V0):
-    hist = history_fn(galaxy, resets, space, kernel=kernel, temperature=temperature)
+def _v_now_fn(galaxy, resets, space, kernel, temperature, V0, grad_from=None):
+    hist = history_fn(galaxy, resets, space, kernel=kernel, temperature=temperature,
+                      grad_from=grad_from)
 
     def f(theta, keys):
         return jnp.mean(hist(theta, keys)[1][:, -1, 3]) / V0

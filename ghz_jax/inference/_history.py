@@ -7,6 +7,7 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..ensemble import RunSpec, run_keys
 from ..kernels import (
@@ -32,7 +33,7 @@ def keys_for(seed: int, runs: int, first_run: int = 0) -> jax.Array:
 def history_fn(galaxy: Galaxy, resets: Resets, space: ParameterSpace, *,
                kernel: Kernel | str = "relaxed", mode: str = "st",
                temperature: float = DEFAULT_TEMPERATURE, chunk: int | None = None,
-               batching: str = "auto") -> Callable:
+               batching: str = "auto", grad_from: int | None = None) -> Callable:
     """``f(theta (d,), keys (R, 2), temperature=None) → (final states, census
     (R, t_now + 1, 4) float32)``: the histories of the runs of ``keys`` at θ.
 
@@ -50,6 +51,10 @@ def history_fn(galaxy: Galaxy, resets: Resets, space: ParameterSpace, *,
             clock kernel's event loops under ``vmap`` run to the busiest run's trip count)
             or ``"auto"`` (default: ``"vmap"`` for the relaxed kernel, whose step is dense,
             ``"map"`` otherwise). The results are the same either way.
+        grad_from: relaxed kernel only: the warm start of :func:`~ghz_jax.kernels.rollout`
+            (the steps before this epoch carry no derivatives; the values are unchanged). The
+            derivative is the full history's when no run holds a TC before it and θ frees
+            only elements that act through TCs (:func:`quiet_until` finds such an epoch).
 
     Returns:
         ``f``; its ``temperature``, if given, replaces a relaxed kernel's (it may be traced)
@@ -57,13 +62,18 @@ def history_fn(galaxy: Galaxy, resets: Resets, space: ParameterSpace, *,
     if kernel == "relaxed":
         kernel = RelaxedKernel(mode, temperature)
     kernel = as_kernel(kernel)
+    if grad_from is not None and not (isinstance(kernel, RelaxedKernel) and galaxy.dt_myr == 1.0
+                                      and 0 <= grad_from <= galaxy.t_now):
+        raise ValueError(f"grad_from = {grad_from!r}: a warm start needs the relaxed kernel, steps "
+                         f"of 1 Myr and an epoch in [0, t_now = {galaxy.t_now}]")
 
     def one(theta, key, temp):
         k = kernel
         if temp is not None and isinstance(k, RelaxedKernel):
             k = RelaxedKernel(k.mode, temp, k.fused)
         model = k.model(galaxy, resets, space.base)
-        return rollout(model, space.to_tensor(theta), key, galaxy.t_now, chunk=chunk)
+        warm = {} if grad_from is None else {"grad_from": grad_from, "reattach": k.reattach}
+        return rollout(model, space.to_tensor(theta), key, galaxy.t_now, chunk=chunk, **warm)
 
     if batching == "auto":
         batching = "vmap" if isinstance(kernel, RelaxedKernel) else "map"
@@ -91,3 +101,49 @@ def mean_v_over_v0_fn(galaxy: Galaxy, resets: Resets, space: ParameterSpace, key
     return f
 
 
+
+
+def acts_through_tcs(element: str) -> bool:
+    """Whether ``P_ijk`` can change a history only once a TC exists: a channel out of σ = 3
+    (``i = 3``) or forced by TC neighbours (``k = 4``; docs/model.md §2)."""
+    return element[2] == "3" or element[4] == "4"
+
+
+def busiest_corner(space: ParameterSpace) -> np.ndarray:
+    """``(d,)``: the corner of ``space``'s box with the most TCs: the lower bound of an axis
+    that holds a channel forced by TCs (colonization, ``P_ij4``), the upper bound of the others
+    (TC lifetimes, ``P_3jk``)."""
+    forced = [any(e[4] == "4" for e in group) for group in space.free]
+    return np.where(forced, np.asarray(space.lower), np.asarray(space.upper))
+
+
+def quiet_epoch(census, V0: int, tc_fraction: float = 0.0) -> int:
+    """The latest epoch ``g`` up to which no run of ``census`` (``(R, T + 1, 4)``) holds more
+    than ``tc_fraction · V0`` TCs; ``T`` if none ever does."""
+    busy = (np.asarray(census)[..., 3] > tc_fraction * V0).any(axis=0)
+    return max(int(np.argmax(busy)) - 1, 0) if busy.any() else busy.size - 1
+
+
+def quiet_until(galaxy: Galaxy, resets: Resets, space: ParameterSpace, keys, *,
+                kernel: Kernel | str = "relaxed", temperature: float = DEFAULT_TEMPERATURE,
+                tc_fraction: float = 0.0, theta=None) -> int:
+    """The latest epoch up to which no run of ``keys`` holds more than ``tc_fraction · V0`` TCs
+    (:func:`quiet_epoch`): a ``grad_from`` for :func:`history_fn` (docs/model.md §10.3).
+
+    With ``tc_fraction = 0`` (default) no run holds a TC before it, so the warm start's
+    derivative is the full history's at every θ: as every free element acts only through TCs
+    (:func:`acts_through_tcs`, else ``ValueError``), the steps before the first TC are the
+    same at every θ. A larger fraction starts later and omits the share of the few TCs
+    before it (a bias, measured by ``benchmarks/newton_cost.py``); a Newton root is not moved
+    by it, only the steps towards it. One forward pass at ``theta`` (default
+    :func:`busiest_corner`, where the fraction is reached first)."""
+    passive = [e for group in space.free for e in group if not acts_through_tcs(e)]
+    if passive:
+        raise ValueError(f"space.free: {passive} act before the first TC; a warm start from the "
+                         "first TC needs elements P_3jk or P_ij4 only")
+    if not 0.0 <= tc_fraction < 1.0:
+        raise ValueError(f"tc_fraction = {tc_fraction!r}: allowed [0, 1)")
+    theta = busiest_corner(space) if theta is None else theta
+    hist = history_fn(galaxy, resets, space, kernel=kernel, temperature=temperature)
+    census = jax.jit(hist)(jnp.asarray(theta, jnp.float32), keys)[1]
+    return quiet_epoch(census, galaxy.geometry.V0, tc_fraction)

@@ -127,6 +127,47 @@ def test_newton_boundary_on_relaxed_agrees_with_bisection_on_exact():
     assert_within_se(mn, mb, np.hypot(sn, sb), n_se=3, atol=1e-3, what="Newton vs bisection")
 
 
+def test_warm_start_from_the_first_tc_gives_the_full_history_derivative():
+    """history_fn(grad_from=quiet_until(...)): tangents only from the last epoch before the
+    first TC of the runs; the value is bit for bit the full history's and so is the derivative
+    along colonization and TC lifetime (neither can act before a TC). Elements that act
+    earlier, and kernels without derivatives, are refused."""
+    galaxy, base = world()
+    space = ParameterSpace(base, ["P_134=P_234", "P_310"], lower=[6.5, 6.0], upper=[8.5, 8.0])
+    keys = inf.keys_for(0, 4)
+    g = inf.quiet_until(galaxy, NO_RESETS, space, keys)
+    assert 0 < g < galaxy.t_now
+    theta, direction = jnp.asarray([7.3, 7.0]), jnp.asarray([1.0, 0.5])
+
+    def value_and_derivative(grad_from):
+        f = inf.mean_v_over_v0_fn(galaxy, NO_RESETS, space, keys, grad_from=grad_from)
+        return jax.jit(lambda th: jax.jvp(f, (th,), (direction,)))(theta)
+
+    (v_full, d_full), (v_warm, d_warm) = value_and_derivative(None), value_and_derivative(g)
+    assert float(v_warm) == float(v_full) and float(d_full) != 0.0
+    np.testing.assert_allclose(float(d_warm), float(d_full), rtol=1e-6)  # bit for bit here
+    _, d_late = value_and_derivative(g + 10)  # TCs live before it: their share is lost
+    assert abs(float(d_late) / float(d_full) - 1.0) > 1e-4
+    with pytest.raises(ValueError, match="P_230"):
+        inf.quiet_until(galaxy, NO_RESETS, ParameterSpace(base, ["P_230"], lower=7.0, upper=9.0), keys)
+    with pytest.raises(ValueError, match="grad_from"):
+        inf.history_fn(galaxy, NO_RESETS, space, kernel="clock", grad_from=g)
+    assert inf.acts_through_tcs("P_014") and not inf.acts_through_tcs("P_120")
+
+
+def test_a_warm_started_boundary_trace_finds_the_same_roots():
+    """trace_boundary(warm_start=0): Newton's tangents from the last epoch before the first TC
+    (one forward pass for the trace) give the roots of the trace without it, bit for bit."""
+    galaxy, base = world()
+    space = ParameterSpace(base, ["P_134=P_234", "P_310"], lower=[7.0, 6.5], upper=[8.2, 7.5])
+    kw = dict(threshold=0.3, keys=inf.keys_for(0, 12), theta0=[7.4], ytol=0.01, ftol=0.05)
+    cold = inf.trace_boundary(galaxy, NO_RESETS, space, [7.0], **kw)
+    warm = inf.trace_boundary(galaxy, NO_RESETS, space, [7.0], warm_start=0.0, **kw)
+    assert cold.newton_roots[0].ok and np.isfinite(cold.newton[0])
+    assert warm.newton_roots[0] == cold.newton_roots[0]
+    np.testing.assert_array_equal(warm.bisection, cold.bisection)
+
+
 def test_least_squares_recovers_known_timescales():
     """Synthetic census curve from the exact model at θ* = (7.5, 7.0) (seed 100), fitted with
     the relaxed model on other run keys (seed 1) by Levenberg–Marquardt from (7.7, 7.2):
