@@ -241,19 +241,15 @@ def trace_boundary(galaxy: Galaxy, resets: Resets, space: ParameterSpace, along,
     (:class:`SafeguardedNewton`, see :func:`boundary_newton`). ``warm_start``: if given, the
     ``tc_fraction`` of :func:`quiet_until`: Newton's tangents start at the last epoch where no
     run of ``keys`` holds more TCs than that fraction of V0 (0: none, the full history's
-    derivative), found by one forward pass for the whole trace; colonization and TC-lifetime
-    parameters only."""
+    derivative), found by one forward pass at Newton's start for each value of ``along`` (its
+    time counts in Newton's); colonization and TC-lifetime parameters only."""
     along = np.asarray(along, np.float64)
-    grad_from = (quiet_until(galaxy, resets, space, keys, kernel=newton_kernel, temperature=temperature,
-                             tc_fraction=warm_start) if warm_start is not None and newton else None)
     theta0 = np.full(along.shape, np.nan) if theta0 is None else np.asarray(theta0, np.float64)
     V0, lo, hi = galaxy.geometry.V0, float(space.lower[0]), float(space.upper[0])
     newton_roots, bisection_roots, wall = [], [], np.zeros((along.size, 2))
     for i, value in enumerate(along):
         sub = slice_space(space, value)
-        fn = {name: _v_now_fn(galaxy, resets, sub, k, temperature, V0, g)
-              for name, k, g in (("newton", newton_kernel, grad_from),
-                                 ("bisection", bisection_kernel, None))}
+        fn = {"bisection": _v_now_fn(galaxy, resets, sub, bisection_kernel, temperature, V0)}
         t0 = time.perf_counter()
         ends = [float(fn["bisection"](jnp.asarray([x], jnp.float32), keys)) for x in (lo, hi)]
         if (ends[0] - threshold) * (ends[1] - threshold) > 0:
@@ -266,6 +262,10 @@ def trace_boundary(galaxy: Galaxy, resets: Resets, space: ParameterSpace, along,
         wall[i, 1] = time.perf_counter() - t0
         t0 = time.perf_counter()
         start = theta0[i] if np.isfinite(theta0[i]) else 0.5 * (lo + hi)
+        grad_from = (quiet_until(galaxy, resets, sub, keys, kernel=newton_kernel, temperature=temperature,
+                                 tc_fraction=warm_start, theta=[start])
+                     if warm_start is not None and newton else None)
+        fn["newton"] = _v_now_fn(galaxy, resets, sub, newton_kernel, temperature, V0, grad_from)
         newton_roots.append(boundary_newton(fn["newton"], threshold, start, lower=lo, upper=hi,
                                             args=keys, safeguard=safeguard, **tol)
                             if newton else None)
