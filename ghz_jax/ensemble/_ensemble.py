@@ -5,6 +5,7 @@ and its labelled form, the :class:`xarray.Dataset` that is also the layout of th
 from __future__ import annotations
 
 import datetime
+import functools
 import importlib.metadata as md
 import json
 import platform
@@ -360,6 +361,7 @@ def versions() -> dict[str, str]:
 _ISA = ("avx512f", "avx2", "fma", "avx", "sse4_2", "neon", "asimd")
 
 
+@functools.cache  # the host does not change within a process
 def _cpu() -> str:
     """The host CPU's model and which of :data:`_ISA` it has, e.g. ``"AMD EPYC; avx512f avx2
     fma avx sse4_2"`` (``platform.processor()`` where ``/proc/cpuinfo`` is not readable)."""
@@ -367,8 +369,7 @@ def _cpu() -> str:
         info = Path("/proc/cpuinfo").read_text().splitlines()
     except OSError:
         return platform.processor() or platform.machine()
-    fields = dict(line.split(":", 1) for line in info if ":" in line)
-    fields = {k.strip(): v.strip() for k, v in fields.items()}
+    fields = {k.strip(): v.strip() for k, v in (line.split(":", 1) for line in info if ":" in line)}
     model = fields.get("model name") or fields.get("CPU part") or platform.machine()
     flags = set((fields.get("flags") or fields.get("Features") or "").split())
     return f"{model}; " + " ".join(f for f in _ISA if f in flags)

@@ -54,7 +54,6 @@ from ._emulator import (
 from ._fit import census_curve, fit_census
 from ._history import (
     acts_through_tcs,
-    busiest_corner,
     history_fn,
     keys_for,
     mean_v_over_v0_fn,

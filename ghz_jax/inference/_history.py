@@ -101,19 +101,21 @@ def mean_v_over_v0_fn(galaxy: Galaxy, resets: Resets, space: ParameterSpace, key
     return f
 
 
+def _forced_by_tcs(element: str) -> bool:
+    return element[4] == "4"  # P_ij4: forced by each TC neighbour (docs/model.md §2)
 
 
 def acts_through_tcs(element: str) -> bool:
     """Whether ``P_ijk`` can change a history only once a TC exists: a channel out of σ = 3
     (``i = 3``) or forced by TC neighbours (``k = 4``; docs/model.md §2)."""
-    return element[2] == "3" or element[4] == "4"
+    return element[2] == "3" or _forced_by_tcs(element)
 
 
-def busiest_corner(space: ParameterSpace) -> np.ndarray:
+def _busiest_corner(space: ParameterSpace) -> np.ndarray:
     """``(d,)``: the corner of ``space``'s box with the most TCs: the lower bound of an axis
-    that holds a channel forced by TCs (colonization, ``P_ij4``), the upper bound of the others
-    (TC lifetimes, ``P_3jk``)."""
-    forced = [any(e[4] == "4" for e in group) for group in space.free]
+    that holds a channel forced by TCs (colonization), the upper bound of the others (TC
+    lifetimes)."""
+    forced = [any(map(_forced_by_tcs, group)) for group in space.free]
     return np.where(forced, np.asarray(space.lower), np.asarray(space.upper))
 
 
@@ -136,14 +138,14 @@ def quiet_until(galaxy: Galaxy, resets: Resets, space: ParameterSpace, keys, *,
     same at every θ. A larger fraction starts later and omits the share of the few TCs
     before it (a bias, measured by ``benchmarks/newton_cost.py``); a Newton root is not moved
     by it, only the steps towards it. One forward pass at ``theta`` (default
-    :func:`busiest_corner`, where the fraction is reached first)."""
+    the box's corner with the most TCs: fastest colonization, longest lifetimes)."""
     passive = [e for group in space.free for e in group if not acts_through_tcs(e)]
     if passive:
         raise ValueError(f"space.free: {passive} act before the first TC; a warm start from the "
                          "first TC needs elements P_3jk or P_ij4 only")
     if not 0.0 <= tc_fraction < 1.0:
         raise ValueError(f"tc_fraction = {tc_fraction!r}: allowed [0, 1)")
-    theta = busiest_corner(space) if theta is None else theta
+    theta = _busiest_corner(space) if theta is None else theta
     hist = history_fn(galaxy, resets, space, kernel=kernel, temperature=temperature)
     census = jax.jit(hist)(jnp.asarray(theta, jnp.float32), keys)[1]
     return quiet_epoch(census, galaxy.geometry.V0, tc_fraction)
