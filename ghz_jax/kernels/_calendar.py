@@ -75,19 +75,30 @@ def schedule(cal: Calendar, slot, cells, steps, N: int, size: int):
 
 
 def _insert(cal: Calendar, slot, cells, steps, N: int):
-    """:func:`schedule` of (k,) cells all in the window (sentinel ``N``: none): the ranks
-    among the cells of each bucket, by a scan over a one-hot ``(k, B)``."""
+    """:func:`schedule` of (k,) cells all in the window (sentinel ``N``: none): each takes
+    its bucket's next free entry, in index order among the cells of the bucket.
+
+    The ranks within buckets come from one sort of the keys ``bucket · k + index`` (a
+    one-hot ``(k, B)`` scan did ``B`` times the work and was the kernel's largest cost late
+    in the history, at R = 100)."""
     B, C = cal.cells.shape
+    k = cells.size
     ok = cells < N
-    b = jnp.where(ok, steps % B, 0)
-    hot = ((b[:, None] == jnp.arange(B, dtype=jnp.int32)) & ok[:, None]).astype(jnp.int32)
-    # An associative scan: XLA's cumsum on the CPU is several times slower.
-    ranks = jax.lax.associative_scan(jnp.add, hot, axis=0)
-    pos = cal.fill[b] + jnp.take_along_axis(ranks, b[:, None], 1)[:, 0] - 1
+    b = jnp.where(ok, steps % B, B)  # B: no bucket, sorted last
+    iota = jnp.arange(k, dtype=jnp.int32)
+    if (B + 1) * k < 2**31:
+        key = jnp.sort(b * k + iota)
+        sb, order = key // k, key % k
+    else:  # keys would overflow int32: a (slower) stable sort of two operands
+        sb, order = jax.lax.sort((b, iota), num_keys=1, is_stable=True)
+    count = jnp.zeros((B + 1,), jnp.int32).at[b].add(1)
+    start = jnp.cumsum(count) - count  # of each bucket's run in the sorted keys
+    rank = jnp.zeros((k,), jnp.int32).at[order].set(iota - start[sb])
+    pos = cal.fill[jnp.minimum(b, B - 1)] + rank
     fits = ok & (pos < C)
     where = jnp.where(fits, b * C + pos, B * C)
     flat = cal.cells.reshape(-1).at[where].set(cells, mode="drop")
-    fill = cal.fill + ranks[-1]
+    fill = cal.fill + count[:B]
     cal = Calendar(flat.reshape(B, C), jnp.minimum(fill, C), cal.lost | (fill > C), cal.end)
     return cal, slot.at[jnp.where(fits, cells, N)].set(where, mode="drop")
 

@@ -9,6 +9,9 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+#: Up to this many words, :func:`select` compares every rank with every word at once.
+COMPARE_ALL_WORDS = 256
+
 
 def pack(flags: jax.Array):
     """Bit-pack flat flags into 32-bit words; returns ``(words, popcounts, cumulative)``."""
@@ -25,11 +28,14 @@ def select(packed, first, size: int, n: int):
 
     Ranks are 0-based, in index order; the result is padded with ``n`` (the number of flags).
 
-    A binary search over the cumulative popcount, then over the bits of one word: far cheaper
-    on CPU than ``jnp.nonzero`` over the whole lattice."""
+    A search of the cumulative popcount, then a binary search over the bits of one word: far
+    cheaper on CPU than ``jnp.nonzero`` over the whole lattice. Over a few words (a round's
+    flags, not the lattice's) the search compares every rank with every word in one pass,
+    instead of a loop of ``log2(words)`` passes."""
     words, pc, cum = packed
     q = first + jnp.arange(1, size + 1, dtype=jnp.int32)  # 1-based ranks wanted
-    w = jnp.minimum(jnp.searchsorted(cum, q, side="left"), words.size - 1)
+    method = "compare_all" if words.size <= COMPARE_ALL_WORDS else "scan"
+    w = jnp.minimum(jnp.searchsorted(cum, q, side="left", method=method), words.size - 1)
     rank = q - (cum[w] - pc[w])
     word, pos = words[w], jnp.zeros_like(q)
     for width in (16, 8, 4, 2, 1):

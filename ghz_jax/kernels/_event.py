@@ -236,10 +236,15 @@ def forcing_change(tb: ClockTables, f: Flat, s: Step, src, d) -> Flat:
     # Updates that depend on the reads (max(t_c, t + 1) = t + 1; a count is never 255), so
     # that XLA orders them after the reads and updates in place instead of copying.
     dn = jnp.where(n_j == 255, 0, jnp.repeat(d, M)).astype(jnp.uint8)
+    before = event_steps(f.t_int[j], f.r_f[j], t_c_j, n_j)
     f = f._replace(r_f=f.r_f.at[nb].set(r, mode="drop"),
                    t_c=f.t_c.at[nb].set(jnp.maximum(t_c_j, t + 1), mode="drop"),
                    n_f=f.n_f.at[nb].add(dn, mode="drop"))
-    cal, slot = schedule(f.cal, f.slot, nb, cell_steps(f, j), N, nb.size)
+    after = cell_steps(f, j)
+    # A neighbour whose event stays in its step (its intrinsic clock comes first) keeps its
+    # entry: rescheduling it would only leave a stale entry behind.
+    moved = jnp.where(after != before, nb, N)
+    cal, slot = schedule(f.cal, f.slot, moved, after, N, nb.size)
     return f._replace(cal=cal, slot=slot)
 
 
