@@ -54,24 +54,15 @@ def in_window(cal: Calendar, t):
     return (t >= cal.end - cal.fill.size) & (t < cal.end)
 
 
-def schedule(cal: Calendar, slot, cells, steps, N: int, size: int):
+def schedule(cal: Calendar, slot, cells, steps, N: int):
     """Enter ``cells`` (m,) int32 (sentinel ``N``: none) with their event ``steps`` (m,) int32
     (:data:`NO_EVENT`: none) into the wheel; steps must not precede the window.
 
     Every cell leaves its previous entry (its ``slot`` becomes −1); those whose step falls in
-    the window are compacted and take the next free entries of their buckets, in rounds of
-    ``size``. Returns ``(calendar, slot)``."""
-    m = cells.size
+    the window take the next free entries of their buckets. Returns ``(calendar, slot)``."""
     ok = (cells < N) & (steps < cal.end)
     slot = slot.at[cells].set(-1, mode="drop")
-    packed = pack(ok)
-
-    def body(first, k, carry):
-        e = select(packed, first, k, m)
-        e_ = jnp.minimum(e, m - 1)
-        return _insert(*carry, jnp.where(e < m, cells[e_], N), steps[e_], N)
-
-    return in_rounds(packed[2][-1:], size, body, (cal, slot), 1)
+    return _insert(cal, slot, jnp.where(ok, cells, N), steps, N)
 
 
 def _insert(cal: Calendar, slot, cells, steps, N: int):

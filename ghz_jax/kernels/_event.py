@@ -230,21 +230,22 @@ def forcing_change(tb: ClockTables, f: Flat, s: Step, src, d) -> Flat:
     nb = neighbours(tb, src, t)
     M = nb.size // src.size
     j = jnp.minimum(nb, N - 1)
-    n_j, t_c_j = f.n_f[j], f.t_c[j]
+    n_j, t_c_j, r_f_j, t_int_j = f.n_f[j], f.t_c[j], f.r_f[j], f.t_int[j]
     spent = n_j.astype(jnp.float32) * (t + 1 - t_c_j).astype(jnp.float32)
-    r = jnp.maximum(f.r_f[j] - spent, jnp.finfo(jnp.float32).tiny)
+    r = jnp.maximum(r_f_j - spent, jnp.finfo(jnp.float32).tiny)
     # Updates that depend on the reads (max(t_c, t + 1) = t + 1; a count is never 255), so
     # that XLA orders them after the reads and updates in place instead of copying.
     dn = jnp.where(n_j == 255, 0, jnp.repeat(d, M)).astype(jnp.uint8)
-    before = event_steps(f.t_int[j], f.r_f[j], t_c_j, n_j)
-    f = f._replace(r_f=f.r_f.at[nb].set(r, mode="drop"),
-                   t_c=f.t_c.at[nb].set(jnp.maximum(t_c_j, t + 1), mode="drop"),
+    t_c = jnp.maximum(t_c_j, t + 1)
+    before = event_steps(t_int_j, r_f_j, t_c_j, n_j)
+    f = f._replace(r_f=f.r_f.at[nb].set(r, mode="drop"), t_c=f.t_c.at[nb].set(t_c, mode="drop"),
                    n_f=f.n_f.at[nb].add(dn, mode="drop"))
-    after = cell_steps(f, j)
+    # Every copy of a repeated neighbour wrote the same r and t_c; its count is read back,
+    # once all of the round's changes are in.
+    after = event_steps(t_int_j, r, t_c, f.n_f[j])
     # A neighbour whose event stays in its step (its intrinsic clock comes first) keeps its
     # entry: rescheduling it would only leave a stale entry behind.
-    moved = jnp.where(after != before, nb, N)
-    cal, slot = schedule(f.cal, f.slot, moved, after, N, nb.size)
+    cal, slot = schedule(f.cal, f.slot, jnp.where(after != before, nb, N), after, N)
     return f._replace(cal=cal, slot=slot)
 
 
@@ -267,7 +268,7 @@ def settle_round(tb: ClockTables, f: Flat, s: Step, idx, ok) -> Flat:
         f = in_rounds(changes[2][-1:], max(K // 8, 1), changed, f, 1)
     cells = jnp.where(ok, idx, N)
     f = f._replace(prev=f.prev.at[cells].set(f.prev[i] & (PENDING - 1), mode="drop"))
-    cal, slot = schedule(f.cal, f.slot, cells, cell_steps(f, i), N, K)
+    cal, slot = schedule(f.cal, f.slot, cells, cell_steps(f, i), N)
     return f._replace(cal=cal, slot=slot)
 
 

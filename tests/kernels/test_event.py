@@ -205,7 +205,7 @@ def test_newest_bucket_entries_are_the_cells_due_in_the_step():
         new = rng.integers(11, 40, 40).astype(np.int32)
         ok = cells < N
         steps[cells[ok]] = new[ok]
-        c, slot = cal.schedule(c, slot, jnp.asarray(cells), jnp.asarray(steps[np.minimum(cells, N - 1)]), N, 16)
+        c, slot = cal.schedule(c, slot, jnp.asarray(cells), jnp.asarray(steps[np.minimum(cells, N - 1)]), N)
     for t in range(11, 18):
         got, newest = cal.due(c, slot, t, 0, C)
         assert not bool(c.lost[t % B])
