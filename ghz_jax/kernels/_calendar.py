@@ -59,10 +59,20 @@ def schedule(cal: Calendar, slot, cells, steps, N: int):
     (:data:`NO_EVENT`: none) into the wheel; steps must not precede the window.
 
     Every cell leaves its previous entry (its ``slot`` becomes −1); those whose step falls in
-    the window take the next free entries of their buckets. Returns ``(calendar, slot)``."""
+    the window (usually few: most new events fall beyond it) are compacted and take the next
+    free entries of their buckets, in rounds of ``m / 8`` (of ``m``: 1.3x slower late in the
+    history at R = 100). Returns ``(calendar, slot)``."""
+    m = cells.size
     ok = (cells < N) & (steps < cal.end)
     slot = slot.at[cells].set(-1, mode="drop")
-    return _insert(cal, slot, jnp.where(ok, cells, N), steps, N)
+    packed = pack(ok)
+
+    def body(first, k, carry):
+        e = select(packed, first, k, m)
+        e_ = jnp.minimum(e, m - 1)
+        return _insert(*carry, jnp.where(e < m, cells[e_], N), steps[e_], N)
+
+    return in_rounds(packed[2][-1:], max(m // 8, 1), body, (cal, slot), 1)
 
 
 def _insert(cal: Calendar, slot, cells, steps, N: int):
