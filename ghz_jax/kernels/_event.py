@@ -375,8 +375,9 @@ class EventKernel(Kernel):
 
     Attributes:
         capacity: event cells per round (default a quarter of
-            :func:`~ghz_jax.kernels.event_capacity` of the lattice, at least 64: 1024 at
-            R = 100). Results are bitwise independent of it.
+            :func:`~ghz_jax.kernels.event_capacity` ``E`` of the lattice, and at least 512
+            where ``E`` is larger: 128 at R = 25, 512 at R = 50, 1024 at R = 100; at R = 50,
+            late in the history, 256 was 1.2x slower). Results are bitwise independent of it.
         horizon: ``B``, the steps the calendar covers; the lattice is scanned once per
             ``horizon`` steps. Results are bitwise independent of it.
         bucket: ``C``, entries per step of the calendar (default ``32 × capacity``). A step
@@ -404,7 +405,8 @@ class EventKernel(Kernel):
             raise TypeError(f"EventKernel.record = {self.record!r}: must be True or False")
 
     def step_model(self, galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
-        K = self.capacity or max(event_capacity(galaxy.geometry.n_active) // 4, 64)
+        E = event_capacity(galaxy.geometry.n_active)
+        K = self.capacity or (E // 4 if E <= 512 else max(E // 4, 512))
         tb = clock_tables(galaxy, resets, structure, K)
         supported(galaxy, resets, tb)
         B, C = self.horizon, 32 * K if self.bucket is None else self.bucket

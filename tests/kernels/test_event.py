@@ -212,6 +212,24 @@ def test_newest_bucket_entries_are_the_cells_due_in_the_step():
         assert sorted(np.asarray(got)[np.asarray(newest)].tolist()) == np.flatnonzero(steps == t).tolist()
 
 
+@pytest.mark.parametrize("B", [8, 2**21])  # 2**21 buckets: keys past int32, the two-operand sort
+def test_a_bucket_takes_its_cells_in_index_order_after_its_earlier_entries(B):
+    rng = np.random.default_rng(1)
+    N, C, k = 5000, 600, 1024
+    cells = rng.permutation(N)[:k].astype(np.int32)
+    cells[rng.random(k) < 0.2] = N  # sentinels
+    steps = rng.integers(0, 4, k).astype(np.int32)
+    c = cal.empty_calendar(B, C)._replace(fill=jnp.zeros((B,), jnp.int32).at[1].set(3), end=jnp.int32(B))
+    slot = jnp.full((N,), -1, jnp.int32)
+    c, slot = jax.jit(cal._insert, static_argnums=4)(c, slot, jnp.asarray(cells), jnp.asarray(steps), N)
+    for b in range(4):
+        mine = cells[(steps == b) & (cells < N)]
+        first = 3 if b == 1 else 0
+        assert int(c.fill[b]) == first + mine.size
+        assert np.asarray(c.cells[b, first:first + mine.size]).tolist() == mine.tolist()
+        assert np.asarray(slot)[mine].tolist() == (b * C + first + np.arange(mine.size)).tolist()
+
+
 def test_a_full_bucket_is_marked_lost():
     c, slot = cal.empty_calendar(4, 3), jnp.full((10,), -1, jnp.int32)
     c, slot = cal.refill(c, slot, 0, True, lambda i: jnp.where(i < 5, 2, 1), 10, 8, 16)
