@@ -476,6 +476,24 @@ def test_a_quick_benchmark_does_not_overwrite_the_committed_numbers():
     assert parse_args(["--quick", "--json", COMMITTED_JSON]).json == COMMITTED_JSON  # asked for
 
 
+def test_the_history_benchmark_times_every_block_and_refuses_bad_options(capsys):
+    """``python -m benchmarks.history_cost``: one run through the whole history in blocks
+    (here a 40 × 40 box, 30 steps in blocks of 20: a short last block), and a clear error
+    naming each bad option."""
+    from benchmarks import history_cost as hc
+
+    out = hc.history("event", 2, 30, 20)
+    assert out["starts"] == [0, 20] and len(out["ms_per_step"]) == len(out["tcs_at_block_end"]) == 2
+    assert out["total_s"] > 0 and out["compile_s"] > 0 and out["V0"] > 0
+    root = Path(cli.__file__).resolve().parents[1]
+    assert root not in Path(hc.parse_args([]).json).resolve().parents
+    for bad, what in ((["--kernels", "clock,exact"], "--kernels exact"), (["--block", "0"], "--block 0"),
+                      (["--t-now", "-1"], "--t-now -1"), (["--numpy-steps", "-2"], "--numpy-steps -2")):
+        with pytest.raises(SystemExit):
+            hc.parse_args(bad)
+        assert what in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("how", ["truncated", "results"])
 def test_no_resuming_message_before_a_refusal(tiny_run, capsys, tmp_path, how):
     """Cosmetic (#13): "resuming from the checkpoint" was printed before the checkpoint was
