@@ -52,17 +52,17 @@ def history(kernel: str, R: int, t_now: int, block: int) -> dict:
     t = time.perf_counter()
     exe = advance.compiled.lower(state, keys, tensors, jnp.int32(0), block, jnp.int32(block)).compile()
     compile_s = time.perf_counter() - t
-    ms, tcs, starts = [], [], list(range(0, t_now, block))
+    ms, tcs, total_s, starts = [], [], 0.0, list(range(0, t_now, block))
     for t0 in starts:
         n = min(block, t_now - t0)
         t = time.perf_counter()
         state, census = jax.block_until_ready(exe(state, keys, tensors, jnp.int32(t0), jnp.int32(n)))
-        ms.append((time.perf_counter() - t) / n * 1e3)
-        census = np.asarray(census)  # (points, runs, block, 4)
-        tcs.append(int(census.reshape(-1, *census.shape[-2:])[0, n - 1, 3]))
+        dt = time.perf_counter() - t
+        total_s += dt
+        ms.append(dt / n * 1e3)
+        tcs.append(int(np.asarray(census)[..., n - 1, 3].flat[0]))  # census (points, runs, block, 4)
     return {"kernel": kernel, "R": R, "V0": galaxy.geometry.V0, "block": block, "starts": starts,
-            "ms_per_step": ms, "tcs_at_block_end": tcs, "total_s": sum(m * min(block, t_now - s) / 1e3
-                                                                    for m, s in zip(ms, starts)),
+            "ms_per_step": ms, "tcs_at_block_end": tcs, "total_s": total_s,
             "compile_s": compile_s, "base_rss_mib": base, "peak_rss_mib": worker.proc_status_mib("VmHWM")}
 
 
