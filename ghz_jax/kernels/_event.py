@@ -149,8 +149,9 @@ class Flat(NamedTuple):
 
 class Step(NamedTuple):
     """What the passes of one step read: the step, its key, the onsets (N,), the spread
-    uniforms, the hit list (H,) with each cell's position in it (N,), its packed first
-    occurrences, and whether the step's bucket was lost."""
+    uniforms, the hit list (H,) with each cell's position in it (N,), the cells of its first
+    occurrences in list order (H,) (padded with N) and their number, and whether the step's
+    bucket was lost."""
 
     t: jax.Array
     key: jax.Array
@@ -158,7 +159,8 @@ class Step(NamedTuple):
     u_run: jax.Array
     hits: jax.Array
     hit_pos: jax.Array
-    first_hits: tuple
+    hit_cells: jax.Array
+    n_hits: jax.Array
     lost: jax.Array
 
 
@@ -292,9 +294,14 @@ def over_events(tb: ClockTables, s: Step, f: Flat, body, first_pass: bool) -> Fl
     N, t, K, H = tb.N, s.t, tb.K, s.hits.size
     fill = jnp.where(s.lost, 0, f.cal.fill[t % f.cal.fill.size])
     n_cal = (fill + K - 1) // K
-    n_hit = (s.first_hits[2][-1] + K - 1) // K if H else 0
+    n_hit = (s.n_hits + K - 1) // K if H else 0
     n_scan = jnp.where(s.lost, -(-N // K), 0)
     lane = jnp.arange(K, dtype=jnp.int32)
+
+    def scanned(f, scan):
+        c = jnp.clip(scan, 0, N - 1)
+        mine = cell_steps(f, c) <= t if first_pass else (f.prev[c] & PENDING) > 0
+        return c, (scan < N) & mine & ~is_hit(s, c)
 
     def one(r, f):
         src = jnp.where(r < n_cal, 0, jnp.where(r < n_cal + n_hit, 1, 2))
@@ -302,18 +309,15 @@ def over_events(tb: ClockTables, s: Step, f: Flat, body, first_pass: bool) -> Fl
         cal_cells, newest = due(f.cal, f.slot, t, r * K, K)
         hit_cells = jnp.full((K,), N, jnp.int32)
         if H:
-            hp = select(s.first_hits, (r - n_cal) * K, K, H)
-            hit_cells = jnp.where(hp < H, s.hits[jnp.minimum(hp, H - 1)], N)
-        scan = (r - n_cal - n_hit) * K + lane
-        c = jnp.minimum(scan, N - 1)
+            hit_cells = s.hit_cells[jnp.clip((r - n_cal) * K + lane, 0, H - 1)]
         if first_pass:
             ok_cal = newest & ~is_hit(s, cal_cells)
             f = f._replace(row=f.row.at[jnp.where(src == 0, pos, f.row.size)].set(ok_cal, mode="drop"))
-            mine = cell_steps(f, c) <= t
         else:
             ok_cal = f.row[jnp.minimum(pos, f.row.size - 1)] & (pos < fill)
-            mine = (f.prev[c] & PENDING) > 0
-        ok_scan = (scan < N) & mine & ~is_hit(s, c)
+        # Only a lost bucket's step scans the lattice: the scan's reads are skipped otherwise.
+        c, ok_scan = lax.cond(src == 2, scanned, lambda f, scan: (lane, jnp.zeros((K,), bool)),
+                              f, (r - n_cal - n_hit) * K + lane)
         cells = jnp.where(src == 0, cal_cells, jnp.where(src == 1, hit_cells, c))
         ok = jnp.where(src == 0, ok_cal, jnp.where(src == 1, hit_cells < N, ok_scan))
         return body(f, cells, ok, (src == 1) & ok)
@@ -340,8 +344,10 @@ def event_step(tb: ClockTables, st: EventState, t, run_key, tensor: TransitionTe
     H = hits.size
     hit_pos = flat(st.hit_pos).at[hits].set(jnp.arange(H, dtype=jnp.int32), mode="drop")
     first = (hits < N) & (hit_pos[jnp.minimum(hits, N - 1)] == jnp.arange(H, dtype=jnp.int32))
+    rank = jnp.cumsum(first, dtype=jnp.int32) - 1
+    hit_cells = jnp.full((H,), N, jnp.int32).at[jnp.where(first, rank, H)].set(hits, mode="drop")
     lost = f.cal.lost[t % f.cal.fill.size]
-    s = Step(t, key, flat(st.t_hab), st.u_run, hits, hit_pos, pack(first), lost)
+    s = Step(t, key, flat(st.t_hab), st.u_run, hits, hit_pos, hit_cells, jnp.sum(first), lost)
     f = over_events(tb, s, f, lambda f, i, ok, hit: decide_round(tb, tensor, f, s, i, ok, hit), True)
     f = over_events(tb, s, f, lambda f, i, ok, hit: settle_round(tb, f, s, i, ok), False)
     full = lambda x: x.reshape(st.lattice.shape)  # noqa: E731
