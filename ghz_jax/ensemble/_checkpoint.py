@@ -29,8 +29,9 @@ import numpy as np
 
 from ..model import INERT, ParameterError, Problem
 
-#: The ``format`` attribute of a checkpoint file.
-FORMAT = "ghz_jax-checkpoint-2"
+#: The ``format`` attribute of a checkpoint file (3: the event kernel's ``slot`` holds the
+#: event step of a cell outside its calendar, which a state of format 2 does not).
+FORMAT = "ghz_jax-checkpoint-3"
 #: Configuration keys that cannot change a result (docs/model.md §12.1): a run may resume
 #: under other values of them.
 _NOT_RESULT = {"run": ("chunk_steps", "batching", "memory_limit_gb"), "output": None}

@@ -3,9 +3,11 @@
 The wheel covers the steps ``[end − B, end)``, one bucket of ``C`` cell indices per step
 (bucket ``s mod B`` holds step ``s``). :func:`schedule` enters cells with their event steps:
 those inside the window go into their bucket, later ones wait for the next :func:`refill`,
-which scans the whole lattice, chunk by chunk, once per ``B`` steps. A cell's newest entry is the one its
-``slot`` (an ``(N,)`` int32 array beside the wheel) points at, so a rescheduled cell leaves a
-stale entry behind instead of being searched for, and :func:`due` skips it.
+which scans the lattice's ``slot`` array (an ``(N,)`` int32 beside the wheel), chunk by chunk,
+once per ``B`` steps. A cell's slot is either the wheel position of its newest entry (≥ 0), so
+a rescheduled cell leaves a stale entry behind instead of being searched for, and :func:`due`
+skips it; or, for a cell not in the wheel, its event step ``s`` as ``−1 − s``
+(:func:`unscheduled`), so that the refill reads 4 bytes per cell, not the cell's clock.
 
 Buckets have a fixed capacity. An entry that does not fit is dropped and its bucket marked
 ``lost``; the step of a lost bucket must then find its events by a dense scan of the lattice,
@@ -49,6 +51,12 @@ def empty_calendar(B: int, C: int) -> Calendar:
                     jnp.zeros((B,), bool), jnp.int32(-1))
 
 
+def unscheduled(steps):
+    """The ``slot`` of cells not in the wheel whose event steps are ``steps`` int32
+    (:data:`NO_EVENT`: none): ``−1 − steps``."""
+    return -1 - steps
+
+
 def in_window(cal: Calendar, t):
     """Whether step ``t`` lies in the wheel's window ``[end − B, end)``."""
     return (t >= cal.end - cal.fill.size) & (t < cal.end)
@@ -58,13 +66,13 @@ def schedule(cal: Calendar, slot, cells, steps, N: int):
     """Enter ``cells`` (m,) int32 (sentinel ``N``: none) with their event ``steps`` (m,) int32
     (:data:`NO_EVENT`: none) into the wheel; steps must not precede the window.
 
-    Every cell leaves its previous entry (its ``slot`` becomes −1); those whose step falls in
+    Every cell leaves its previous entry (its ``slot`` becomes :func:`unscheduled`); those whose step falls in
     the window (usually few: most new events fall beyond it) are compacted and take the next
     free entries of their buckets, in rounds of ``m / 8`` (of ``m``: 1.3x slower late in the
     history at R = 100). Returns ``(calendar, slot)``."""
     m = cells.size
     ok = (cells < N) & (steps < cal.end)
-    slot = slot.at[cells].set(-1, mode="drop")
+    slot = slot.at[cells].set(unscheduled(steps), mode="drop")
     packed = pack(ok)
 
     def body(first, k, carry):
@@ -104,10 +112,11 @@ def _insert(cal: Calendar, slot, cells, steps, N: int):
     return cal, slot.at[jnp.where(fits, cells, N)].set(where, mode="drop")
 
 
-def refill(cal: Calendar, slot, t, needed, steps_fn, N: int, size: int, chunk: int):
-    """If ``needed``, the wheel of the window ``[t, t + B)``: every cell's event step, by
-    ``steps_fn`` ((G,) cell indices → (G,) int32 steps), one chunk of ``chunk`` cells at a time,
-    the cells in the window entered in rounds of ``size``. Returns ``(calendar, slot)``.
+def refill(cal: Calendar, slot, t, needed, N: int, size: int, chunk: int):
+    """If ``needed``, the wheel of the window ``[t, t + B)``: every cell's event step, read from
+    its ``slot`` (all are :func:`unscheduled` once the old window has passed), one chunk of
+    ``chunk`` cells at a time, the cells in the window entered in rounds of ``size``. Returns
+    ``(calendar, slot)``.
 
     Chunks keep the temporaries small. A loop over them that runs no chunk when not
     ``needed`` costs nothing then (a ``lax.cond`` would copy ``slot``; a loop that runs the
@@ -116,13 +125,18 @@ def refill(cal: Calendar, slot, t, needed, steps_fn, N: int, size: int, chunk: i
     empty = Calendar(cal.cells, jnp.where(needed, 0, cal.fill), cal.lost & ~needed,
                      jnp.where(needed, t + B, cal.end).astype(jnp.int32))
 
+    def steps(slot, c):
+        return jnp.where(slot[c] < 0, -1 - slot[c], NO_EVENT)
+
+    # Each read is of the carried slot (one of an earlier version would make XLA copy it); a
+    # round's inserts change the slots of the cells of earlier rounds only.
     def part(g, carry):
-        packed = due_in_chunk(lambda c: steps_fn(c) < t + B, g * chunk, chunk, N)
+        packed = due_in_chunk(lambda c: steps(carry[1], c) < t + B, g * chunk, chunk, N)
 
         def body(first, k, carry):
             local = select(packed, first, k, chunk)
             idx = jnp.where(local < chunk, g * chunk + local, N)
-            return _insert(*carry, idx, steps_fn(jnp.minimum(idx, N - 1)), N)
+            return _insert(*carry, idx, steps(carry[1], jnp.minimum(idx, N - 1)), N)
 
         return in_rounds(packed[2][-1:], size, body, carry, 1)
 

@@ -60,6 +60,7 @@ from ._calendar import (
     in_window,
     refill,
     schedule,
+    unscheduled,
 )
 from ._clock import (
     CellRecord,
@@ -100,7 +101,9 @@ class EventState(NamedTuple):
             second pass), scratch of one step.
         entered: int32 step of the last entry.
         t_hab: int32 onset step.
-        slot: int32 the flat wheel position of the cell's newest calendar entry (−1: none).
+        slot: int32 the flat wheel position of the cell's newest calendar entry, or for a
+            cell not in the calendar ``−1 −`` its event step
+            (:func:`~ghz_jax.kernels._calendar.unscheduled`).
         hit_pos: int32 scratch of one step: a hit cell's position in the step's hit list.
         census: ``(4,)`` int32 ``M_σ`` of the GHZ (``(8,)`` on a colonizable disk).
         u_run: ``(n_elements,)`` float32 the per-run spread uniforms.
@@ -334,7 +337,7 @@ def event_step(tb: ClockTables, st: EventState, t, run_key, tensor: TransitionTe
              st.calendar, jax.tree.map(flat, st.record), jnp.zeros(st.calendar.cells.shape[1:], bool))
     # The window moves on once every B steps.
     needed = ~in_window(f.cal, t)
-    cal, slot = refill(f.cal, f.slot, t, needed, lambda c: cell_steps(f, c), N, tb.K, CHUNK)
+    cal, slot = refill(f.cal, f.slot, t, needed, N, tb.K, CHUNK)
     f = f._replace(cal=cal, slot=slot)
     key = step_key(run_key, t)
     if tb.hit_indices is not None:
@@ -365,8 +368,9 @@ def init_event(tb: ClockTables, galaxy: Galaxy, run_key, tensor: TransitionTenso
     c = init_clock(tb, galaxy, run_key, tensor, record)
     shape = c.lattice.shape
     zeros = jnp.zeros(shape, jnp.int32)
+    slot = unscheduled(event_steps(c.t_int, c.r_f, zeros, zeros))
     return EventState(c.lattice, records(c.t_int, c.r_f, zeros, zeros), c.j_int,
-                      c.lattice, c.entered, c.t_hab, jnp.full(shape, -1, jnp.int32), zeros,
+                      c.lattice, c.entered, c.t_hab, slot, zeros,
                       c.census, c.u_run, empty_calendar(B, C), jnp.zeros((2,), jnp.int32),
                       c.record)
 

@@ -197,9 +197,9 @@ def test_event_matches_the_clock_kernel_under_timer_readings(waiting):
 def test_newest_bucket_entries_are_the_cells_due_in_the_step():
     rng = np.random.default_rng(0)
     N, B, C = 500, 8, 64
-    c, slot = cal.empty_calendar(B, C), jnp.full((N,), -1, jnp.int32)
     steps = rng.integers(10, 40, N).astype(np.int32)
-    c, slot = cal.refill(c, slot, 10, True, lambda i: jnp.asarray(steps)[i], N, 32, 128)
+    c, slot = cal.empty_calendar(B, C), cal.unscheduled(jnp.asarray(steps))
+    c, slot = cal.refill(c, slot, 10, True, N, 32, 128)
     for _ in range(5):  # reschedule random cells, some twice, into and beyond the window
         cells = rng.integers(0, N + 1, 40).astype(np.int32)  # N: a sentinel
         new = rng.integers(11, 40, 40).astype(np.int32)
@@ -210,6 +210,8 @@ def test_newest_bucket_entries_are_the_cells_due_in_the_step():
         got, newest = cal.due(c, slot, t, 0, C)
         assert not bool(c.lost[t % B])
         assert sorted(np.asarray(got)[np.asarray(newest)].tolist()) == np.flatnonzero(steps == t).tolist()
+    later = steps >= 18  # beyond the window: not in the wheel, the step kept in the slot
+    assert np.asarray(slot)[later].tolist() == (-1 - steps[later]).tolist()
 
 
 @pytest.mark.parametrize("B", [8, 2**21])  # 2**21 buckets: keys past int32, the two-operand sort
@@ -231,11 +233,12 @@ def test_a_bucket_takes_its_cells_in_index_order_after_its_earlier_entries(B):
 
 
 def test_a_full_bucket_is_marked_lost():
-    c, slot = cal.empty_calendar(4, 3), jnp.full((10,), -1, jnp.int32)
-    c, slot = cal.refill(c, slot, 0, True, lambda i: jnp.where(i < 5, 2, 1), 10, 8, 16)
+    steps = jnp.where(jnp.arange(10) < 5, 2, 1)
+    c, slot = cal.empty_calendar(4, 3), cal.unscheduled(steps)
+    c, slot = cal.refill(c, slot, 0, True, 10, 8, 16)
     assert np.asarray(c.lost).tolist() == [False, True, True, False]
     assert np.asarray(c.fill).tolist() == [0, 3, 3, 0]
-    assert int((np.asarray(slot) == -1).sum()) == 4  # 2 + 2 cells did not fit
+    assert int((np.asarray(slot) < 0).sum()) == 4  # 2 + 2 cells did not fit: found by a scan
     assert not bool(cal.in_window(c, 4)) and bool(cal.in_window(c, 3))
 
 
