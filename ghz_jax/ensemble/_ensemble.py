@@ -111,7 +111,8 @@ class Ensemble:
         What the ensemble does not know is left out: ``x``/``y``/``z`` values and ``tau_*`` without a
         ``grid`` or ``tensor`` section in ``config`` (e.g. from :func:`simulate` called without
         one), the spatial variables when neither the grid nor a snapshot gives the box. The
-        snapshots are copied into one array each (the memory of the snapshots, once more).
+        snapshots of :func:`simulate` are slices of one array per variable, which the dataset
+        takes as it is; others (e.g. built by hand) are copied into one array each.
 
         Args:
             labels: one label per tensor point, the ``label`` coordinate (left out if
@@ -227,6 +228,19 @@ def _rings(geometry) -> dict:
     }
 
 
+def _over_epochs(arrays: list[np.ndarray]) -> np.ndarray:
+    """``np.stack(arrays, axis=2)``: the epochs' ``(points, runs, ...)`` snapshots as one
+    array, without a copy where they are the consecutive slices of one (as
+    :func:`~ghz_jax.ensemble.simulate` writes them)."""
+    base = arrays[0].base
+    if (isinstance(base, np.ndarray) and base.ndim == arrays[0].ndim + 1
+            and base.shape[2] == len(arrays)
+            and all(a.base is base and a.__array_interface__ == base[:, :, i].__array_interface__
+                    for i, a in enumerate(arrays))):
+        return base
+    return np.stack(arrays, axis=2)
+
+
 def _spatial(ens: Ensemble) -> tuple[dict, dict]:
     """``(coords, data)``: ``x``/``y`` (``z`` on a slab) in kpc (from ``[grid]``), ``active``
     (and ``disk``) on ``(y, x)`` (``(cell,)`` on the polar lattice) and the snapshot arrays
@@ -240,8 +254,8 @@ def _spatial(ens: Ensemble) -> tuple[dict, dict]:
     P, R, T1, _ = ens.census.shape
     epochs, layers = sorted(ens.snapshots), ens.layers
     if epochs:
-        lattice = np.stack([ens.snapshots[e]["lattice"] for e in epochs], axis=2)
-        tc_age = np.stack([ens.snapshots[e]["tc_age"] for e in epochs], axis=2)
+        lattice = _over_epochs([ens.snapshots[e]["lattice"] for e in epochs])
+        tc_age = _over_epochs([ens.snapshots[e]["tc_age"] for e in epochs])
     else:
         empty = (P, R, 0, *((layers,) if layers else ()), *active.shape)
         lattice = np.zeros(empty, np.uint8)

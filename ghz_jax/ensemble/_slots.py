@@ -60,19 +60,21 @@ def take(states, layout: list[Slot], slot: Slot):
     return jax.tree.map(lambda x: x[slot.points][:, slot.runs], states)
 
 
-def gather(values: list, layout: list[Slot]):
+def gather(values: list, layout: list[Slot], out=None):
     """Per-slot pytrees (leaves ``(p, r, ...)``) as one pytree of stacked NumPy arrays
-    ``(points, runs, ...)``."""
-    if _whole(layout):
+    ``(points, runs, ...)``, written into ``out`` (such a pytree) when given."""
+    if _whole(layout) and out is None:
         return jax.tree.map(np.asarray, values[0])
     P = max(int(s.points.max()) for s in layout) + 1
     R = max(int(s.runs.max()) for s in layout) + 1
 
-    def stack(*leaves):
+    def stack(into, *leaves):
         first = np.asarray(leaves[0])
-        out = np.empty((P, R) + first.shape[2:], first.dtype)
+        into = np.empty((P, R) + first.shape[2:], first.dtype) if into is None else into
         for s, leaf in zip(layout, leaves):
-            out[s.points[:, None], s.runs[None, :]] = np.asarray(leaf)
-        return out
+            into[s.points[:, None], s.runs[None, :]] = np.asarray(leaf)
+        return into
 
-    return jax.tree.map(stack, *values)
+    if out is None:
+        return jax.tree.map(lambda *leaves: stack(None, *leaves), *values)
+    return jax.tree.map(stack, out, *values)

@@ -179,7 +179,9 @@ def test_resumed_run_equals_uninterrupted(reference, galaxy, tmp_path, monkeypat
         _Interrupt(m, after=1)
         with pytest.raises(KeyboardInterrupt):
             run(galaxy, s, checkpoint=path)
-    assert_same_ensemble(ens, run(galaxy, s, checkpoint=path))
+    resumed = run(galaxy, s, checkpoint=path)
+    assert_same_ensemble(ens, resumed)
+    assert np.shares_memory(resumed.to_xarray()["lattice"].values, resumed.snapshots[EPOCHS[0]]["lattice"])
 
 
 def test_checkpoint_of_other_config_is_refused(galaxy, tmp_path, monkeypatch):
@@ -237,6 +239,13 @@ def test_snapshots(reference, galaxy):
         counts = np.stack([(lat == s).sum((-1, -2)) for s in range(4)], -1)
         np.testing.assert_array_equal(counts, ens.census[:, :, e])
     assert np.any(ens.snapshots[T_NOW]["lattice"] == 3)
+    # Written in place into one array per variable, which the dataset takes whole (no copy).
+    ds = ens.to_xarray()
+    for name in ("lattice", "tc_age"):
+        whole = ds[name].values
+        for i, e in enumerate(sorted(EPOCHS)):
+            assert np.shares_memory(whole, ens.snapshots[e][name])
+            np.testing.assert_array_equal(whole[:, :, i], ens.snapshots[e][name])
 
 
 def test_batched_tensor_points(references, galaxy):
