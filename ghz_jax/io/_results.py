@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import datetime
 import errno
-import io
 import json
 import os
 from pathlib import Path
@@ -49,6 +48,7 @@ import numpy as np
 import xarray as xr
 
 from ..ensemble import Ensemble, write_atomically
+from ._chunks import netcdf_bytes
 from ._config import point_labels, to_toml, with_added_keys
 
 FORMAT = Ensemble.FORMAT
@@ -111,8 +111,7 @@ def write_dataset(ds: xr.Dataset, path: str | os.PathLike, scalars=()) -> Path:
     path = Path(path)
     ds = ds.copy()
     ds.attrs["created_utc"] = _utc_now()
-    buf = io.BytesIO()
-    ds.to_netcdf(buf, engine="h5netcdf", encoding=_encoding(ds))
+    buf = netcdf_bytes(ds, _encoding(ds))
     if scalars:
         with h5py.File(buf, "r+") as f:
             for name in scalars:
