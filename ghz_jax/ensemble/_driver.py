@@ -399,6 +399,8 @@ def simulate(
                 values = [_snapshot(progs.model, s, b, _age_dtype(T)) for s in slots]
                 snaps[b] = gather(values, layout,
                                   _epoch_slices(store, epochs, b, values[0], n_points(batch), spec.runs))
+                del values
+                release_freed()  # the snapshot's temporaries, before the next chunk's
             t_done = b
             if checkpoint is not None and (b < T or keep_checkpoint):
                 _save_checkpoint(checkpoint, fingerprint, gather(slots, layout), t_done, cen, snaps)
