@@ -66,10 +66,10 @@ def _write_chunks(dset, data: np.ndarray) -> None:
     """Write ``data`` to the HDF5 dataset ``dset`` chunk by chunk, each shuffled and deflated
     as its filters say, by threads; through HDF5 itself where the chunks or filters are not
     ones of leading axes of 1 and whole trailing axes, shuffle and gzip."""
-    chunks, shape = dset.chunks, data.shape
+    chunks, shape = dset.chunks or (), data.shape
     m = next((i for i in range(len(shape) + 1) if chunks[i:] == shape[i:]), len(shape))
-    plain = (dset.compression != "gzip" or dset.fletcher32 or dset.scaleoffset is not None
-             or any(c != 1 for c in chunks[:m]))
+    plain = (not chunks or dset.compression != "gzip" or dset.fletcher32
+             or dset.scaleoffset is not None or any(c != 1 for c in chunks[:m]))
     if plain:
         dset[...] = data
         return
