@@ -252,26 +252,40 @@ def _place_keys(keys, mesh):
     return keys if mesh is None else jax.device_put(keys, _run_axis(mesh, keys.ndim, 0))
 
 
-def _epoch_slices(store: dict, epochs: list, b: int, like: dict, P: int, R: int) -> dict:
-    """Epoch ``b``'s slices ``(points, runs, ...)`` of ``store`` (name → ``(points, runs,
-    epochs, ...)`` arrays over the sorted ``epochs``, made at first use as ``like``'s leaves
-    ``(p, r, ...)``). Each epoch's snapshot is written into them once and the results take the
-    arrays whole: stacking them afresh (1.3 GB at the paper preset) took 3.7 s, mostly in the
-    page faults of new memory."""
-    if not store:
-        for k, v in like.items():
-            store[k] = np.empty((P, R, len(epochs)) + np.shape(v)[2:], v.dtype)
-    i = epochs.index(b)
-    return {k: a[:, :, i] for k, a in store.items()}
+def _snapshot_store(epochs: list, P: int, R: int):
+    """``slices(b, like)``: epoch ``b``'s ``(points, runs, ...)`` slices of one ``(points, runs,
+    epochs, ...)`` array per variable over the sorted ``epochs``, made at first use as
+    ``like``'s leaves ``(p, r, ...)``. Each epoch's snapshot is written into them once and the
+    results take the arrays whole: stacking them afresh (1.3 GB at the paper preset) took
+    3.7 s, mostly in the page faults of new memory."""
+    store = {}
+
+    def slices(b: int, like: dict) -> dict:
+        if not store:
+            for k, v in like.items():
+                store[k] = np.empty((P, R, len(epochs)) + np.shape(v)[2:], v.dtype)
+        i = epochs.index(b)
+        return {k: a[:, :, i] for k, a in store.items()}
+
+    return slices
+
+
+def _take_snapshot(progs: Programs, slots, layout, b: int, T: int, slices) -> dict:
+    """Epoch ``b``'s snapshot of every slot, gathered into its ``slices``; the slots'
+    temporaries are handed back before the next chunk's."""
+    values = [_snapshot(progs.model, s, b, _age_dtype(T)) for s in slots]
+    snap = gather(values, layout, slices(b, values[0]))
+    del values
+    release_freed()
+    return snap
 
 
 def _start(progs: Programs, layout, keys, batch, slot_keys, slot_tensors, spec: RunSpec,
-           galaxy: Galaxy, mesh, checkpoint, fingerprint, store: dict):
+           galaxy: Galaxy, mesh, checkpoint, fingerprint, slices):
     """``(slots, t_done, census, snapshots)`` at the start, the state of every slot of
     ``layout`` (``slot_keys`` and ``slot_tensors`` its keys and points): a checkpoint's (proved:
-    checksum and the model's invariants, else refused), or t = 0's. Snapshots are slices of
-    ``store`` (:func:`_epoch_slices`)."""
-    epochs, P = sorted(set(spec.snapshot_epochs)), n_points(batch)
+    checksum and the model's invariants, else refused), or t = 0's. Snapshots are written into
+    ``slices`` (:func:`_snapshot_store`)."""
     T = galaxy.t_now
     if checkpoint is not None and Path(checkpoint).exists():
         template = jax.eval_shape(progs.init, keys, batch)
@@ -282,7 +296,7 @@ def _start(progs: Programs, layout, keys, batch, slot_keys, slot_tensors, spec: 
         slots = [take(states, layout, s) for s in layout]
         del states
         for b, snap in snaps.items():
-            snaps[b] = _epoch_slices(store, epochs, b, snap, P, spec.runs)
+            snaps[b] = slices(b, snap)
             for k, v in snaps[b].items():
                 v[...] = snap[k]
     else:
@@ -294,8 +308,7 @@ def _start(progs: Programs, layout, keys, batch, slot_keys, slot_tensors, spec: 
         cen[:, :, 0] = gather([lattice_counts(galaxy.geometry, progs.model.cells_fn(s).lattice)
                                for s in slots], layout)
         if 0 in spec.snapshot_epochs:
-            values = [_snapshot(progs.model, s, 0, _age_dtype(T)) for s in slots]
-            snaps[0] = gather(values, layout, _epoch_slices(store, epochs, 0, values[0], P, spec.runs))
+            snaps[0] = _take_snapshot(progs, slots, layout, 0, T, slices)
     return slots, t_done, cen, snaps
 
 
@@ -381,9 +394,9 @@ def simulate(
     slot_tensors = [take_points(batch, s) for s in layout]
     T = galaxy.t_now
     t_start = time.perf_counter()
-    store, epochs = {}, sorted(set(spec.snapshot_epochs))
+    slices = _snapshot_store(sorted(set(spec.snapshot_epochs)), n_points(batch), spec.runs)
     slots, t_done, cen, snaps = _start(progs, layout, keys, batch, slot_keys, slot_tensors, spec, galaxy,
-                                       mesh, checkpoint, fingerprint, store)
+                                       mesh, checkpoint, fingerprint, slices)
     # The first chunk includes compiling (or loading from JAX's compilation cache): say so, and
     # start the rate afterwards, so that the ETA is that of the steps alone.
     bar = tqdm(total=T, initial=t_done, unit="step", disable=not progress,
@@ -396,11 +409,7 @@ def simulate(
             a = max(a, t_done)  # a checkpoint may sit inside a chunk of another size
             slots = _chunk(progs, layout, slots, slot_keys, slot_tensors, cen, a, b, min(spec.chunk_steps, T))
             if b in spec.snapshot_epochs:
-                values = [_snapshot(progs.model, s, b, _age_dtype(T)) for s in slots]
-                snaps[b] = gather(values, layout,
-                                  _epoch_slices(store, epochs, b, values[0], n_points(batch), spec.runs))
-                del values
-                release_freed()  # the snapshot's temporaries, before the next chunk's
+                snaps[b] = _take_snapshot(progs, slots, layout, b, T, slices)
             t_done = b
             if checkpoint is not None and (b < T or keep_checkpoint):
                 _save_checkpoint(checkpoint, fingerprint, gather(slots, layout), t_done, cen, snaps)

@@ -235,7 +235,7 @@ def _over_epochs(arrays: list[np.ndarray]) -> np.ndarray:
     base = arrays[0].base
     if (isinstance(base, np.ndarray) and base.ndim == arrays[0].ndim + 1
             and base.shape[2] == len(arrays)
-            and all(a.base is base and a.__array_interface__ == base[:, :, i].__array_interface__
+            and all(a.__array_interface__ == base[:, :, i].__array_interface__
                     for i, a in enumerate(arrays))):
         return base
     return np.stack(arrays, axis=2)

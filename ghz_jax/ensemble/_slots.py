@@ -68,13 +68,12 @@ def gather(values: list, layout: list[Slot], out=None):
     P = max(int(s.points.max()) for s in layout) + 1
     R = max(int(s.runs.max()) for s in layout) + 1
 
+    if out is None:
+        out = jax.tree.map(lambda x, *_: np.empty((P, R) + np.shape(x)[2:], x.dtype), *values)
+
     def stack(into, *leaves):
-        first = np.asarray(leaves[0])
-        into = np.empty((P, R) + first.shape[2:], first.dtype) if into is None else into
         for s, leaf in zip(layout, leaves):
             into[s.points[:, None], s.runs[None, :]] = np.asarray(leaf)
         return into
 
-    if out is None:
-        return jax.tree.map(lambda *leaves: stack(None, *leaves), *values)
     return jax.tree.map(stack, out, *values)

@@ -125,8 +125,8 @@ def refill(cal: Calendar, slot, t, needed, N: int, size: int, chunk: int):
     empty = Calendar(cal.cells, jnp.where(needed, 0, cal.fill), cal.lost & ~needed,
                      jnp.where(needed, t + B, cal.end).astype(jnp.int32))
 
-    def steps(slot, c):
-        return jnp.where(slot[c] < 0, -1 - slot[c], NO_EVENT)
+    def steps(slot, c):  # unscheduled is its own inverse
+        return jnp.where(slot[c] < 0, unscheduled(slot[c]), NO_EVENT)
 
     # Each read is of the carried slot (one of an earlier version would make XLA copy it); a
     # round's inserts change the slots of the cells of earlier rounds only.
