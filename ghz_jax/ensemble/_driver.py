@@ -30,7 +30,7 @@ from ._checkpoint import _check_state, _fingerprint, _load_checkpoint, _save_che
 from ._compile_cache import StoredProgram
 from ._devices import _run_axis, resolve_batching, run_mesh
 from ._ensemble import Ensemble, versions
-from ._memory import check_memory, memory_estimate, release_freed
+from ._memory import check_memory, empty_small_pages, memory_estimate, release_freed
 from ._programs import DEFAULT_PROGRAMS, ProgramCache, Programs
 from ._slots import gather, slot_layout, take, take_points, take_runs
 from ._spec import RunSpec, as_batch, n_points, run_keys
@@ -217,13 +217,14 @@ def lattice_counts(geometry, lattice) -> np.ndarray:
     if not geometry.beyond_ghz:
         return np.asarray(_census_all(lattice))
     return np.asarray(_region_counts_all(lattice, np.stack([geometry.ghz, geometry.outer])))
-_tc_age = jax.jit(tc_age)  # (P, R, n, n)
+# (P, R, n, n) in the snapshot's dtype: a cast on the host made a fresh array per run and epoch.
+_tc_age = jax.jit(lambda cells, t, dtype: tc_age(cells, t).astype(dtype), static_argnums=2)
 
 
 def _snapshot(model: Model, states, t: int, age_dtype) -> dict[str, np.ndarray]:
     cells = model.cells_fn(states)  # attribute access: applies to the (P, R) batch as it is
     return {"lattice": np.asarray(cells.lattice),
-            "tc_age": np.asarray(_tc_age(cells, t)).astype(age_dtype)}
+            "tc_age": np.asarray(_tc_age(cells, t, np.dtype(age_dtype)))}
 
 
 def _programs(galaxy, resets, batch, spec: RunSpec, mesh, cache: ProgramCache) -> Programs:
@@ -263,7 +264,7 @@ def _snapshot_store(epochs: list, P: int, R: int):
     def slices(b: int, like: dict) -> dict:
         if not store:
             for k, v in like.items():
-                store[k] = np.empty((P, R, len(epochs)) + np.shape(v)[2:], v.dtype)
+                store[k] = empty_small_pages((P, R, len(epochs)) + np.shape(v)[2:], v.dtype)
         i = epochs.index(b)
         return {k: a[:, :, i] for k, a in store.items()}
 

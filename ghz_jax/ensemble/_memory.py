@@ -26,8 +26,11 @@ kernels' own bytes per cell enter through :meth:`~ghz_jax.kernels.Kernel.bytes_p
 from __future__ import annotations
 
 import ctypes
+import mmap
 import os
 from pathlib import Path
+
+import numpy as np
 
 from ..model import Galaxy, Resets, TransitionTensor, layout
 from ..model._resets import footprint_reach, hit_buffer_sizes
@@ -269,3 +272,19 @@ def release_freed() -> None:
     except (OSError, AttributeError):  # not glibc
         return
     trim(0)
+
+
+def empty_small_pages(shape: tuple[int, ...], dtype) -> np.ndarray:
+    """An uninitialised array of ``shape`` and ``dtype`` in new anonymous memory of ordinary
+    (4 KiB) pages, for a large array written once and read once.
+
+    NumPy asks for transparent huge pages for arrays of 4 MiB or more; where the kernel then
+    compacts memory to find each one at its first touch (``defrag = madvise``, as on the
+    machine of BENCHMARKS.md), a 2 MiB page took ≈ 5 ms: writing the ``paper`` preset's
+    1.3 GB of snapshots into such an array took 3.9 s, into ordinary pages 1.0 s."""
+    dtype = np.dtype(dtype)
+    count = int(np.prod(shape, dtype=np.int64))
+    flags = {"flags": mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS} if hasattr(mmap, "MAP_ANONYMOUS") else {}
+    buf = mmap.mmap(-1, max(count * dtype.itemsize, 1), **flags)
+    # The array itself is the base of its views (as np.empty's would be).
+    return np.ndarray(shape, dtype, buffer=buf)

@@ -20,6 +20,7 @@ from test_cli import TINY, _one_error, run_cli
 from ghz_jax import Galaxy, Geometry, Resets, RunSpec, cli
 from ghz_jax import io as gio
 from ghz_jax.ensemble import check_memory, memory_estimate
+from ghz_jax.ensemble._memory import empty_small_pages
 from ghz_jax.ensemble._spec import as_batch
 from ghz_jax.model import layout
 from ghz_jax.model._galaxy import MAX_SIDE, _active_per_row
@@ -203,3 +204,15 @@ def test_the_estimate_is_within_20_percent_of_the_peak_rss(tmp_path, R):
         tmp_path, "--set", f"grid.cells_per_kpc={R}", "--set", "time.t_now=300",
         "--set", "run.snapshot_epochs=[300]")
     assert abs(est - rss) <= 0.2 * rss, (est / 2**20, rss / 2**20)
+
+
+@pytest.mark.parametrize("shape, dtype", [((2, 3, 4, 5), np.int16), ((0, 7), np.uint8), ((), np.float32)])
+def test_an_array_in_small_pages_is_an_ordinary_writable_array(shape, dtype):
+    """The snapshot store (``empty_small_pages``): any shape and dtype, writable, and the base
+    of its views, so that the results take its epoch slices whole (``Ensemble.to_xarray``)."""
+    a = empty_small_pages(shape, dtype)
+    assert a.shape == shape and a.dtype == dtype and a.flags.writeable and a.flags.c_contiguous
+    a[...] = 3
+    assert np.all(a == 3)
+    if a.ndim > 2:
+        assert a[:, :, 1].base is a
