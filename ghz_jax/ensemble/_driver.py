@@ -256,9 +256,10 @@ def _place_keys(keys, mesh):
 def _snapshot_store(epochs: list, P: int, R: int):
     """``slices(b, like)``: epoch ``b``'s ``(points, runs, ...)`` slices of one ``(points, runs,
     epochs, ...)`` array per variable over the sorted ``epochs``, made at first use as
-    ``like``'s leaves ``(p, r, ...)``. Each epoch's snapshot is written into them once and the
-    results take the arrays whole: stacking them afresh (1.3 GB at the paper preset) took
-    3.7 s, mostly in the page faults of new memory."""
+    ``like``'s leaves ``(p, r, ...)``, in ordinary pages (:func:`empty_small_pages`). Each
+    epoch's snapshot is written into them once and the results take the arrays whole:
+    stacking them afresh (1.3 GB at the paper preset) took 3.7 s, mostly in the page faults
+    of new memory."""
     store = {}
 
     def slices(b: int, like: dict) -> dict:
