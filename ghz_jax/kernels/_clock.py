@@ -37,7 +37,6 @@ rounds also keep a :class:`CellRecord` of how each cell's state arose (docs/mode
 
 from __future__ import annotations
 
-import math
 from typing import Callable, ClassVar, NamedTuple
 
 import equinox as eqx
@@ -375,7 +374,7 @@ def init_clock(tb: ClockTables, galaxy: Galaxy, run_key, tensor: TransitionTenso
     # Drawn flat, then reshaped: the same numbers (a key's bits follow the flat index), and
     # 1.5x faster on the CPU than with the small trailing axis (0.45 -> 0.31 s at R = 100).
     n_u = n_uniforms(tb, tensor)
-    u = jax.random.uniform(stream(k, INIT_ENTRY), (math.prod(shape) * n_u,)).reshape(shape + (n_u,))
+    u = jax.random.uniform(stream(k, INIT_ENTRY), (tb.N * n_u,)).reshape(shape + (n_u,))
     keys, cells = None, jnp.arange(tb.N, dtype=jnp.int32)
     if tensor.waiting == "gamma":
         keys = jax.vmap(jax.random.fold_in, (None, 0))(stream(k, INIT_SOJOURN), cells)
