@@ -13,6 +13,7 @@ from pathlib import Path
 
 import jax
 
+from ..kernels import native_library
 from ._checkpoint import write_atomically
 
 #: Environment variable naming the cache folder, or ``off`` to use none.
@@ -68,23 +69,25 @@ _FORMAT = "ghz_jax-program-1"
 
 @functools.cache
 def _source_digest() -> str:
-    """SHA-256 of every module of the package: a stored program is the code that made it."""
+    """SHA-256 of every module and native source of the package: a stored program is the code
+    that made it."""
     h = hashlib.sha256()
     root = Path(__file__).resolve().parents[1]
-    for path in sorted(root.rglob("*.py")):
+    for path in sorted([*root.rglob("*.py"), *root.rglob("*.cc")]):
         h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
     return h.hexdigest()
 
 
 def _environment() -> list:
     """What besides the setting shapes a compiled program: the code, JAX, XLA flags, every JAX
-    option, the devices."""
+    option, the devices, and whether the native forcing change is loaded (a program calls it
+    by name: :mod:`ghz_jax.kernels._native`)."""
     import jaxlib
 
     devices = [(d.platform, d.device_kind, d.id, d.process_index) for d in jax.devices()]
     options = sorted((k, repr(v)) for k, v in jax.config.values.items())
     return [_FORMAT, _source_digest(), jax.__version__, jaxlib.__version__,
-            os.environ.get("XLA_FLAGS", ""), options, devices]
+            os.environ.get("XLA_FLAGS", ""), options, devices, native_library()]
 
 
 def _signature(leaves) -> tuple:

@@ -31,6 +31,8 @@ with correlated resets, are refused with an error naming what to use instead.
 
 from __future__ import annotations
 
+import functools
+import warnings
 from typing import ClassVar, NamedTuple
 
 import equinox as eqx
@@ -76,6 +78,8 @@ from ._clock import (
     record_round,
 )
 from ._compact import in_rounds, pack, select
+from ._native import forcing_change as native_forcing_change
+from ._native import forcing_change_available
 
 #: Bit of :attr:`EventState.prev` that marks a cell processed in the step's first pass.
 PENDING = 128
@@ -239,12 +243,19 @@ def decide_round(tb: ClockTables, tensor: TransitionTensor, f: Flat, s: Step, id
     )
 
 
-def forcing_change(tb: ClockTables, f: Flat, s: Step, src, d) -> Flat:
+def forcing_change(tb: ClockTables, f: Flat, s: Step, src, d, native: bool) -> Flat:
     """Cells ``src`` (k,) (sentinel N) entered (``d = 1``) or left (``d = −1``) the forcing
     state at ``t + 1``: each neighbour's forced clock is consumed to ``t + 1`` at its old
-    count, the count changes, and the neighbour is rescheduled."""
+    count, the count changes, and the neighbour is rescheduled; ``native``: by the C++
+    handler of :mod:`~ghz_jax.kernels._native`, one neighbour after another (bitwise the
+    same clocks; the calendar's entries may come in another order)."""
     N, t = tb.N, s.t
     nb = neighbours(tb, src, t)
+    if native:
+        cal = f.cal
+        clock, slot, cells, fill, lost = native_forcing_change(
+            f.clock, f.slot, cal.cells, cal.fill, cal.lost, nb, d, t, cal.end)
+        return f._replace(clock=clock, slot=slot, cal=Calendar(cells, fill, lost, cal.end))
     M = nb.size // src.size
     j = jnp.minimum(nb, N - 1)
     t_int_j, r_f_j, t_c_j, n_j = unpack(f.clock[j])
@@ -266,10 +277,10 @@ def forcing_change(tb: ClockTables, f: Flat, s: Step, src, d) -> Flat:
     return f._replace(cal=cal, slot=slot)
 
 
-def settle_round(tb: ClockTables, f: Flat, s: Step, idx, ok) -> Flat:
+def settle_round(tb: ClockTables, f: Flat, s: Step, idx, ok, native: bool) -> Flat:
     """The second pass over the cells ``idx`` (K,) decided in the first (``ok``): those that
     entered or left the forcing state (compacted, few) change their neighbours' forced clocks
-    (:func:`forcing_change`); then every cell of the round is rescheduled."""
+    (:func:`forcing_change`, ``native`` or not); then every cell of the round is rescheduled."""
     N, K = tb.N, idx.size
     i = jnp.minimum(idx, N - 1)
     if tb.counted:
@@ -280,7 +291,7 @@ def settle_round(tb: ClockTables, f: Flat, s: Step, idx, ok) -> Flat:
         def changed(first, k, f):
             e = select(changes, first, k, K)
             e_ = jnp.minimum(e, K - 1)
-            return forcing_change(tb, f, s, jnp.where(e < K, idx[e_], N), d[e_])
+            return forcing_change(tb, f, s, jnp.where(e < K, idx[e_], N), d[e_], native)
 
         f = in_rounds(changes[2][-1:], max(K // 8, 1), changed, f, 1)
     cells = jnp.where(ok, idx, N)
@@ -328,8 +339,10 @@ def over_events(tb: ClockTables, s: Step, f: Flat, body, first_pass: bool) -> Fl
     return lax.fori_loop(0, n_cal + n_hit + n_scan, one, f)
 
 
-def event_step(tb: ClockTables, st: EventState, t, run_key, tensor: TransitionTensor) -> EventState:
-    """One step of one run (module docstring)."""
+def event_step(tb: ClockTables, st: EventState, t, run_key, tensor: TransitionTensor,
+               native: bool = False) -> EventState:
+    """One step of one run (module docstring); ``native``: forcing changes by the C++ handler
+    (:func:`forcing_change`)."""
     N = tb.N
     flat = lambda x: x.reshape(N)  # noqa: E731
     f = Flat(flat(st.lattice), st.clock.reshape(N, 4), flat(st.j_int), flat(st.prev),
@@ -352,7 +365,7 @@ def event_step(tb: ClockTables, st: EventState, t, run_key, tensor: TransitionTe
     lost = f.cal.lost[t % f.cal.fill.size]
     s = Step(t, key, flat(st.t_hab), st.u_run, hits, hit_pos, hit_cells, jnp.sum(first), lost)
     f = over_events(tb, s, f, lambda f, i, ok, hit: decide_round(tb, tensor, f, s, i, ok, hit), True)
-    f = over_events(tb, s, f, lambda f, i, ok, hit: settle_round(tb, f, s, i, ok), False)
+    f = over_events(tb, s, f, lambda f, i, ok, hit: settle_round(tb, f, s, i, ok, native), False)
     full = lambda x: x.reshape(st.lattice.shape)  # noqa: E731
     return EventState(
         full(f.lat), f.clock.reshape(st.clock.shape), full(f.j_int), full(f.prev), full(f.entered),
@@ -392,6 +405,25 @@ def supported(galaxy: Galaxy, resets: Resets, tb: ClockTables) -> None:
             "(docs/model.md §10.4)", "event", "'clock'"), namespace="run.")
 
 
+def use_native(native: bool | None) -> bool:
+    """Whether the forcing changes run natively (:attr:`EventKernel.native`)."""
+    if native is False:
+        return False
+    ok, why = forcing_change_available()
+    if not ok and native:
+        raise RuntimeError(f"EventKernel.native = True: the native forcing change is "
+                           f"unavailable: {why}")
+    if not ok:
+        _warn_once(why)
+    return ok
+
+
+@functools.cache
+def _warn_once(why: str) -> None:
+    warnings.warn(f"the event kernel's forcing changes run in XLA (about 1.2x slower, the same "
+                  f"results): the native handler is unavailable: {why}", stacklevel=3)
+
+
 class EventKernel(Kernel):
     """The event-driven kernel (module docstring; docs/model.md §10.4).
 
@@ -407,12 +439,18 @@ class EventKernel(Kernel):
             :attr:`EventState.overflow`); results are bitwise independent of it.
         record: carry a :class:`~ghz_jax.kernels.CellRecord` (as
             :class:`~ghz_jax.kernels.ClockKernel`'s ``record``).
+        native: run the forcing changes by the C++ handler of
+            :mod:`~ghz_jax.kernels._native` (built on first use; 1.2x faster over a history at
+            R = 100): ``True`` requires it (an error says why it is unavailable), ``False``
+            runs them in XLA, ``None`` (default) takes it where it is available and otherwise
+            warns once and runs XLA's. Results are bitwise the same either way.
     """
 
     capacity: int | None = eqx.field(static=True, default=None)
     horizon: int = eqx.field(static=True, default=32)
     bucket: int | None = eqx.field(static=True, default=None)
     record: bool = eqx.field(static=True, default=False)
+    native: bool | None = eqx.field(static=True, default=None)
 
     name: ClassVar[str] = "event"
     state_type: ClassVar[type] = EventState
@@ -425,6 +463,8 @@ class EventKernel(Kernel):
                                  + (" or None" if field != "horizon" else ""))
         if not isinstance(self.record, bool):
             raise TypeError(f"EventKernel.record = {self.record!r}: must be True or False")
+        if self.native is not None and not isinstance(self.native, bool):
+            raise TypeError(f"EventKernel.native = {self.native!r}: must be True, False or None")
 
     def step_model(self, galaxy: Galaxy, resets: Resets, structure: TensorStructure) -> Model:
         E = event_capacity(galaxy.geometry.n_active)
@@ -432,9 +472,10 @@ class EventKernel(Kernel):
         tb = clock_tables(galaxy, resets, structure, K)
         supported(galaxy, resets, tb)
         B, C = self.horizon, 32 * K if self.bucket is None else self.bucket
+        native = bool(tb.counted) and use_native(self.native)
 
         def step_fn(st, t, run_key, tensor):
-            return event_step(tb, st, t, run_key, tensor)
+            return event_step(tb, st, t, run_key, tensor, native)
 
         def census_fn(state):
             return state.census[:4]

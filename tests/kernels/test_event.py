@@ -46,10 +46,12 @@ NO_TCS = {k: v for k, v in FAST.items() if k != "P_230"}
 RESETS = Resets(3e-3, 3e-3, 0.5)
 
 
-def _ensemble(kernel, tensor, resets=RESETS, runs=2, t_now=120, R=4, seed=0, epochs=None, **hab):
-    galaxy = Galaxy(Geometry(cells_per_kpc=R), t_now=t_now, habitability=Habitability(**hab))
+def _ensemble(kernel, tensor, resets=RESETS, runs=2, t_now=120, R=4, seed=0, epochs=None,
+              batching="auto", geometry=None, **hab):
+    galaxy = Galaxy(geometry or Geometry(cells_per_kpc=R), t_now=t_now,
+                    habitability=Habitability(**hab))
     spec = RunSpec(runs=runs, seed=seed, chunk_steps=t_now, kernel=kernel,
-                   snapshot_epochs=tuple(epochs or (t_now,)))
+                   snapshot_epochs=tuple(epochs or (t_now,)), batching=batching)
     return simulate(galaxy, tensor, resets, spec, progress=False)
 
 
@@ -137,6 +139,62 @@ def test_results_files_carry_the_dense_path_counts(tmp_path):
     plain = _ensemble(EventKernel(), tensor, t_now=60, R=4).metadata["kernel_counters"]
     assert np.asarray(plain["dense_steps"]).tolist() == [[0, 0]]
     assert "kernel_counters" not in _ensemble(ClockKernel(), tensor, t_now=60, R=4).metadata
+
+
+# ----------------------------------------------------------------------------- native
+@pytest.mark.parametrize("batching, geometry", [
+    ("map", Geometry(cells_per_kpc=4)), ("vmap", Geometry(cells_per_kpc=4)),
+    ("map", Geometry(cells_per_kpc=3, layers=3, scale_height_kpc=0.3))])
+def test_native_forcing_changes_are_xlas_bit_for_bit(batching, geometry):
+    """The C++ forcing change against the XLA one: the same snapshots, census and dense-path
+    counts, one run after another, vectorised (``vmap``) and in a slab (26 neighbours)."""
+    tensor = TransitionTensor.from_timescales(FAST, unit="Myr")
+    runs = [_ensemble(EventKernel(native=native), tensor, batching=batching, geometry=geometry)
+            for native in (False, True)]
+    assert runs[0].census[0, :, -1, 3].min() > 0
+    _same(*runs, 120)
+    assert runs[0].metadata["kernel_counters"] == runs[1].metadata["kernel_counters"]
+
+
+def test_native_forcing_changes_with_lost_buckets_keep_xlas_clocks():
+    tensor = TransitionTensor.from_timescales(FAST, unit="Myr")
+    galaxy = Galaxy(Geometry(cells_per_kpc=4), t_now=60)
+    xla, native = (_final(EventKernel(horizon=3, bucket=2, native=n), galaxy, tensor, 60)
+                   for n in (False, True))
+    assert np.asarray(native.overflow)[0] > 30
+    assert np.array_equal(xla.lattice, native.lattice)
+    assert np.array_equal(xla.clock, native.clock)  # t_int, r_f, t_c and the counts
+    assert np.array_equal(xla.census, native.census)
+
+
+def test_without_the_native_handler_native_true_says_why_and_none_warns(monkeypatch):
+    import ghz_jax.kernels._event as event
+
+    monkeypatch.setattr(event, "forcing_change_available", lambda: (False, "no C++ compiler: test"))
+    galaxy = Galaxy(Geometry(cells_per_kpc=2), t_now=10)
+    structure = TransitionTensor.from_timescales(FAST, unit="Myr").structure
+    with pytest.raises(RuntimeError, match="EventKernel.native = True.*no C\\+\\+ compiler: test"):
+        EventKernel(native=True).model(galaxy, RESETS, structure)
+    with pytest.warns(UserWarning, match="run in XLA.*no C\\+\\+ compiler: test"):
+        EventKernel().model(galaxy, RESETS, structure)
+    with pytest.raises(TypeError, match="EventKernel.native = 'yes'"):
+        EventKernel(native="yes")
+
+
+def test_the_native_library_is_built_once_and_a_failed_build_says_why(monkeypatch, tmp_path):
+    import ghz_jax.kernels._native as native
+
+    lib = native._build(tmp_path)
+    stamp = lib.stat().st_mtime_ns
+    assert native._build(tmp_path) == lib and lib.stat().st_mtime_ns == stamp
+    assert [p.name for p in tmp_path.iterdir()] == [lib.name]  # no partial file left
+    monkeypatch.setenv("CXX", "no-such-compiler-ghz")
+    with pytest.raises(native.NativeUnavailable, match="no-such-compiler-ghz"):
+        native._build(tmp_path / "other")
+    monkeypatch.setenv("CXX", "false")  # runs, and fails
+    with pytest.raises(native.NativeUnavailable, match="failed to build"):
+        native._build(tmp_path / "other")
+    assert not list((tmp_path / "other").glob("*"))
 
 
 def test_forcing_counts_are_the_tcs_among_the_moore_neighbours():
