@@ -413,7 +413,7 @@ def use_native(native: bool | None) -> bool:
     if not ok and native:
         raise RuntimeError(f"EventKernel.native = True: the native forcing change is "
                            f"unavailable: {why}")
-    if not ok:
+    if not ok and jax.default_backend() == "cpu":  # an accelerator has no native path to miss
         _warn_once(why)
     return ok
 

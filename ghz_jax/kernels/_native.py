@@ -12,8 +12,9 @@ The library is compiled from the shipped source with the system's C++ compiler (
 ``c++``) against the FFI headers that jaxlib ships, once per source, compiler and jaxlib, into
 ``$GHZ_JAX_NATIVE_DIR`` (default ``$XDG_CACHE_HOME/ghz_jax/native`` or
 ``~/.cache/ghz_jax/native``), written atomically so that concurrent processes may share it.
-``GHZ_JAX_NATIVE=off`` turns it off. Without it (no compiler, a failed build, not a CPU) the
-event kernel runs the XLA path and says so once (:func:`forcing_change_available`)."""
+``GHZ_JAX_NATIVE=off`` turns it off (read once per process, as is the build's outcome).
+Without it (no compiler, a failed build, not a CPU) the event kernel runs the XLA path and,
+on a CPU, says so once (:func:`forcing_change_available`)."""
 
 from __future__ import annotations
 
@@ -38,10 +39,6 @@ TARGET = "ghz_jax_forcing_change"
 SOURCE = Path(__file__).with_name("_forcing.cc")
 #: No contraction into fused multiply-adds: the handler must round as XLA's CPU code does.
 FLAGS = ("-O2", "-std=c++17", "-shared", "-fPIC", "-ffp-contract=off", "-w")
-
-
-#: The file name of the library this process loaded (:func:`native_library`).
-_library: str | None = None
 
 
 class NativeUnavailable(RuntimeError):
@@ -85,8 +82,11 @@ def _build(folder: Path) -> Path:
     fd, tmp = tempfile.mkstemp(dir=folder, suffix=".so.part")
     os.close(fd)
     try:
-        done = subprocess.run([compiler, *FLAGS, f"-I{include}", str(SOURCE), "-o", tmp],
-                              capture_output=True, text=True, timeout=300)
+        try:
+            done = subprocess.run([compiler, *FLAGS, f"-I{include}", str(SOURCE), "-o", tmp],
+                                  capture_output=True, text=True, timeout=300)
+        except subprocess.SubprocessError as e:  # e.g. past the timeout
+            raise NativeUnavailable(f"{compiler} did not build {SOURCE.name}: {e}") from None
         if done.returncode != 0:
             raise NativeUnavailable(f"{compiler} failed to build {SOURCE.name}: "
                                     f"{done.stderr.strip()[-2000:]}")
@@ -97,37 +97,37 @@ def _build(folder: Path) -> Path:
 
 
 @functools.cache
-def _load() -> str:
-    """Build (if needed), load and register the library once per process; its file name.
-    Raises :class:`NativeUnavailable` (cached: the reason is given at every call)."""
+def _load() -> tuple[str | None, str]:
+    """Build (if needed), load and register the library, once per process (a failure too, so
+    that a broken compiler is not run again for every model): ``(file name, "")`` or
+    ``(None, why not)``."""
     if os.environ.get(NATIVE_ENV, "").lower() == "off":
-        raise NativeUnavailable(f"{NATIVE_ENV}=off")
+        return None, f"{NATIVE_ENV}=off"
     try:
-        lib = _build(native_dir())
-    except OSError:  # an unwritable folder: build into a private one of this process
-        lib = _build(Path(tempfile.mkdtemp(prefix="ghz_jax_native_")))
-    handle = ctypes.CDLL(str(lib))
+        try:
+            lib = _build(native_dir())
+        except OSError:  # an unwritable folder: build into a private one of this process
+            lib = _build(Path(tempfile.mkdtemp(prefix="ghz_jax_native_")))
+        handle = ctypes.CDLL(str(lib))
+    except (NativeUnavailable, OSError) as e:
+        return None, str(e)
     jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(handle.GhzForcingChange),
                                 platform="cpu")
-    global _library
-    _library = lib.name
-    return lib.name
+    return lib.name, ""
 
 
 def forcing_change_available() -> tuple[bool, str]:
     """``(True, library file)`` if the native forcing change runs here, else ``(False, why)``."""
     if jax.default_backend() != "cpu":
         return False, f"it runs on the CPU only (JAX's backend is {jax.default_backend()!r})"
-    try:
-        return True, _load()
-    except NativeUnavailable as e:
-        return False, str(e)
+    name, why = _load()
+    return (True, name) if name else (False, why)
 
 
 def native_library() -> str | None:
-    """The library this process has loaded (its file name), or ``None``: part of what a
-    stored compiled program depends on."""
-    return _library
+    """The library this process has loaded (its file name), or ``None`` (none yet, or none
+    here): part of what a stored compiled program depends on."""
+    return _load()[0] if _load.cache_info().currsize else None
 
 
 def forcing_change(clock, slot, cells, fill, lost, nb, d, t, end):
@@ -143,7 +143,9 @@ def forcing_change(clock, slot, cells, fill, lost, nb, d, t, end):
 
     Returns:
         The new ``(clock, slot, cells, fill, lost)``."""
-    _load()
+    ok, why = forcing_change_available()
+    if not ok:
+        raise NativeUnavailable(why)
     state = (clock, slot, cells, fill, lost)
     call = jax.ffi.ffi_call(TARGET, [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in state],
                             input_output_aliases={i: i for i in range(len(state))},
