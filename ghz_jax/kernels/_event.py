@@ -420,7 +420,7 @@ def use_native(native: bool | None) -> bool:
 
 @functools.cache
 def _warn_once(why: str) -> None:
-    warnings.warn(f"the event kernel's forcing changes run in XLA (about 1.2x slower, the same "
+    warnings.warn(f"the event kernel's forcing changes run in XLA (1.2-1.4x slower, the same "
                   f"results): the native handler is unavailable: {why}", stacklevel=3)
 
 
@@ -440,8 +440,8 @@ class EventKernel(Kernel):
         record: carry a :class:`~ghz_jax.kernels.CellRecord` (as
             :class:`~ghz_jax.kernels.ClockKernel`'s ``record``).
         native: run the forcing changes by the C++ handler of
-            :mod:`~ghz_jax.kernels._native` (built on first use; 1.2x faster over a history at
-            R = 100): ``True`` requires it (an error says why it is unavailable), ``False``
+            :mod:`~ghz_jax.kernels._native` (built on first use; one run at R = 100 1.25x
+            faster over its history, the ``paper`` preset 1.35x): ``True`` requires it (an error says why it is unavailable), ``False``
             runs them in XLA, ``None`` (default) takes it where it is available and otherwise
             warns once and runs XLA's. Results are bitwise the same either way.
     """
