@@ -3,8 +3,9 @@
 // The same update as ghz_jax/kernels/_event.py::forcing_change, in the same float32
 // operations, one neighbour after another: its cost is the memory latency of two random
 // lines per neighbour (its clock record and its slot), which XLA's separate gather, scatter,
-// add and schedule passes pay several times. Every neighbour's lines are fetched ahead of
-// its update. Built and loaded by ghz_jax/kernels/_native.py.
+// add and schedule passes pay several times. Every neighbour's lines are prefetched in a
+// first pass, before any update, so that the misses overlap (prefetches interleaved with the
+// updates did not help: BENCHMARKS.md). Built and loaded by ghz_jax/kernels/_native.py.
 //
 // Operands (each with the same leading batch dimensions, under vmap):
 //   clock (N, 4) u32, slot (N,) s32, cells (B, C) s32, fill (B,) s32, lost (B,) pred:
@@ -113,7 +114,7 @@ ffi::Error ForcingChangeImpl(ffi::Buffer<ffi::U32> clock_in, ffi::Buffer<ffi::S3
   CopyUnlessAliased(lost_in, lost_out);
   const auto cd = clock_in.dimensions();
   if (cd.size() < 2 || cd[cd.size() - 1] != 4)
-    return ffi::Error::InvalidArgument("ghz_forcing_change: clock must be (..., N, 4)");
+    return ffi::Error::InvalidArgument("ghz_jax_forcing_change: clock must be (..., N, 4)");
   const int64_t N = cd[cd.size() - 2];
   const int64_t runs = N ? static_cast<int64_t>(clock_in.element_count()) / (4 * N) : 0;
   const int64_t B = static_cast<int64_t>(fill_in.element_count()) / (runs ? runs : 1);
@@ -121,8 +122,9 @@ ffi::Error ForcingChangeImpl(ffi::Buffer<ffi::U32> clock_in, ffi::Buffer<ffi::S3
   const int64_t L = static_cast<int64_t>(nb.element_count()) / (runs ? runs : 1);
   const int64_t k = static_cast<int64_t>(d.element_count()) / (runs ? runs : 1);
   if (runs == 0 || k == 0 || L % k != 0 ||
+      static_cast<int64_t>(slot_in.element_count()) != runs * N ||
       static_cast<int64_t>(scal.element_count()) != 2 * runs)
-    return ffi::Error::InvalidArgument("ghz_forcing_change: inconsistent operand shapes");
+    return ffi::Error::InvalidArgument("ghz_jax_forcing_change: inconsistent operand shapes");
   const int64_t M = L / k;
   for (int64_t g = 0; g < runs; ++g)
     ForceRun(clock_out->typed_data() + g * N * 4, slot_out->typed_data() + g * N,
