@@ -13,7 +13,7 @@ from pathlib import Path
 
 import jax
 
-from ..kernels import native_library
+from ..kernels import cache_folder, native_library
 from ._checkpoint import write_atomically
 
 #: Environment variable naming the cache folder, or ``off`` to use none.
@@ -26,10 +26,7 @@ STORE_ENV = "GHZ_JAX_STORED_PROGRAMS"
 def default_cache_dir() -> Path:
     """``$GHZ_JAX_CACHE_DIR``, else ``$XDG_CACHE_HOME/ghz_jax/jax``, else
     ``~/.cache/ghz_jax/jax``."""
-    if os.environ.get(CACHE_ENV):
-        return Path(os.environ[CACHE_ENV]).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "ghz_jax" / "jax"
+    return cache_folder(CACHE_ENV, "jax")
 
 
 def use_compilation_cache(path: str | os.PathLike | None = None) -> Path | None:

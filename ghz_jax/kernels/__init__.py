@@ -22,7 +22,7 @@ from ._clock import (
 )
 from ._event import EventKernel, EventState
 from ._exact import CellState, ExactKernel, make_model, unit_hazards
-from ._native import forcing_change_available, native_library
+from ._native import cache_folder, forcing_change_available, native_library
 from ._relaxed import (
     DEFAULT_TEMPERATURE,
     MODES,

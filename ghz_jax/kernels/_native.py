@@ -45,12 +45,19 @@ class NativeUnavailable(RuntimeError):
     """The native forcing change cannot be built or loaded here (the message says why)."""
 
 
+def cache_folder(env: str, name: str) -> Path:
+    """The package's per-user cache folder ``name``: ``$env``, else
+    ``$XDG_CACHE_HOME/ghz_jax/<name>``, else ``~/.cache/ghz_jax/<name>`` (also the compiled
+    programs' folder, :func:`ghz_jax.ensemble.default_cache_dir`)."""
+    if os.environ.get(env):
+        return Path(os.environ[env]).expanduser()
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ghz_jax" / name
+
+
 def native_dir() -> Path:
     """``$GHZ_JAX_NATIVE_DIR``, else ``$XDG_CACHE_HOME/ghz_jax/native``, else
     ``~/.cache/ghz_jax/native``."""
-    if os.environ.get(NATIVE_DIR_ENV):
-        return Path(os.environ[NATIVE_DIR_ENV]).expanduser()
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ghz_jax" / "native"
+    return cache_folder(NATIVE_DIR_ENV, "native")
 
 
 def _compiler() -> tuple[str, str]:
