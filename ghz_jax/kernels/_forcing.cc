@@ -38,12 +38,21 @@ uint32_t AsBits(float f) {
   return u;
 }
 
+// floor(x) as int32 for x in [-2^31, 2^30), without a call or a branch.
+int32_t Floor(float x) {
+  const int32_t i = static_cast<int32_t>(x);
+  return i - (static_cast<float>(i) > x);
+}
+
 // _event.event_steps of one record.
 int32_t EventStep(float t_int, float r_f, int32_t t_c, uint32_t n_f) {
   const float n = static_cast<float>(n_f);
-  const float t_f = n > 0.0f ? static_cast<float>(t_c) + r_f / n : INFINITY;
+  const float q = r_f / (n_f ? n : 1.0f);
+  const float t_f = n_f ? static_cast<float>(t_c) + q : INFINITY;
   const float ev = t_int < t_f ? t_int : t_f;
-  return ev < static_cast<float>(kNoEvent) ? static_cast<int32_t>(std::floor(ev)) : kNoEvent;
+  const bool some = ev < static_cast<float>(kNoEvent);
+  const int32_t step = Floor(some ? ev : 0.0f);
+  return some ? step : kNoEvent;
 }
 
 // One run: every neighbour j in nb (M per source) has its forced clock consumed to t + 1 at
@@ -61,33 +70,43 @@ void ForceRun(uint32_t* clock, int32_t* slot, int32_t* cells, int32_t* fill, boo
       __builtin_prefetch(slot + j, 1);
     }
   }
-  for (int64_t l = 0; l < L; ++l) {
-    const int32_t j = nb[l];
-    if (j < 0 || j >= N) continue;
-    uint32_t* rec = clock + 4 * static_cast<int64_t>(j);
-    const float t_int = AsFloat(rec[0]), r_f = AsFloat(rec[1]);
-    const int32_t t_c = static_cast<int32_t>(rec[2]);
-    const uint32_t n = rec[3];
-    const float left = r_f - static_cast<float>(n) * static_cast<float>(t + 1 - t_c);
-    const float r = left > tiny ? left : tiny;
-    const int32_t t_c1 = t_c > t + 1 ? t_c : t + 1;
-    const uint32_t n1 = n + static_cast<uint32_t>(d[l / M]);
-    const int32_t before = EventStep(t_int, r_f, t_c, n);
-    rec[1] = AsBits(r);
-    rec[2] = static_cast<uint32_t>(t_c1);
-    rec[3] = n1;
-    const int32_t after = EventStep(t_int, r, t_c1, n1);
-    if (after == before) continue;
-    slot[j] = -1 - after;
-    if (after >= end) continue;
-    const int64_t b = after % B;
-    const int32_t pos = fill[b];
-    if (pos < C) {
-      cells[b * C + pos] = j;
-      slot[j] = static_cast<int32_t>(b * C + pos);
-      fill[b] = pos + 1;
-    } else {
-      lost[b] = true;
+  const int32_t Bi = static_cast<int32_t>(B), Ci = static_cast<int32_t>(C);
+  const int32_t start = end - Bi, base = ((start % Bi) + Bi) % Bi;
+  int32_t spare_fill = 0, spare_cell = 0;
+  bool spare_lost = false;
+  const int64_t k = L / M;
+  for (int64_t s = 0; s < k; ++s) {
+    const uint32_t dl = static_cast<uint32_t>(d[s]);
+    for (int64_t l = s * M; l < (s + 1) * M; ++l) {
+      const int32_t j = nb[l];
+      if (j < 0 || j >= N) continue;
+      uint32_t* rec = clock + 4 * static_cast<int64_t>(j);
+      const float t_int = AsFloat(rec[0]), r_f = AsFloat(rec[1]);
+      const int32_t t_c = static_cast<int32_t>(rec[2]);
+      const uint32_t n = rec[3];
+      const float left = r_f - static_cast<float>(n) * static_cast<float>(t + 1 - t_c);
+      const float r = left > tiny ? left : tiny;
+      const int32_t t_c1 = t_c > t + 1 ? t_c : t + 1;
+      const uint32_t n1 = n + dl;
+      const int32_t before = EventStep(t_int, r_f, t_c, n);
+      rec[1] = AsBits(r);
+      rec[2] = static_cast<uint32_t>(t_c1);
+      rec[3] = n1;
+      const int32_t after = EventStep(t_int, r, t_c1, n1);
+      // Branch-free: whether a neighbour moves, and into which bucket, is data-dependent
+      // (mispredicted branches cost more than the spare writes).
+      const bool moved = after != before, in = moved & (after >= start) & (after < end);
+      int32_t b = base + (in ? after - start : 0);
+      b = b >= Bi ? b - Bi : b;
+      int32_t* f = in ? fill + b : &spare_fill;
+      const int32_t pos = *f;
+      const bool fits = in & (pos < Ci);
+      *(fits ? cells + static_cast<int64_t>(b) * Ci + pos : &spare_cell) = j;
+      *f = pos + fits;
+      bool* lb = in ? lost + b : &spare_lost;
+      *lb = *lb | (in & !fits);
+      const int32_t old = slot[j];
+      slot[j] = moved ? (fits ? b * Ci + pos : -1 - after) : old;
     }
   }
 }
