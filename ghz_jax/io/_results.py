@@ -9,7 +9,7 @@ with their coordinates, and plain h5py (or any HDF5 tool) still reads every arra
 * ``census (point, run, t, state)`` int32: ``M_σ(t)``, cells in each state;
 * ``v_over_v0 (point, run, t)`` float64: ``M_3(t) / V0``;
 * ``lattice (point, run, epoch, y, x)`` uint8 (4 = inert) and ``tc_age`` (same dims, −1 fill
-  where σ ≠ 3), zlib-compressed in chunks of one (point, run, epoch) slab; on a 3-D slab
+  where σ ≠ 3), zlib-compressed (level 1) in chunks of one (point, run, epoch) slab; on a 3-D slab
   ``(point, run, epoch, z, y, x)``, a chunk being the whole ``(z, y, x)`` box of one epoch; on
   the polar lattice (docs/model.md §19) ``(point, run, epoch, cell)``, with the coordinates
   ``ring``, ``r_kpc`` and ``azimuth0_turns`` on ``cell``;
@@ -57,6 +57,10 @@ ATLAS_FORMAT = "ghz_jax-atlas-1"
 #: The format of the files written before the labelled layout; :func:`load` still reads them.
 FORMAT_1 = "ghz_jax-results-1"
 _COMPRESSION = {"zlib": True, "complevel": 4, "shuffle": True}
+#: The snapshots (variables on ``epoch``) at level 1 without shuffle: the ``paper`` preset's
+#: 1.3 GB deflate in 2.2 s instead of 4.9 s on two threads, into 85 MB instead of 76 MB (TC
+#: ages shuffled compressed worse: their high bytes are mostly those of −1).
+_SNAPSHOT_COMPRESSION = {"zlib": True, "complevel": 1, "shuffle": False}
 
 
 def save(ensemble: Ensemble, path: str | os.PathLike, resolved_config_toml: str | None = None) -> Path:
@@ -127,14 +131,16 @@ def _utc_now() -> str:
 
 def _encoding(ds: xr.Dataset) -> dict:
     """Chunks and compression: one run of the time series, one ``(y, x)`` or ``(z, y, x)``
-    box of a snapshot (every dimension but point, run and epoch whole). Floats
+    box of a snapshot (every dimension but point, run and epoch whole), the snapshots at
+    zlib level 1 without shuffle, the rest at level 4 with shuffle. Floats
     get no ``_FillValue`` (xarray would add NaN): every value of the file is a value."""
     out = {}
     for name, var in ds.variables.items():
         enc = {"_FillValue": None} if var.dtype.kind == "f" else {}
         if name in ds.data_vars and var.size > 0:  # HDF5 cannot chunk an empty axis
             chunks = tuple(1 if d in ("point", "run", "epoch") else var.sizes[d] for d in var.dims)
-            enc.update(_COMPRESSION, chunksizes=chunks)
+            enc.update(_SNAPSHOT_COMPRESSION if "epoch" in var.dims else _COMPRESSION,
+                       chunksizes=chunks)
         if enc:
             out[name] = enc
     return out
