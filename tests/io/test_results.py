@@ -159,6 +159,9 @@ def test_file_is_plain_hdf5(ensemble, results):
         assert lat.compression == "gzip" and lat.chunks == (1, 1, 1, 40, 40)
         np.testing.assert_array_equal(lat[:, :, 1], ensemble.snapshots[20]["lattice"])
         assert f["tc_age"].dtype == np.int16 and f["census"].compression == "gzip"
+        # Snapshots at level 1 without shuffle (fast to write), time series at 4 with it.
+        assert [(f[v].compression_opts, f[v].shuffle) for v in ("lattice", "tc_age", "census")] == [
+            (1, False), (1, False), (4, True)]
         # The configuration and provenance, readable without ghz_jax.
         assert tomllib.loads(f.attrs["config_toml"]) == ensemble.config
         assert json.loads(f.attrs["config_json"]) == ensemble.config
