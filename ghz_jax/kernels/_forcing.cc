@@ -1,11 +1,13 @@
 // The event kernel's forcing change as one XLA FFI call on the CPU (docs/model.md §10.4).
 //
 // The same update as ghz_jax/kernels/_event.py::forcing_change, in the same float32
-// operations, one neighbour after another: its cost is the memory latency of two random
-// lines per neighbour (its clock record and its slot), which XLA's separate gather, scatter,
-// add and schedule passes pay several times. Every neighbour's lines are prefetched in a
-// first pass, before any update, so that the misses overlap (prefetches interleaved with the
-// updates did not help: BENCHMARKS.md). Built and loaded by ghz_jax/kernels/_native.py.
+// operations, one neighbour after another. In XLA its cost was the memory latency of two
+// random lines per neighbour (its clock record and its slot), which the separate gather,
+// scatter, add and schedule passes paid several times. Here every neighbour's lines are
+// prefetched in a first pass, before any update, so that the misses overlap (prefetches
+// interleaved with the updates did not help: BENCHMARKS.md); what is left is about as fast
+// with the arrays in L2 as not, so the update is written without data-dependent branches.
+// Built and loaded by ghz_jax/kernels/_native.py.
 //
 // Operands (each with the same leading batch dimensions, under vmap):
 //   clock (N, 4) u32, slot (N,) s32, cells (B, C) s32, fill (B,) s32, lost (B,) pred:
